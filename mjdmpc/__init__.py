@@ -1,0 +1,1 @@
+"""mjdmpc package."""
