@@ -1,0 +1,96 @@
+"""One agent's own MPC problem (distributed and decentralized MPC), built once.
+
+minimise   sum_k T_i + w_u ||Delta u_i||^2 + G_D      (eq. 18; G_D absent with no neighbours)
+subject to |u| <= u_max, |Delta u| <= du_max
+
+The problem sees only the agent's own state, goal and previous input, plus the positions its
+neighbours shared (held fixed during the solve).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from controllers import formulation, kinematics
+from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solver import NlpSolver, SolveOutcome
+
+
+@dataclass(frozen=True)
+class AgentSolution:
+    """Moves (N_c, 6) and the solver's outcome."""
+
+    moves: np.ndarray
+    outcome: SolveOutcome
+
+
+class AgentProblem:
+    """The NLP of one agent with ``n_neighbours`` neighbour slots.
+
+    ``solver_options`` go to ``casadi.nlpsol``, over :data:`controllers.solver.IPOPT_OPTIONS`.
+
+    Parameter vector: [x0 (6), goal (3), u_prev (6), neighbours (K x 3 N_D), active (K)].
+    """
+
+    def __init__(
+        self,
+        params: MPCParameters,
+        limits: VehicleLimits,
+        n_neighbours: int,
+        solver_options: dict | None = None,
+    ):
+        self.params, self.limits, self.n_neighbours = params, limits, n_neighbours
+        nk = n_neighbours
+        w = ca.SX.sym("u", kinematics.NU * params.N_c)
+        x0 = ca.SX.sym("x0", kinematics.NX)
+        goal = ca.SX.sym("goal", 3)
+        u_prev = ca.SX.sym("u_prev", kinematics.NU)
+        others = ca.SX.sym("others", nk, 3 * params.N_D)
+        active = ca.SX.sym("active", nk)
+        moves = [w[6 * j : 6 * j + 6] for j in range(params.N_c)]
+        states = formulation.predict(x0, moves, params)
+        f = formulation.tracking_cost(states, goal, params)
+        f += formulation.smoothness_cost(moves, u_prev, params)
+        if nk:
+            f += formulation.collision_penalty(states, others, active, params)
+        g = formulation.rate_constraints(moves)
+        p = ca.vertcat(x0, goal, u_prev, ca.vec(others), active)
+        self._lbg, self._ubg = formulation.rate_bounds(params, limits)
+        self._solver = NlpSolver("agent", w, p, f, ca.vertcat(*g) if g else None, solver_options)
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        goal: np.ndarray,
+        u_prev: np.ndarray,
+        neighbours: np.ndarray | None = None,
+        warm: np.ndarray | None = None,
+    ) -> AgentSolution:
+        """Solves the agent's problem.
+
+        Args:
+            x0: (6,) the agent's state.
+            goal: (3,) its destination, ENU [m].
+            u_prev: (6,) its previous applied input.
+            neighbours: (k, N_D, 3) positions shared by k <= n_neighbours neighbours (already
+                shifted by the right-hand rule); unused slots are inactive.
+            warm: (N_c, 6) initial guess (default: u_prev held).
+        """
+        p, nk = self.params, self.n_neighbours
+        others = np.zeros((nk, 3 * p.N_D))
+        active = np.zeros(nk)
+        if neighbours is not None and len(neighbours):
+            k = len(neighbours)
+            if k > nk:
+                raise ValueError(f"{k} neighbours given, the problem has {nk} slots")
+            others[:k] = np.asarray(neighbours)[:, : p.N_D].reshape(k, -1)
+            active[:k] = 1.0
+        lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
+        guess = np.tile(u_prev, p.N_c) if warm is None else np.ravel(warm)
+        guess = np.clip(guess, lbx, ubx)
+        pv = np.concatenate([x0, goal, u_prev, others.ravel(order="F"), active])
+        out = self._solver.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+        return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)

@@ -1,0 +1,146 @@
+"""The paper's centralized MPC (Section III-A): one NLP over every agent's input.
+
+minimise   sum_i sum_k T_i + w_u ||Delta u_i||^2                     (eq. 7)
+subject to ||X_i,k - X_j,k|| >= D  for every pair i < j, k <= N_D    (eq. 13, hard)
+           |u_i| <= u_max, |Delta u_i| <= du_max
+
+The paper evaluates the collision constraint at the first prediction step (N_D = 1). With the
+right-hand rule on (``right_hand > 0``), pair (i, j) keeps D_eff around the point shifted by
+right_hand (left_i - left_j) / 2, antisymmetric in i and j, so the pair passes right side to
+right side (the same rule the distributed agents apply one-sidedly).
+
+Hard constraints can be infeasible: the rate bound may leave no input that restores D within
+N_D steps once two UAVs are close. The step then solves the elastic version of the same
+problem -- each collision constraint gets a slack s >= 0, ||.||^2 >= D_eff^2 - s, paid for with
+RELAX_WEIGHT * s -- which applies the input that violates D least, and counts it as relaxed.
+Only when that also fails is the safe fallback applied.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+
+import casadi as ca
+import numpy as np
+
+from controllers import formulation, kinematics
+from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solver import NlpSolver
+from controllers.step import ControllerStep
+
+RELAX_WEIGHT = 1e5
+"""Price of one m^2 of collision-constraint violation in the elastic problem."""
+
+
+class CentralizedMPC:
+    """One problem for all n UAVs, built once, warm-started every step.
+
+    Args:
+        goals: (n, 3) destinations, ENU [m].
+        solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
+    """
+
+    def __init__(
+        self,
+        goals: np.ndarray,
+        params: MPCParameters = MPCParameters(),
+        limits: VehicleLimits = VehicleLimits(),
+        solver_options: dict | None = None,
+    ):
+        self.goals = np.asarray(goals, dtype=float)
+        self.params, self.limits = params, limits
+        n = self.n = len(self.goals)
+        nm = kinematics.NU * params.N_c
+        w = ca.SX.sym("u", n * nm)
+        x0 = ca.SX.sym("x0", kinematics.NX, n)
+        goal = ca.SX.sym("goal", 3, n)
+        u_prev = ca.SX.sym("u_prev", kinematics.NU, n)
+        shift = ca.SX.sym("shift", 3, n)
+        f = 0
+        g, lbg, ubg = [], [], []
+        positions = []
+        rate_lb, rate_ub = formulation.rate_bounds(params, limits)
+        for i in range(n):
+            moves = [w[i * nm + 6 * j : i * nm + 6 * j + 6] for j in range(params.N_c)]
+            states = formulation.predict(x0[:, i], moves, params)
+            f += formulation.tracking_cost(states, goal[:, i], params)
+            f += formulation.smoothness_cost(moves, u_prev[:, i], params)
+            g += formulation.rate_constraints(moves)
+            lbg.append(rate_lb)
+            ubg.append(rate_ub)
+            positions.append([s[0:3] for s in states])
+        self.pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        d2 = params.D_eff**2
+        collide = []
+        for i, j in self.pairs:
+            s_ij = 0.5 * (shift[:, i] - shift[:, j])
+            for k in range(params.N_D):
+                collide.append(ca.sumsqr(positions[i][k] - positions[j][k] - s_ij))
+        p = ca.vertcat(ca.vec(x0), ca.vec(goal), ca.vec(u_prev), ca.vec(shift))
+        n_col = len(collide)
+        self._lbg = np.concatenate([np.ravel(b) for b in lbg] + [np.full(n_col, d2)])
+        self._ubg = np.concatenate([np.ravel(b) for b in ubg] + [np.full(n_col, np.inf)])
+        self._solver = NlpSolver("centralized", w, p, f, ca.vertcat(*g, *collide), solver_options)
+        slack = ca.SX.sym("s", n_col)
+        g_elastic = ca.vertcat(*g, ca.vertcat(*collide) + slack) if n_col else ca.vertcat(*g)
+        self._elastic = NlpSolver(
+            "centralized_elastic",
+            ca.vertcat(w, slack),
+            p,
+            f + RELAX_WEIGHT * ca.sum1(slack),
+            g_elastic,
+            solver_options,
+        )
+        self._n_slack = n_col
+        self.u_prev = np.zeros((n, 6))
+        self._warm: np.ndarray | None = None
+
+    def step(self, state: np.ndarray) -> ControllerStep:
+        """One control step from the measured (n, 6) states."""
+        t0 = time.perf_counter()
+        p, n = self.params, self.n
+        bounds = [formulation.move_bounds(self.u_prev[i], p, self.limits) for i in range(n)]
+        lbx = np.concatenate([b[0] for b in bounds])
+        ubx = np.concatenate([b[1] for b in bounds])
+        guess = np.tile(self.u_prev, (1, p.N_c)).ravel() if self._warm is None else self._warm
+        shift = p.right_hand * formulation.left_unit(state[:, :3], self.goals)
+        pv = np.concatenate([state.ravel(), self.goals.ravel(), self.u_prev.ravel(), shift.ravel()])
+        guess = np.clip(guess, lbx, ubx)
+        out = self._solver.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+        relaxed = 0
+        if not out.success and self._n_slack:
+            relaxed = 1
+            z = np.zeros(self._n_slack)
+            elastic = self._elastic.solve(
+                np.concatenate([guess, z]),
+                pv,
+                np.concatenate([lbx, z]),
+                np.concatenate([ubx, np.full_like(z, np.inf)]),
+                self._lbg,
+                self._ubg,
+            )
+            out = dataclasses.replace(
+                elastic, x=elastic.x[: len(guess)], time_s=out.time_s + elastic.time_s
+            )
+        if out.success:
+            moves = out.x.reshape(n, p.N_c, 6)
+            self._warm = out.x
+            fallback = np.zeros(n, dtype=bool)
+        else:
+            fb = formulation.safe_fallback(self.u_prev, p, self.limits)
+            moves = np.repeat(fb[:, None], p.N_c, axis=1)
+            self._warm = None
+            fallback = np.ones(n, dtype=bool)
+        self.u_prev = moves[:, 0].copy()
+        elapsed = time.perf_counter() - t0
+        return ControllerStep(
+            u=self.u_prev.copy(),
+            predictions=formulation.predict_positions(state, moves, p),
+            solve_time_s=elapsed,
+            agent_time_max_s=elapsed,
+            iterations=None,
+            failures=0 if out.success else 1,
+            fallback=fallback,
+            relaxed=relaxed,
+        )

@@ -1,0 +1,68 @@
+"""The decentralized baseline (the paper's Fig. 3): every agent optimises alone.
+
+Each agent solves the problem of the distributed MPC without neighbours and without any
+exchange: it neither sends nor receives predictions, so nothing keeps the UAVs apart. It is the
+comparison that shows what the communication of the distributed MPC buys.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+
+from controllers import formulation
+from controllers.agent_problem import AgentProblem
+from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.step import ControllerStep
+
+
+class DecentralizedMPC:
+    """n independent single-agent MPCs.
+
+    Args:
+        goals: (n, 3) destinations, ENU [m].
+        solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
+    """
+
+    def __init__(
+        self,
+        goals: np.ndarray,
+        params: MPCParameters = MPCParameters(),
+        limits: VehicleLimits = VehicleLimits(),
+        solver_options: dict | None = None,
+    ):
+        self.goals = np.asarray(goals, dtype=float)
+        self.params, self.limits = params, limits
+        self.problem = AgentProblem(params, limits, n_neighbours=0, solver_options=solver_options)
+        n = len(self.goals)
+        self.u_prev = np.zeros((n, 6))
+        self._warm: list[np.ndarray | None] = [None] * n
+
+    def step(self, state: np.ndarray) -> ControllerStep:
+        """One control step from the measured (n, 6) states."""
+        t0 = time.perf_counter()
+        n = len(self.goals)
+        moves = np.empty((n, self.params.N_c, 6))
+        times = np.zeros(n)
+        fallback = np.zeros(n, dtype=bool)
+        for i in range(n):
+            sol = self.problem.solve(state[i], self.goals[i], self.u_prev[i], None, self._warm[i])
+            times[i] = sol.outcome.time_s
+            if sol.outcome.success:
+                moves[i] = sol.moves
+                self._warm[i] = sol.moves
+            else:
+                fallback[i] = True
+                moves[i] = formulation.safe_fallback(self.u_prev[i], self.params, self.limits)
+                self._warm[i] = None
+        self.u_prev = moves[:, 0].copy()
+        return ControllerStep(
+            u=self.u_prev.copy(),
+            predictions=formulation.predict_positions(state, moves, self.params),
+            solve_time_s=time.perf_counter() - t0,
+            agent_time_max_s=float(times.max()),
+            iterations=None,
+            failures=int(fallback.sum()),
+            fallback=fallback,
+        )

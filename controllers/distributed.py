@@ -1,0 +1,162 @@
+"""The paper's distributed MPC (Section III-B): one agent per UAV, Jacobi iterations.
+
+Each :class:`DistributedAgent` owns its state, goal, previous input and problem. The only thing
+that crosses between agents is a :class:`PredictionMessage` (the sender's id and predicted
+positions); the coordinator :class:`DistributedMPC` just runs the iteration and carries
+messages, as a radio would::
+
+    P <- 1; K_i <- K_i(initial)
+    while max_i K_i > eps and P <= P_max:
+        every agent i (Jacobi, from the messages of iteration P - 1): u_i* = argmin J_i
+        u_i^P = w_i u_i* + (1 - w_i) u_i^(P-1);  send the positions predicted under u_i^P
+        K_i = ||u_i^P - u_i^(P-1)||_inf;  P <- P + 1
+
+u_i^0 is the agent's previous applied input, and the messages of iteration 0 are the positions
+predicted by holding it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers import formulation
+from controllers.agent_problem import AgentProblem
+from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.step import ControllerStep
+
+
+@dataclass(frozen=True)
+class PredictionMessage:
+    """What one agent transmits: its predicted positions, nothing else.
+
+    Attributes:
+        sender: the sending agent's index.
+        positions: (H, 3) predicted positions X_1 .. X_H, H = max(N_p, N_D), ENU [m].
+    """
+
+    sender: int
+    positions: np.ndarray
+
+
+class DistributedAgent:
+    """One UAV's controller: its own problem, costs, bounds and memory.
+
+    Args:
+        index: the agent's id (used only to tag its messages).
+        goal: (3,) destination, ENU [m].
+        params, limits: its MPC parameters and vehicle limits.
+        n_agents: the number of agents in the team (it sizes the neighbour slots).
+        problem: an already built problem with the same parameters, to share the compiled
+            solver between identical agents (each still solves only its own instance).
+    """
+
+    def __init__(
+        self,
+        index: int,
+        goal: np.ndarray,
+        params: MPCParameters,
+        limits: VehicleLimits,
+        n_agents: int,
+        problem: AgentProblem | None = None,
+    ):
+        self.index = index
+        self.goal = np.asarray(goal, dtype=float)
+        self.params, self.limits = params, limits
+        self.problem = problem or AgentProblem(params, limits, n_agents - 1)
+        self.u_prev = np.zeros(6)
+        self._state = np.zeros(6)
+        self._moves = np.zeros((params.N_c, 6))
+        self._warm: np.ndarray | None = None
+        self.compute_time_s = 0.0
+        self.failures = 0
+        self.fell_back = False
+
+    def begin_step(self, state: np.ndarray) -> PredictionMessage:
+        """Takes the agent's own measured (6,) state; returns its iteration-0 message."""
+        self._state = np.asarray(state, dtype=float)
+        self._moves = np.tile(self.u_prev, (self.params.N_c, 1))
+        self.compute_time_s = 0.0
+        self.failures = 0
+        self.fell_back = False
+        return self.message()
+
+    def iterate(self, inbox: list[PredictionMessage]) -> float:
+        """One Jacobi iteration given the others' latest messages; returns K_i."""
+        p = self.params
+        shift = p.right_hand * formulation.left_unit(self._state[:3], self.goal)
+        others = [m.positions[: p.N_D] + shift for m in inbox if m.sender != self.index]
+        sol = self.problem.solve(
+            self._state, self.goal, self.u_prev, np.array(others) if others else None, self._warm
+        )
+        self.compute_time_s += sol.outcome.time_s
+        if sol.outcome.success:
+            moves_star = sol.moves
+            self._warm = sol.moves
+        else:
+            self.failures += 1
+            self.fell_back = True
+            fallback = formulation.safe_fallback(self.u_prev, p, self.limits)
+            moves_star = np.tile(fallback, (p.N_c, 1))
+            self._warm = None
+        moves_new = p.w_i * moves_star + (1.0 - p.w_i) * self._moves
+        k_i = float(np.max(np.abs(moves_new - self._moves)))
+        self._moves = moves_new
+        return k_i
+
+    def message(self) -> PredictionMessage:
+        """The positions predicted under the agent's current iterate of its moves."""
+        pos = formulation.predict_positions(self._state[None], self._moves[None], self.params)[0]
+        return PredictionMessage(sender=self.index, positions=pos)
+
+    def commit(self) -> np.ndarray:
+        """Ends the step: the first move of the current iterate becomes the applied input."""
+        self.u_prev = self._moves[0].copy()
+        return self.u_prev
+
+
+class DistributedMPC:
+    """Runs the agents' Jacobi iteration each control step.
+
+    Args:
+        goals: (n, 3) destinations, ENU [m].
+        solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
+    """
+
+    def __init__(
+        self,
+        goals: np.ndarray,
+        params: MPCParameters = MPCParameters(),
+        limits: VehicleLimits = VehicleLimits(),
+        solver_options: dict | None = None,
+    ):
+        goals = np.asarray(goals, dtype=float)
+        self.params, self.limits = params, limits
+        n = len(goals)
+        shared = AgentProblem(params, limits, n - 1, solver_options)
+        self.agents = [DistributedAgent(i, goals[i], params, limits, n, shared) for i in range(n)]
+
+    def step(self, state: np.ndarray) -> ControllerStep:
+        """One control step from the measured (n, 6) states."""
+        t0 = time.perf_counter()
+        p = self.params
+        inbox = [a.begin_step(state[a.index]) for a in self.agents]
+        k = np.full(len(self.agents), p.K_i)
+        iteration = 0
+        while np.max(k) > p.eps and iteration < p.P_max:
+            k = np.array([a.iterate(inbox) for a in self.agents])
+            inbox = [a.message() for a in self.agents]
+            iteration += 1
+        u = np.array([a.commit() for a in self.agents])
+        predictions = np.array([m.positions for m in inbox])
+        return ControllerStep(
+            u=u,
+            predictions=predictions,
+            solve_time_s=time.perf_counter() - t0,
+            agent_time_max_s=max(a.compute_time_s for a in self.agents),
+            iterations=iteration,
+            failures=sum(a.failures for a in self.agents),
+            fallback=np.array([a.fell_back for a in self.agents]),
+        )

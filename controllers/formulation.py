@@ -1,0 +1,151 @@
+"""The pieces every MPC here is made of, written once in CasADi.
+
+Per agent, the decision variables are the N_c moves ``u_0 .. u_{N_c-1}`` (6 each); move j is
+applied at prediction step j and the last move is held to the end of the horizon (Table I:
+N_c = 1, one move held over N_p steps). Prediction: one RK4 step per control interval T_c of the
+kinematic model (``controllers.kinematics``).
+"""
+
+from __future__ import annotations
+
+import functools
+from typing import Any
+
+import casadi as ca
+import numpy as np
+
+from controllers import kinematics
+from controllers.parameters import MPCParameters, VehicleLimits
+
+DISTANCE_EPS = 1e-9
+"""Added under the square root of distances so their gradient exists at zero [m^2]."""
+
+
+def move_at(moves: list[Any], k: int) -> Any:
+    """The move applied at prediction step k (0-based): the last one is held."""
+    return moves[min(k, len(moves) - 1)]
+
+
+def predict(x0: Any, moves: list[Any], params: MPCParameters) -> list[Any]:
+    """Predicted states X_1 .. X_H (CasADi (6,) each), H = max(N_p, N_D), under the moves."""
+    states = []
+    x = x0
+    for k in range(params.horizon):
+        x = kinematics.casadi_rk4(x, move_at(moves, k), params.T_c)
+        states.append(x)
+    return states
+
+
+@functools.lru_cache(maxsize=32)
+def _prediction_function(params: MPCParameters) -> ca.Function:
+    x0 = ca.SX.sym("x0", kinematics.NX)
+    w = ca.SX.sym("u", kinematics.NU, params.N_c)
+    states = predict(x0, [w[:, j] for j in range(params.N_c)], params)
+    pos = ca.horzcat(*[s[0:3] for s in states])
+    return ca.Function("predict_positions", [x0, w], [pos])
+
+
+def predict_positions(x0: np.ndarray, moves: np.ndarray, params: MPCParameters) -> np.ndarray:
+    """Numeric evaluation of :func:`predict` for many agents at once (the same expressions).
+
+    Args:
+        x0: (n, 6) current states.
+        moves: (n, N_c, 6) moves.
+
+    Returns:
+        (n, H, 3) predicted positions, H = max(N_p, N_D).
+    """
+    f = _prediction_function(params)
+    x0 = np.asarray(x0, dtype=float)
+    out = np.empty((x0.shape[0], params.horizon, 3))
+    for i in range(x0.shape[0]):
+        out[i] = f(x0[i], np.asarray(moves[i], dtype=float).T).full().T
+    return out
+
+
+def tracking_cost(states: list[Any], goal: Any, params: MPCParameters) -> Any:
+    """sum_{k <= N_p} w_x (x_k - x_d)^2 + w_y (y_k - y_d)^2 + w_z (z_k - z_d)^2 (eq. 12)."""
+    w = params.tracking_weights
+    cost = 0
+    for x in states[: params.N_p]:
+        e = x[0:3] - goal
+        cost += w[0] * e[0] ** 2 + w[1] * e[1] ** 2 + w[2] * e[2] ** 2
+    return cost
+
+
+def smoothness_cost(moves: list[Any], u_prev: Any, params: MPCParameters) -> Any:
+    """w_u sum_j ||u_j - u_{j-1}||^2, with u_{-1} the previous applied input."""
+    cost = 0
+    last = u_prev
+    for u in moves:
+        cost += params.w_u * ca.sumsqr(u - last)
+        last = u
+    return cost
+
+
+def safe_distance(a: Any, b: Any) -> Any:
+    """||a - b|| with a gradient defined at a = b."""
+    return ca.sqrt(ca.sumsqr(a - b) + DISTANCE_EPS)
+
+
+def collision_penalty(positions: list[Any], others: Any, active: Any, params: MPCParameters) -> Any:
+    """G_D = sum_j sum_{k <= N_D} w_ij (||X_i,k - X_j,k^P|| - D_eff)^2 where closer than D_eff.
+
+    Args:
+        positions: the agent's predicted positions (CasADi (3,) each), at least N_D of them.
+        others: CasADi (K, 3 N_D) matrix: row j holds neighbour j's shared positions at steps
+            1..N_D, already shifted by the right-hand rule.
+        active: CasADi (K,) 0/1 flags for the neighbour slots in use.
+    """
+    cost = 0
+    for j in range(others.shape[0]):
+        for k in range(params.N_D):
+            d = safe_distance(positions[k][0:3], others[j, 3 * k : 3 * k + 3].T)
+            cost += active[j] * params.w_ij * ca.fmax(0, params.D_eff - d) ** 2
+    return cost
+
+
+def move_bounds(
+    u_prev: np.ndarray, params: MPCParameters, limits: VehicleLimits
+) -> tuple[np.ndarray, np.ndarray]:
+    """Box bounds on the N_c moves of one agent, as flat (6 N_c,) arrays.
+
+    The first move is bounded by both |u| <= u_max and |u_0 - u_prev| <= du_max; later moves by
+    |u| <= u_max (their rate bound is the linear constraint of :func:`rate_constraints`).
+    """
+    u_max = limits.u_max
+    du = limits.du_max(params.T_c)
+    lb = [np.maximum(-u_max, u_prev - du)] + [-u_max] * (params.N_c - 1)
+    ub = [np.minimum(u_max, u_prev + du)] + [u_max] * (params.N_c - 1)
+    return np.concatenate(lb), np.concatenate(ub)
+
+
+def rate_constraints(moves: list[Any]) -> list[Any]:
+    """u_j - u_{j-1} for j >= 1 (bounded by +-du_max): empty when N_c = 1."""
+    return [moves[j] - moves[j - 1] for j in range(1, len(moves))]
+
+
+def rate_bounds(params: MPCParameters, limits: VehicleLimits) -> tuple[np.ndarray, np.ndarray]:
+    """Bounds matching :func:`rate_constraints`, flat (6 (N_c - 1),)."""
+    du = np.tile(limits.du_max(params.T_c), params.N_c - 1)
+    return -du, du
+
+
+def left_unit(position: np.ndarray, goal: np.ndarray, min_dist: float = 0.1) -> np.ndarray:
+    """Horizontal unit vector to the left of the direction to the goal, (n, 3).
+
+    Zero for an agent whose goal is (nearly) straight above or below it.
+    """
+    d = np.asarray(goal, dtype=float)[..., :2] - np.asarray(position, dtype=float)[..., :2]
+    norm = np.linalg.norm(d, axis=-1, keepdims=True)
+    left = np.zeros(d.shape[:-1] + (3,))
+    ok = norm[..., 0] > min_dist
+    left[ok, 0] = -d[ok, 1] / norm[ok, 0]
+    left[ok, 1] = d[ok, 0] / norm[ok, 0]
+    return left
+
+
+def safe_fallback(u_prev: np.ndarray, params: MPCParameters, limits: VehicleLimits) -> np.ndarray:
+    """The input applied when a solve fails: u_prev moved toward zero within the rate bound."""
+    du = limits.du_max(params.T_c)
+    return u_prev - np.clip(u_prev, -du, du)

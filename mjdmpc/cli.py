@@ -1,0 +1,180 @@
+"""The ``mjdmpc`` command."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from collections.abc import Sequence
+from pathlib import Path
+
+from mjdmpc import paper, plots, presets, runner, scenario
+
+log = logging.getLogger(__name__)
+
+
+class CliError(Exception):
+    """A bad request from the command line: printed as ``error: ...``, exit status 2."""
+
+
+def _positive_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not value > 0 or value == float("inf"):
+        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
+    return value
+
+
+def _writable_dir(path: Path) -> Path:
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise CliError(f"--out: cannot create the folder {str(path)!r}: {e.strerror}") from e
+    probe = path / ".mjdmpc-write-test"
+    try:
+        probe.write_text("")
+        probe.unlink()
+    except OSError as e:
+        raise CliError(f"--out: the folder {str(path)!r} is not writable: {e.strerror}") from e
+    return path
+
+
+def _check_json_path(path: Path | None) -> None:
+    if path is not None and not path.parent.exists():
+        raise CliError(f"--json: the folder of {str(path)!r} does not exist")
+
+
+def _write_json(path: Path, data: object) -> None:
+    path.write_text(json.dumps(data, indent=2) + "\n")
+
+
+def cmd_run(args: argparse.Namespace) -> int:
+    scn = scenario.load(args.scenario)
+    req = runner.RunRequest(
+        scn, runner.ControllerKind(args.controller), args.preset, args.plant, args.t_max
+    )
+    req.parameters()  # overrides checked before any work
+    out = _writable_dir(args.out)
+    _check_json_path(args.json)
+    run = runner.execute(req, progress=not args.quiet)
+    npz, js = runner.save_run(run, out, req.stem)
+    arrays = run.recorder.arrays()
+    title = f"{scn.name}, {req.controller.value} MPC ({req.preset}, {req.plant})"
+    plots.trajectories(arrays, out / f"{req.stem}-trajectories.png", title)
+    plots.distances(arrays, run.params.D, out / f"{req.stem}-distances.png", title)
+    summary = run.summary()
+    if args.json:
+        _write_json(args.json, summary)
+    print(runner.summary_line(summary))
+    print(f"saved {npz} and {js}")
+    return 1 if run.error else 0
+
+
+def cmd_paper(args: argparse.Namespace) -> int:
+    out = _writable_dir(args.out)
+    _check_json_path(args.json)
+    chosen = args.preset or list(presets.PRESETS)
+    rows = paper.run_all(chosen, out, args.plant, progress=not args.quiet)
+    print(paper.format_tables(rows))
+    if args.json:
+        _write_json(args.json, {"rows": rows})
+    print(f"\nruns and plots saved under {out}")
+    return 0
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    for name, text in scenario.BUILTINS.items():
+        print(f"{name:10} {text}")
+    print("\npresets:")
+    for p in presets.PRESETS.values():
+        default = " (default)" if p.name == presets.DEFAULT_PRESET else ""
+        print(f"{p.name:10} {p.summary}{default}")
+    return 0
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog="mjdmpc",
+        description="Centralized and distributed MPC for multiple UAVs (Mansouri et al.), "
+        "a testbed.",
+    )
+    sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    run = sub.add_parser(
+        "run",
+        help="fly one scenario and save the run",
+        description="Fly one scenario in closed loop and save the run "
+        "(.npz + .json) and its plots.",
+    )
+    run.add_argument("scenario", help="a built-in name (see `mjdmpc scenarios`) or a .toml file")
+    run.add_argument(
+        "--controller",
+        choices=[k.value for k in runner.ControllerKind],
+        default="distributed",
+        help="which MPC (default: distributed)",
+    )
+    run.add_argument(
+        "--preset",
+        choices=sorted(presets.PRESETS),
+        default=presets.DEFAULT_PRESET,
+        help=f"parameter preset (default: {presets.DEFAULT_PRESET})",
+    )
+    run.add_argument(
+        "--plant",
+        choices=runner.PLANTS,
+        default="kinematic",
+        help="what the MPC flies (default: kinematic)",
+    )
+    run.add_argument(
+        "--t-max",
+        type=_positive_float,
+        default=60.0,
+        dest="t_max",
+        help="time limit [s] (default: 60)",
+    )
+    run.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default: runs)")
+    run.add_argument("--json", type=Path, help="also write the JSON summary here")
+    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    run.set_defaults(func=cmd_run)
+
+    pap = sub.add_parser(
+        "paper",
+        help="reproduce Tables II and III",
+        description="Run the paper's 2- to 5-UAV cases with the centralized "
+        "and distributed MPC and print Tables II and III beside "
+        "the paper's numbers.",
+    )
+    pap.add_argument(
+        "--preset",
+        choices=sorted(presets.PRESETS),
+        action="append",
+        help="only this preset (repeatable; default: all)",
+    )
+    pap.add_argument("--plant", choices=runner.PLANTS, default="kinematic")
+    pap.add_argument(
+        "--out", type=Path, default=Path("runs/paper"), help="output folder (default: runs/paper)"
+    )
+    pap.add_argument("--json", type=Path, help="write {'rows': [...]} here")
+    pap.add_argument("--quiet", action="store_true", help="no progress bars")
+    pap.set_defaults(func=cmd_paper)
+
+    scn = sub.add_parser("scenarios", help="list the built-in scenarios and presets")
+    scn.set_defaults(func=cmd_scenarios)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    args = build_parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (CliError, scenario.ScenarioError, ValueError) as e:
+        print(f"mjdmpc {args.command}: error: {e}", file=sys.stderr)
+        return 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,157 @@
+"""The closed loop: controller step, plant step, recorder (do-mpc's shape).
+
+The loop runs until every UAV has stayed within r_goal of its goal for ``hold_s`` seconds, or
+until ``t_max``. A run that fails part-way keeps what it recorded: the exception is raised as
+:class:`RunFailed` carrying the partial run.
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from typing import Any, Protocol
+
+import numpy as np
+
+from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.step import ControllerStep
+from mjdmpc import metrics
+from mjdmpc.plant import Plant
+from mjdmpc.recorder import Recorder
+
+
+class Controller(Protocol):
+    """What the loop needs of a controller."""
+
+    def step(self, state: np.ndarray) -> ControllerStep:
+        """Inputs (and what the step learned) from the measured (n, 6) states."""
+
+
+class Outcome(enum.Enum):
+    SETTLED = "settled"
+    TIME_LIMIT = "time-limit"
+    FAILED = "failed"
+
+
+@dataclass
+class Run:
+    """A finished (or failed) closed-loop run: its recording and identity."""
+
+    scenario: str
+    controller: str
+    preset: str
+    plant: str
+    params: MPCParameters
+    limits: VehicleLimits
+    recorder: Recorder
+    outcome: Outcome
+    plant_summary: dict[str, Any]
+    error: str | None = None
+    r_goal: float = metrics.R_GOAL
+
+    def summary(self) -> dict[str, Any]:
+        """The JSON summary (see README.md for the fields)."""
+        a = self.recorder.arrays()
+        dist = metrics.goal_distances(a["fine_positions"], a["goals"])
+        arrive = metrics.arrival_times(a["fine_t"], dist, self.r_goal)
+        reached = bool(np.all(np.isfinite(arrive)))
+        sep = metrics.min_separation(a["fine_t"], a["fine_positions"])
+        iters = a["iterations"]
+        return {
+            "scenario": self.scenario,
+            "n": int(len(a["goals"])),
+            "controller": self.controller,
+            "preset": self.preset,
+            "plant": self.plant,
+            "outcome": self.outcome.value,
+            "error": self.error,
+            "reached": reached,
+            "r_goal_m": self.r_goal,
+            "flight_time_s": _num(np.max(arrive)) if reached else None,
+            "arrival_times_s": [_num(x) for x in arrive],
+            "settle_time_s": _num(metrics.settle_time(a["fine_t"], dist, self.r_goal)),
+            "overshoot_m": _num(metrics.overshoot(a["fine_t"], dist, self.r_goal)),
+            "min_separation_m": _num(sep.distance_m),
+            "min_separation_pair": list(sep.pair),
+            "min_separation_time_s": _num(sep.time_s),
+            "D_m": self.params.D,
+            "bound_violations": metrics.bound_violations(a["inputs"], self.params, self.limits),
+            "solver_failures": int(a["failures"].sum()),
+            "fallback_steps": int(a["fallback"].any(axis=1).sum()),
+            "relaxed_steps": int(a["relaxed"].sum()),
+            "steps": int(len(a["step_time_s"])),
+            "duration_s": float(a["t"][-1]),
+            "step_time_s": metrics.time_stats(a["step_time_s"]),
+            "agent_time_max_s": metrics.time_stats(a["agent_time_max_s"]),
+            "iterations_mean": float(iters.mean()) if len(iters) and iters[0] >= 0 else None,
+            "iterations_max": int(iters.max()) if len(iters) and iters[0] >= 0 else None,
+            "params": _params_dict(self.params),
+            "limits": _params_dict(self.limits),
+            "plant_summary": self.plant_summary,
+        }
+
+
+class RunFailed(RuntimeError):
+    """A run stopped part-way; ``run`` holds what was recorded up to then."""
+
+    def __init__(self, message: str, run: Run):
+        super().__init__(message)
+        self.run = run
+
+
+def _num(x: float) -> float | None:
+    return float(x) if x is not None and np.isfinite(x) else None
+
+
+def _params_dict(obj: Any) -> dict[str, Any]:
+    out = {}
+    for key, value in vars(obj).items():
+        out[key] = value.value if isinstance(value, enum.Enum) else value
+    return out
+
+
+def run_closed_loop(
+    controller: Controller,
+    plant: Plant,
+    goals: np.ndarray,
+    *,
+    t_max: float = 60.0,
+    r_goal: float = metrics.R_GOAL,
+    hold_s: float = 2.0,
+    progress: Any = None,
+) -> tuple[Recorder, Outcome, str | None]:
+    """Runs controller and plant until settled or t_max.
+
+    Args:
+        goals: (n, 3) destinations, ENU [m].
+        t_max: time limit [s].
+        r_goal: arrival radius [m].
+        hold_s: the UAVs count as settled once all have stayed within r_goal this long [s].
+        progress: an optional tqdm-like object with ``update(n)``.
+
+    Returns:
+        (recorder, outcome, error text or None). Exceptions of the controller or plant are
+        caught and reported as ``Outcome.FAILED``; the recorder keeps every finished step.
+    """
+    goals = np.asarray(goals, dtype=float)
+    recorder = Recorder(goals=goals, T_c=plant.T_c)
+    hold_steps = max(1, int(round(hold_s / plant.T_c)))
+    max_steps = int(round(t_max / plant.T_c))
+    inside_for = 0
+    try:
+        state = plant.reset()
+        recorder.start(state)
+        for _ in range(max_steps):
+            step = controller.step(state)
+            plant_step = plant.step(step.u)
+            recorder.record(step, plant_step)
+            state = plant_step.state
+            if progress is not None:
+                progress.update(1)
+            dist = np.linalg.norm(plant_step.fine_positions - goals[None], axis=-1)
+            inside_for = inside_for + 1 if np.all(dist <= r_goal) else 0
+            if inside_for >= hold_steps:
+                return recorder, Outcome.SETTLED, None
+    except Exception as e:  # noqa: BLE001 - any failure of a block ends the run, kept
+        return recorder, Outcome.FAILED, f"{type(e).__name__}: {e}"
+    return recorder, Outcome.TIME_LIMIT, None

@@ -1,0 +1,116 @@
+"""Run metrics: the paper's flight time (Table III), settling, separation, compute time."""
+
+from __future__ import annotations
+
+import itertools
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.parameters import MPCParameters, VehicleLimits
+
+R_GOAL = 0.5
+"""Default arrival radius r_goal [m]."""
+
+BOUND_TOLERANCE = 1e-6
+"""Slack on the input bounds when counting violations (solver tolerance) [m/s, rad/s]."""
+
+
+@dataclass(frozen=True)
+class Separation:
+    """The closest approach of any pair over the run, at the plant's resolution."""
+
+    distance_m: float
+    pair: tuple[int, int]
+    time_s: float
+
+
+def goal_distances(fine_positions: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    """(M, n) distance of each UAV from its goal at each fine sample."""
+    return np.linalg.norm(fine_positions - goals[None], axis=-1)
+
+
+def arrival_times(fine_t: np.ndarray, dist: np.ndarray, r_goal: float) -> np.ndarray:
+    """(n,) first time each UAV is within r_goal of its goal (NaN if never)."""
+    inside = dist <= r_goal
+    first = np.argmax(inside, axis=0)
+    return np.where(inside.any(axis=0), fine_t[first], np.nan)
+
+
+def flight_time(fine_t: np.ndarray, dist: np.ndarray, r_goal: float = R_GOAL) -> float:
+    """The first time by which every UAV has come within r_goal of its goal (Table III)."""
+    return float(np.max(arrival_times(fine_t, dist, r_goal)))
+
+
+def settle_time(fine_t: np.ndarray, dist: np.ndarray, r_goal: float = R_GOAL) -> float:
+    """The time from which every UAV stays within r_goal to the end of the run (NaN if not)."""
+    outside = np.any(dist > r_goal, axis=1)
+    if outside[-1]:
+        return float("nan")
+    if not outside.any():
+        return float(fine_t[0])
+    return float(fine_t[np.flatnonzero(outside)[-1] + 1])
+
+
+def overshoot(fine_t: np.ndarray, dist: np.ndarray, r_goal: float = R_GOAL) -> float:
+    """The largest distance from its goal of any UAV after its first arrival [m] (NaN if none)."""
+    arrive = arrival_times(fine_t, dist, r_goal)
+    worst = float("nan")
+    for i, ta in enumerate(arrive):
+        if np.isfinite(ta):
+            d = float(dist[fine_t >= ta, i].max())
+            worst = d if not np.isfinite(worst) else max(worst, d)
+    return worst
+
+
+def min_separation(fine_t: np.ndarray, fine_positions: np.ndarray) -> Separation:
+    """The smallest pairwise distance at the plant's resolution (inf for one UAV)."""
+    n = fine_positions.shape[1]
+    best = Separation(float("inf"), (-1, -1), float("nan"))
+    for i, j in itertools.combinations(range(n), 2):
+        d = np.linalg.norm(fine_positions[:, i] - fine_positions[:, j], axis=-1)
+        k = int(np.argmin(d))
+        if d[k] < best.distance_m:
+            best = Separation(float(d[k]), (i, j), float(fine_t[k]))
+    return best
+
+
+def pairwise_distances(fine_positions: np.ndarray) -> tuple[list[tuple[int, int]], np.ndarray]:
+    """All pairs and their (M, n_pairs) distances over time."""
+    n = fine_positions.shape[1]
+    pairs = list(itertools.combinations(range(n), 2))
+    d = (
+        np.stack(
+            [
+                np.linalg.norm(fine_positions[:, i] - fine_positions[:, j], axis=-1)
+                for i, j in pairs
+            ],
+            axis=1,
+        )
+        if pairs
+        else np.zeros((len(fine_positions), 0))
+    )
+    return pairs, d
+
+
+def bound_violations(inputs: np.ndarray, params: MPCParameters, limits: VehicleLimits) -> int:
+    """Applied inputs (K, n, 6) outside |u| <= u_max or |u_k - u_{k-1}| <= du_max (from u = 0)."""
+    if len(inputs) == 0:
+        return 0
+    over = np.abs(inputs) > limits.u_max + BOUND_TOLERANCE
+    prev = np.concatenate([np.zeros_like(inputs[:1]), inputs[:-1]])
+    jump = np.abs(inputs - prev) > limits.du_max(params.T_c) + BOUND_TOLERANCE
+    return int(over.sum() + jump.sum())
+
+
+def time_stats(times: np.ndarray) -> dict[str, float | None]:
+    """min / mean / median / max / std of per-step times [s] (Table II's form, plus median)."""
+    if len(times) == 0:
+        return {k: None for k in ("min", "mean", "median", "max", "std")}
+    return {
+        "min": float(np.min(times)),
+        "mean": float(np.mean(times)),
+        "median": float(np.median(times)),
+        "max": float(np.max(times)),
+        "std": float(np.std(times)),
+    }

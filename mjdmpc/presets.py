@@ -1,0 +1,53 @@
+"""Named parameter presets: the paper's Table I, and this project's safe preset.
+
+``paper``: Table I and Section IV exactly, the paper's algorithm exactly (collision term or
+constraint at the first prediction step only, D = 2 m, no tie-break, w_i = 1).
+
+``safe`` (the default of ``mjdmpc run``): the paper's vehicle limits, costs and algorithm
+structure, with what it takes to keep D: the collision term over a longer look-ahead (N_D, a
+longer N_p to hold it), a heavier collision weight, a margin on D and the right-hand rule that
+resolves symmetric (face-to-face) conflicts. Each difference and the measurement behind it is
+in README.md ("The safe preset").
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+from controllers.parameters import MPCParameters, VehicleLimits
+
+
+@dataclass(frozen=True)
+class Preset:
+    """A named pair of parameter sets."""
+
+    name: str
+    mpc: MPCParameters
+    limits: VehicleLimits
+    summary: str
+
+
+PRESETS = {
+    "paper": Preset(
+        "paper",
+        MPCParameters(),
+        VehicleLimits(),
+        "Table I exactly; collision term at the first prediction step",
+    ),
+    "safe": Preset(
+        "safe",
+        MPCParameters(N_p=5, N_D=10, w_ij=1e4, D_margin=0.5, right_hand=0.5),
+        VehicleLimits(),
+        "paper limits and algorithm; collision look-ahead 2 s, margin 0.5 m, right-hand rule",
+    ),
+}
+
+DEFAULT_PRESET = "safe"
+
+
+def get(name: str) -> Preset:
+    """The preset called ``name``."""
+    try:
+        return PRESETS[name]
+    except KeyError:
+        raise ValueError(f"unknown preset {name!r}: expected one of {sorted(PRESETS)}") from None

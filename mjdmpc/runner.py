@@ -1,0 +1,110 @@
+"""Builds a run from names (scenario, controller, preset, plant) and carries it out."""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+from pathlib import Path
+
+from tqdm import tqdm
+
+from controllers.centralized import CentralizedMPC
+from controllers.decentralized import DecentralizedMPC
+from controllers.distributed import DistributedMPC
+from controllers.parameters import MPCParameters, VehicleLimits
+from mjdmpc import loop, presets, recorder
+from mjdmpc.plant import KinematicPlant, Plant
+from mjdmpc.scenario import Scenario
+
+
+class ControllerKind(enum.Enum):
+    CENTRALIZED = "centralized"
+    DISTRIBUTED = "distributed"
+    DECENTRALIZED = "decentralized"
+
+
+CONTROLLERS = {
+    ControllerKind.CENTRALIZED: CentralizedMPC,
+    ControllerKind.DISTRIBUTED: DistributedMPC,
+    ControllerKind.DECENTRALIZED: DecentralizedMPC,
+}
+
+PLANTS = ("kinematic",)
+"""Plants this build can run."""
+
+
+@dataclass(frozen=True)
+class RunRequest:
+    """Everything that names one run."""
+
+    scenario: Scenario
+    controller: ControllerKind = ControllerKind.DISTRIBUTED
+    preset: str = presets.DEFAULT_PRESET
+    plant: str = "kinematic"
+    t_max: float = 60.0
+
+    def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
+        p = presets.get(self.preset)
+        return self.scenario.apply(p.mpc, p.limits)
+
+    @property
+    def stem(self) -> str:
+        return f"{self.scenario.name}-{self.controller.value}-{self.preset}-{self.plant}"
+
+
+def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
+    """The plant named by the request."""
+    if request.plant == "kinematic":
+        return KinematicPlant(request.scenario.initial_state(), params.T_c)
+    raise ValueError(f"unknown plant {request.plant!r}: expected one of {list(PLANTS)}")
+
+
+def execute(request: RunRequest, *, progress: bool = True) -> loop.Run:
+    """Builds controller and plant, runs the closed loop, returns the run (even a failed one)."""
+    params, limits = request.parameters()
+    plant = make_plant(request, params)
+    controller = CONTROLLERS[request.controller](request.scenario.goals, params, limits)
+    total = int(round(request.t_max / params.T_c))
+    desc = f"{request.scenario.name} {request.controller.value} ({request.preset})"
+    with tqdm(total=total, desc=desc, unit="step", leave=False, disable=not progress) as bar:
+        rec, outcome, error = loop.run_closed_loop(
+            controller, plant, request.scenario.goals, t_max=request.t_max, progress=bar
+        )
+    summary = plant.summary()
+    return loop.Run(
+        request.scenario.name,
+        request.controller.value,
+        request.preset,
+        request.plant,
+        params,
+        limits,
+        rec,
+        outcome,
+        summary,
+        error,
+    )
+
+
+def save_run(run: loop.Run, out_dir: str | Path, stem: str) -> tuple[Path, Path]:
+    """Writes the run's arrays and summary under out_dir."""
+    return recorder.save(Path(out_dir) / stem, run.recorder.arrays(), run.summary())
+
+
+def summary_line(s: dict) -> str:
+    """One line for the terminal."""
+
+    def f(x: float | None, fmt: str = ".2f") -> str:
+        return "-" if x is None else format(x, fmt)
+
+    st = s["step_time_s"]
+    it = "" if s["iterations_mean"] is None else f", iterations {s['iterations_mean']:.2f}"
+    return (
+        f"{s['scenario']} {s['controller']} ({s['preset']}, {s['plant']}): "
+        f"{'reached' if s['reached'] else 'NOT reached'}, flight {f(s['flight_time_s'])} s, "
+        f"settle {f(s['settle_time_s'])} s, overshoot {f(s['overshoot_m'])} m, "
+        f"min separation {f(s['min_separation_m'], '.3f')} m (D = {s['D_m']} m), "
+        f"step median {f(None if st['median'] is None else st['median'] * 1e3, '.1f')} ms{it}, "
+        f"failures {s['solver_failures']}, relaxed {s['relaxed_steps']}, "
+        f"bound violations {s['bound_violations']}, outcome {s['outcome']}"
+        + (f" ({s['error']})" if s["error"] else "")
+    )

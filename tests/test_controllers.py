@@ -1,0 +1,146 @@
+"""The MPCs step by step: bounds, iteration limits, the far-apart invariant, the fallback."""
+
+import numpy as np
+import pytest
+
+from controllers import formulation
+from controllers.centralized import CentralizedMPC
+from controllers.decentralized import DecentralizedMPC
+from controllers.distributed import DistributedMPC, PredictionMessage
+from controllers.parameters import MPCParameters, VehicleLimits
+from mjdmpc import metrics, presets
+from mjdmpc.loop import run_closed_loop
+from mjdmpc.plant import KinematicPlant
+from mjdmpc.scenario import paper_scenario
+
+ALL = (CentralizedMPC, DistributedMPC, DecentralizedMPC)
+
+
+def far_apart(n=3, spacing=100.0):
+    starts = np.zeros((n, 6))
+    starts[:, 0] = spacing * np.arange(n)
+    goals = starts[:, :3] + [[8.0, -6.0, 12.0]]
+    return starts, goals
+
+
+@pytest.mark.parametrize("cls", ALL)
+@pytest.mark.parametrize("preset", sorted(presets.PRESETS))
+def test_applied_inputs_respect_the_velocity_and_rate_bounds(cls, preset):
+    p = presets.get(preset)
+    s = paper_scenario(3)
+    ctrl = cls(s.goals, p.mpc, p.limits)
+    rec, _, err = run_closed_loop(
+        ctrl, KinematicPlant(s.initial_state(), p.mpc.T_c), s.goals, t_max=6.0
+    )
+    assert err is None
+    u = rec.arrays()["inputs"]
+    assert np.all(np.abs(u) <= p.limits.u_max + 1e-6)
+    du = np.diff(np.concatenate([np.zeros((1, 3, 6)), u]), axis=0)
+    assert np.all(np.abs(du) <= p.limits.du_max(p.mpc.T_c) + 1e-6)
+    assert metrics.bound_violations(u, p.mpc, p.limits) == 0
+    # the bounds are active, else this test proves nothing
+    assert np.isclose(np.abs(u[:, :, :3]).max(), p.limits.v_max, atol=1e-4)
+
+
+def test_per_second_rate_reading_is_enforced():
+    from controllers.parameters import RateReading
+
+    lim = VehicleLimits(rate_reading=RateReading.PER_SECOND)
+    s = paper_scenario(2)
+    ctrl = DistributedMPC(s.goals, MPCParameters(), lim)
+    state = s.initial_state()
+    prev = np.zeros((2, 6))
+    for _ in range(5):
+        u = ctrl.step(state).u
+        assert np.all(np.abs(u - prev) <= 0.05 + 1e-6)
+        prev = u
+
+
+def test_distributed_equals_decentralized_when_agents_are_far_apart():
+    starts, goals = far_apart()
+    dist = DistributedMPC(goals)
+    dec = DecentralizedMPC(goals)
+    plant = KinematicPlant(starts, 0.2)
+    state = plant.reset()
+    for _ in range(30):
+        a, b = dist.step(state), dec.step(state)
+        np.testing.assert_allclose(a.u, b.u, atol=1e-7)
+        assert a.iterations <= 2
+        state = plant.step(a.u).state
+
+
+def test_distributed_never_exceeds_P_max_iterations():
+    s = paper_scenario(5)
+    p = MPCParameters(P_max=2, eps=1e-9)
+    ctrl = DistributedMPC(s.goals, p)
+    plant = KinematicPlant(s.initial_state(), p.T_c)
+    state = plant.reset()
+    for _ in range(10):
+        step = ctrl.step(state)
+        assert step.iterations == 2  # eps this small never stops it early
+        state = plant.step(step.u).state
+
+
+def test_jacobi_update_weight_mixes_the_previous_iterate():
+    """With w_i = 0.5 the first iterate is halfway between u^0 = 0 and u*."""
+    starts, goals = far_apart(n=2)
+    full = DistributedMPC(goals, MPCParameters(P_max=1)).step(starts).u
+    half = DistributedMPC(goals, MPCParameters(P_max=1, w_i=0.5)).step(starts).u
+    np.testing.assert_allclose(half, 0.5 * full, atol=1e-7)
+
+
+def test_messages_carry_only_predicted_positions():
+    fields = set(PredictionMessage.__dataclass_fields__)
+    assert fields == {"sender", "positions"}
+    s = paper_scenario(2)
+    agent = DistributedMPC(s.goals).agents[0]
+    msg = agent.begin_step(s.initial_state()[0])
+    assert msg.positions.shape == (MPCParameters().horizon, 3)
+
+
+def test_distributed_agent_is_pushed_away_by_a_neighbour_message():
+    """A neighbour predicted on the agent's straight path makes it deviate."""
+    p = MPCParameters(N_D=3)
+    s_goal = np.array([[10.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
+    ctrl = DistributedMPC(s_goal, p)
+    a = ctrl.agents[0]
+    a.u_prev = np.array([2.5, 0, 0, 0, 0, 0])
+    a.begin_step(np.zeros(6))
+    blocker = np.array([[0.5 * (k + 1), 0.05, 0.0] for k in range(p.horizon)])
+    a.iterate([PredictionMessage(1, blocker)])
+    free = DistributedMPC(s_goal, p).agents[0]
+    free.u_prev = a.u_prev.copy()
+    free.begin_step(np.zeros(6))
+    free.iterate([PredictionMessage(1, blocker + [0, 50, 0])])
+    assert a.commit()[0] < free.commit()[0]
+
+
+@pytest.mark.parametrize("cls", ALL)
+def test_solver_failure_applies_the_safe_fallback(cls):
+    starts, goals = far_apart(n=2, spacing=30)
+    ctrl = cls(goals, solver_options={"ipopt.max_iter": 1})
+    lim, p = VehicleLimits(), MPCParameters()
+    u_prev = np.zeros((2, 6))
+    step = ctrl.step(starts)
+    assert step.failures >= 1 and step.fallback.all()
+    expected = formulation.safe_fallback(u_prev, p, lim)
+    np.testing.assert_allclose(step.u, expected)
+
+
+def test_safe_fallback_moves_toward_zero_within_the_rate_bound():
+    u = np.array([[2.5, -0.1, 0.0, 0.075, -0.002, 0.0]])
+    fb = formulation.safe_fallback(u, MPCParameters(), VehicleLimits())
+    np.testing.assert_allclose(fb, [[2.25, 0.0, 0.0, 0.07, 0.0, 0.0]])
+
+
+def test_centralized_relaxes_infeasible_collision_constraints():
+    """Two UAVs already 1 m apart: no input restores D in one step; the elastic problem
+    moves them apart as fast as the rate bound allows instead of failing."""
+    goals = np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]])
+    ctrl = CentralizedMPC(goals)
+    state = np.zeros((2, 6))
+    state[1, 0] = 1.0
+    step = ctrl.step(state)
+    assert step.relaxed == 1 and step.failures == 0
+    np.testing.assert_allclose(step.u[0, 0], -0.25, atol=1e-4)
+    np.testing.assert_allclose(step.u[1, 0], 0.25, atol=1e-4)
