@@ -9,14 +9,16 @@ neighbours shared (held fixed during the solve).
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 
 import casadi as ca
 import numpy as np
 
 from controllers import formulation, kinematics
+from controllers.gauss_newton import BoxGaussNewton
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import NlpSolver, SolveOutcome
+from controllers.solver import NlpSolver, SolveOutcome, Solver
 
 
 @dataclass(frozen=True)
@@ -30,7 +32,12 @@ class AgentSolution:
 class AgentProblem:
     """The NLP of one agent with ``n_neighbours`` neighbour slots.
 
-    ``solver_options`` go to ``casadi.nlpsol``, over :data:`controllers.solver.IPOPT_OPTIONS`.
+    The cost is one residual vector r, ||r||^2 = T_i + w_u ||Delta u||^2 + G_D, solved by the
+    projected Gauss-Newton solver (N_c = 1, box bounds only) or by IPOPT on ||r||^2 (the
+    reference, any N_c). Where Gauss-Newton does not converge, IPOPT solves the same problem
+    from the same guess (counted in ``reference_solves``). ``solver_options`` go to
+    ``casadi.nlpsol`` over
+    :data:`controllers.solver.IPOPT_OPTIONS`.
 
     Parameter vector: [x0 (6), goal (3), u_prev (6), neighbours (K x 3 N_D), active (K)].
     """
@@ -41,6 +48,7 @@ class AgentProblem:
         limits: VehicleLimits,
         n_neighbours: int,
         solver_options: dict | None = None,
+        solver: Solver = Solver.AUTO,
     ):
         self.params, self.limits, self.n_neighbours = params, limits, n_neighbours
         nk = n_neighbours
@@ -52,14 +60,32 @@ class AgentProblem:
         active = ca.SX.sym("active", nk)
         moves = [w[6 * j : 6 * j + 6] for j in range(params.N_c)]
         states = formulation.predict(x0, moves, params)
-        f = formulation.tracking_cost(states, goal, params)
-        f += formulation.smoothness_cost(moves, u_prev, params)
+        r = [
+            formulation.tracking_residual(states, goal, params),
+            formulation.smoothness_residual(moves, u_prev, params),
+        ]
         if nk:
-            f += formulation.collision_penalty(states, others, active, params)
+            r.append(formulation.collision_residual(states, others, active, params))
+        r = ca.vertcat(*r)
         g = formulation.rate_constraints(moves)
         p = ca.vertcat(x0, goal, u_prev, ca.vec(others), active)
         self._lbg, self._ubg = formulation.rate_bounds(params, limits)
-        self._solver = NlpSolver("agent", w, p, f, ca.vertcat(*g) if g else None, solver_options)
+        if solver is Solver.AUTO:
+            solver = Solver.GAUSS_NEWTON if params.N_c == 1 else Solver.IPOPT
+        if solver is Solver.GAUSS_NEWTON:
+            if g:
+                raise ValueError(
+                    "the Gauss-Newton solver takes box bounds only: N_c must be 1, got "
+                    f"{params.N_c!r} (use the IPOPT solver)"
+                )
+            self._fast = BoxGaussNewton("agent", w, p, r)
+        else:
+            self._fast = None
+        g = ca.vertcat(*g) if g else None
+        self._reference = NlpSolver("agent", w, p, ca.sumsqr(r), g, solver_options)
+        self.solver = solver
+        self.reference_solves = 0
+        """Solves where the fast solver did not converge and IPOPT took over."""
 
     def solve(
         self,
@@ -92,5 +118,14 @@ class AgentProblem:
         guess = np.tile(u_prev, p.N_c) if warm is None else np.ravel(warm)
         guess = np.clip(guess, lbx, ubx)
         pv = np.concatenate([x0, goal, u_prev, others.ravel(order="F"), active])
-        out = self._solver.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+        if self._fast is not None:
+            out = self._fast.solve(guess, pv, lbx, ubx)
+            if out.success:
+                return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
+            self.reference_solves += 1
+            spent = out.time_s
+            out = self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+            out = dataclasses.replace(out, time_s=out.time_s + spent)
+        else:
+            out = self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
         return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)

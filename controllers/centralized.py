@@ -64,8 +64,8 @@ class CentralizedMPC:
         for i in range(n):
             moves = [w[i * nm + 6 * j : i * nm + 6 * j + 6] for j in range(params.N_c)]
             states = formulation.predict(x0[:, i], moves, params)
-            f += formulation.tracking_cost(states, goal[:, i], params)
-            f += formulation.smoothness_cost(moves, u_prev[:, i], params)
+            f += ca.sumsqr(formulation.tracking_residual(states, goal[:, i], params))
+            f += ca.sumsqr(formulation.smoothness_residual(moves, u_prev[:, i], params))
             g += formulation.rate_constraints(moves)
             lbg.append(rate_lb)
             ubg.append(rate_ub)

@@ -14,6 +14,7 @@ import numpy as np
 from controllers import formulation
 from controllers.agent_problem import AgentProblem
 from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solver import Solver
 from controllers.step import ControllerStep
 
 
@@ -23,6 +24,7 @@ class DecentralizedMPC:
     Args:
         goals: (n, 3) destinations, ENU [m].
         solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
+        solver: the agents' solver (default: Gauss-Newton where N_c = 1, else IPOPT).
     """
 
     def __init__(
@@ -31,10 +33,13 @@ class DecentralizedMPC:
         params: MPCParameters = MPCParameters(),
         limits: VehicleLimits = VehicleLimits(),
         solver_options: dict | None = None,
+        solver: Solver = Solver.AUTO,
     ):
         self.goals = np.asarray(goals, dtype=float)
         self.params, self.limits = params, limits
-        self.problem = AgentProblem(params, limits, n_neighbours=0, solver_options=solver_options)
+        self.problem = AgentProblem(
+            params, limits, n_neighbours=0, solver_options=solver_options, solver=solver
+        )
         n = len(self.goals)
         self.u_prev = np.zeros((n, 6))
         self._warm: list[np.ndarray | None] = [None] * n

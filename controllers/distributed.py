@@ -25,6 +25,7 @@ import numpy as np
 from controllers import formulation
 from controllers.agent_problem import AgentProblem
 from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solver import Solver
 from controllers.step import ControllerStep
 
 
@@ -123,6 +124,7 @@ class DistributedMPC:
     Args:
         goals: (n, 3) destinations, ENU [m].
         solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
+        solver: the agents' solver (default: Gauss-Newton where N_c = 1, else IPOPT).
     """
 
     def __init__(
@@ -131,11 +133,12 @@ class DistributedMPC:
         params: MPCParameters = MPCParameters(),
         limits: VehicleLimits = VehicleLimits(),
         solver_options: dict | None = None,
+        solver: Solver = Solver.AUTO,
     ):
         goals = np.asarray(goals, dtype=float)
         self.params, self.limits = params, limits
         n = len(goals)
-        shared = AgentProblem(params, limits, n - 1, solver_options)
+        shared = AgentProblem(params, limits, n - 1, solver_options, solver)
         self.agents = [DistributedAgent(i, goals[i], params, limits, n, shared) for i in range(n)]
 
     def step(self, state: np.ndarray) -> ControllerStep:

@@ -63,24 +63,16 @@ def predict_positions(x0: np.ndarray, moves: np.ndarray, params: MPCParameters) 
     return out
 
 
-def tracking_cost(states: list[Any], goal: Any, params: MPCParameters) -> Any:
-    """sum_{k <= N_p} w_x (x_k - x_d)^2 + w_y (y_k - y_d)^2 + w_z (z_k - z_d)^2 (eq. 12)."""
-    w = params.tracking_weights
-    cost = 0
-    for x in states[: params.N_p]:
-        e = x[0:3] - goal
-        cost += w[0] * e[0] ** 2 + w[1] * e[1] ** 2 + w[2] * e[2] ** 2
-    return cost
+def tracking_residual(states: list[Any], goal: Any, params: MPCParameters) -> Any:
+    """r_T with ||r_T||^2 = sum_{k <= N_p} w_x (x_k - x_d)^2 + w_y (..)^2 + w_z (..)^2 (eq. 12)."""
+    sw = np.sqrt(params.tracking_weights)
+    return ca.vertcat(*[sw * (x[0:3] - goal) for x in states[: params.N_p]])
 
 
-def smoothness_cost(moves: list[Any], u_prev: Any, params: MPCParameters) -> Any:
-    """w_u sum_j ||u_j - u_{j-1}||^2, with u_{-1} the previous applied input."""
-    cost = 0
-    last = u_prev
-    for u in moves:
-        cost += params.w_u * ca.sumsqr(u - last)
-        last = u
-    return cost
+def smoothness_residual(moves: list[Any], u_prev: Any, params: MPCParameters) -> Any:
+    """r_u with ||r_u||^2 = w_u sum_j ||u_j - u_{j-1}||^2, u_{-1} the previous applied input."""
+    last = [u_prev] + moves[:-1]
+    return ca.vertcat(*[np.sqrt(params.w_u) * (u - v) for u, v in zip(moves, last, strict=True)])
 
 
 def safe_distance(a: Any, b: Any) -> Any:
@@ -88,8 +80,11 @@ def safe_distance(a: Any, b: Any) -> Any:
     return ca.sqrt(ca.sumsqr(a - b) + DISTANCE_EPS)
 
 
-def collision_penalty(positions: list[Any], others: Any, active: Any, params: MPCParameters) -> Any:
-    """G_D = sum_j sum_{k <= N_D} w_ij (||X_i,k - X_j,k^P|| - D_eff)^2 where closer than D_eff.
+def collision_residual(
+    positions: list[Any], others: Any, active: Any, params: MPCParameters
+) -> Any:
+    """r_D with ||r_D||^2 = G_D = sum_j sum_{k <= N_D} w_ij (||X_i,k - X_j,k^P|| - D_eff)^2
+    over the pairs closer than D_eff (eq. 23 with its "- D" restored).
 
     Args:
         positions: the agent's predicted positions (CasADi (3,) each), at least N_D of them.
@@ -97,12 +92,12 @@ def collision_penalty(positions: list[Any], others: Any, active: Any, params: MP
             1..N_D, already shifted by the right-hand rule.
         active: CasADi (K,) 0/1 flags for the neighbour slots in use.
     """
-    cost = 0
+    terms = []
     for j in range(others.shape[0]):
         for k in range(params.N_D):
             d = safe_distance(positions[k][0:3], others[j, 3 * k : 3 * k + 3].T)
-            cost += active[j] * params.w_ij * ca.fmax(0, params.D_eff - d) ** 2
-    return cost
+            terms.append(active[j] * np.sqrt(params.w_ij) * ca.fmax(0, params.D_eff - d))
+    return ca.vertcat(*terms)
 
 
 def move_bounds(

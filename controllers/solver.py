@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import enum
 import time
 from dataclasses import dataclass
 
@@ -16,6 +17,18 @@ IPOPT_OPTIONS = {
     "ipopt.tol": 1e-8,
 }
 """Quiet IPOPT; the tolerance is tight enough for inputs to agree to ~1e-6 across runs."""
+
+
+class Solver(enum.Enum):
+    """Which solver an agent problem uses.
+
+    IPOPT: the reference (any N_c). GAUSS_NEWTON: the fast projected Gauss-Newton
+    (``controllers.gauss_newton``, N_c = 1 only). AUTO: Gauss-Newton where it applies.
+    """
+
+    AUTO = "auto"
+    IPOPT = "ipopt"
+    GAUSS_NEWTON = "gauss-newton"
 
 
 @dataclass(frozen=True)

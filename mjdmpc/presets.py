@@ -19,12 +19,27 @@ from controllers.parameters import MPCParameters, VehicleLimits
 
 @dataclass(frozen=True)
 class Preset:
-    """A named pair of parameter sets."""
+    """A named set of parameters.
+
+    Attributes:
+        name: the preset's name.
+        mpc: parameters of the distributed and decentralized MPC.
+        limits: the vehicle limits (all controllers).
+        summary: one line for ``mjdmpc scenarios``.
+        centralized: parameters of the centralized MPC, where they differ from ``mpc``.
+    """
 
     name: str
     mpc: MPCParameters
     limits: VehicleLimits
     summary: str
+    centralized: MPCParameters | None = None
+
+    def params_for(self, controller: str) -> MPCParameters:
+        """The MPC parameters of the named controller."""
+        if controller == "centralized" and self.centralized is not None:
+            return self.centralized
+        return self.mpc
 
 
 PRESETS = {
@@ -36,9 +51,10 @@ PRESETS = {
     ),
     "safe": Preset(
         "safe",
-        MPCParameters(N_p=5, N_D=10, w_ij=1e4, D_margin=0.5, right_hand=0.5),
+        MPCParameters(N_p=6, N_D=7, w_ij=3e4, D_margin=0.5, right_hand=0.3),
         VehicleLimits(),
-        "paper limits and algorithm; collision look-ahead 2 s, margin 0.5 m, right-hand rule",
+        "paper limits and algorithm; collision look-ahead, margin on D, right-hand rule",
+        centralized=MPCParameters(N_p=7, N_D=6, D_margin=0.1, right_hand=0.05),
     ),
 }
 

@@ -45,7 +45,7 @@ class RunRequest:
 
     def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
         p = presets.get(self.preset)
-        return self.scenario.apply(p.mpc, p.limits)
+        return self.scenario.apply(p.params_for(self.controller.value), p.limits)
 
     @property
     def stem(self) -> str:

@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from controllers import formulation
+from controllers import formulation, gauss_newton
 from controllers.centralized import CentralizedMPC
 from controllers.decentralized import DecentralizedMPC
 from controllers.distributed import DistributedMPC, PredictionMessage
 from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solver import Solver
 from mjdmpc import metrics, presets
 from mjdmpc.loop import run_closed_loop
 from mjdmpc.plant import KinematicPlant
@@ -27,17 +28,18 @@ def far_apart(n=3, spacing=100.0):
 @pytest.mark.parametrize("preset", sorted(presets.PRESETS))
 def test_applied_inputs_respect_the_velocity_and_rate_bounds(cls, preset):
     p = presets.get(preset)
+    mpc = p.params_for("centralized" if cls is CentralizedMPC else "distributed")
     s = paper_scenario(3)
-    ctrl = cls(s.goals, p.mpc, p.limits)
+    ctrl = cls(s.goals, mpc, p.limits)
     rec, _, err = run_closed_loop(
-        ctrl, KinematicPlant(s.initial_state(), p.mpc.T_c), s.goals, t_max=6.0
+        ctrl, KinematicPlant(s.initial_state(), mpc.T_c), s.goals, t_max=6.0
     )
     assert err is None
     u = rec.arrays()["inputs"]
     assert np.all(np.abs(u) <= p.limits.u_max + 1e-6)
     du = np.diff(np.concatenate([np.zeros((1, 3, 6)), u]), axis=0)
-    assert np.all(np.abs(du) <= p.limits.du_max(p.mpc.T_c) + 1e-6)
-    assert metrics.bound_violations(u, p.mpc, p.limits) == 0
+    assert np.all(np.abs(du) <= p.limits.du_max(mpc.T_c) + 1e-6)
+    assert metrics.bound_violations(u, mpc, p.limits) == 0
     # the bounds are active, else this test proves nothing
     assert np.isclose(np.abs(u[:, :, :3]).max(), p.limits.v_max, atol=1e-4)
 
@@ -98,25 +100,30 @@ def test_messages_carry_only_predicted_positions():
     assert msg.positions.shape == (MPCParameters().horizon, 3)
 
 
-def test_distributed_agent_is_pushed_away_by_a_neighbour_message():
-    """A neighbour predicted on the agent's straight path makes it deviate."""
+@pytest.mark.parametrize("solver", [Solver.IPOPT, Solver.GAUSS_NEWTON])
+def test_distributed_agent_is_pushed_away_by_a_neighbour_message(solver):
+    """A neighbour predicted on the agent's straight path makes it keep its distance."""
     p = MPCParameters(N_D=3)
-    s_goal = np.array([[10.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
-    ctrl = DistributedMPC(s_goal, p)
-    a = ctrl.agents[0]
-    a.u_prev = np.array([2.5, 0, 0, 0, 0, 0])
-    a.begin_step(np.zeros(6))
+    goals = np.array([[10.0, 0.0, 0.0], [0.0, 0.0, 0.0]])
     blocker = np.array([[0.5 * (k + 1), 0.05, 0.0] for k in range(p.horizon)])
-    a.iterate([PredictionMessage(1, blocker)])
-    free = DistributedMPC(s_goal, p).agents[0]
-    free.u_prev = a.u_prev.copy()
-    free.begin_step(np.zeros(6))
-    free.iterate([PredictionMessage(1, blocker + [0, 50, 0])])
-    assert a.commit()[0] < free.commit()[0]
+
+    def plan(neighbour):
+        agent = DistributedMPC(goals, p, solver=solver).agents[0]
+        agent.u_prev = np.array([2.5, 0, 0, 0, 0, 0])
+        agent.begin_step(np.zeros(6))
+        agent.iterate([PredictionMessage(1, neighbour)])
+        return agent.message().positions[: p.N_D]
+
+    def gap(positions):
+        return np.linalg.norm(positions - blocker[: p.N_D], axis=1).min()
+
+    assert gap(plan(blocker)) > gap(plan(blocker + [0, 50, 0])) + 0.05
 
 
 @pytest.mark.parametrize("cls", ALL)
-def test_solver_failure_applies_the_safe_fallback(cls):
+def test_solver_failure_applies_the_safe_fallback(cls, monkeypatch):
+    """Gauss-Newton stopped after one iteration hands over to IPOPT, stopped after one too."""
+    monkeypatch.setattr(gauss_newton, "MAX_ITER", 1)
     starts, goals = far_apart(n=2, spacing=30)
     ctrl = cls(goals, solver_options={"ipopt.max_iter": 1})
     lim, p = VehicleLimits(), MPCParameters()

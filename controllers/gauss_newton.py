@@ -1,0 +1,104 @@
+"""A projected Gauss-Newton solver for small box-constrained least-squares problems.
+
+Every agent problem here with N_c = 1 is ``min ||r(u; p)||^2`` over six inputs with box bounds
+only (the rate bound of a single move is a box). Such a problem is solved in a few
+Gauss-Newton steps: H = J^T J is positive semidefinite, the free variables take the Newton
+step, variables at a bound whose gradient points outward stay there (Bertsekas' projected
+Newton), and a backtracking line search along the projection arc keeps the cost decreasing.
+The residual and its Jacobian are one compiled CasADi function, built once.
+
+It finds the same point as IPOPT on the same problem (the tests compare them); it is about
+ten times faster because it has no barrier, no general constraints and no setup per call.
+"""
+
+from __future__ import annotations
+
+import time
+
+import casadi as ca
+import numpy as np
+
+from controllers.solver import SolveOutcome
+
+TOL = 1e-9
+"""Convergence (as scipy's least_squares): the largest component of the projected gradient of
+||r||^2 / 2 below TOL max(1, ||r||^2); or a step that moves no input by more than TOL; or one
+that lowers ||r||^2 by less than FTOL of itself (at a kink of the collision term, where the
+gradient does not vanish but no step improves the cost)."""
+FTOL = 1e-15
+MAX_ITER = 50
+ARMIJO = 1e-4
+REGULARISATION = 1e-10
+"""Added to the diagonal of J^T J (relative to its largest diagonal entry)."""
+
+
+class BoxGaussNewton:
+    """Solves min ||r(x; p)||^2 subject to lb <= x <= ub.
+
+    Args:
+        name: for messages.
+        x, p: CasADi decision and parameter vectors.
+        r: CasADi residual vector.
+    """
+
+    def __init__(self, name: str, x: ca.SX, p: ca.SX, r: ca.SX):
+        self.name = name
+        self.nx = x.numel()
+        self._f = ca.Function(name, [x, p], [r, ca.jacobian(r, x)])
+
+    def _eval(self, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r, j = self._f(x, p)
+        return r.full().ravel(), j.full()
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        p: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        lbg: object = None,
+        ubg: object = None,
+    ) -> SolveOutcome:
+        """Solves from x0 (clipped into the box); lbg/ubg are accepted and must be empty."""
+        t0 = time.perf_counter()
+        x = np.clip(np.asarray(x0, dtype=float), lbx, ubx)
+        r, jac = self._eval(x, p)
+        f = r @ r
+        success = False
+        it = 0
+        while it < MAX_ITER:
+            it += 1
+            g = jac.T @ r
+            projected = x - np.clip(x - g, lbx, ubx)
+            if np.max(np.abs(projected)) <= TOL * max(1.0, f):
+                success = True
+                break
+            at_lb = (x <= lbx) & (g > 0)
+            at_ub = (x >= ubx) & (g < 0)
+            free = ~(at_lb | at_ub)
+            h = jac.T @ jac
+            h[np.diag_indices_from(h)] += REGULARISATION * max(1.0, float(np.max(np.diag(h))))
+            dx = np.zeros_like(x)
+            if free.any():
+                dx[free] = -np.linalg.solve(h[np.ix_(free, free)], g[free])
+            step = 1.0
+            while True:
+                xn = np.clip(x + step * dx, lbx, ubx)
+                rn, jn = self._eval(xn, p)
+                fn = rn @ rn
+                if fn <= f + 2 * ARMIJO * (g @ (xn - x)) or step < 1e-10:
+                    break
+                step *= 0.5
+            moved = np.max(np.abs(xn - x))
+            decrease = f - fn
+            x, r, jac, f = xn, rn, jn, fn
+            if moved <= TOL or 0.0 <= decrease <= FTOL * max(1.0, f):
+                success = True
+                break
+        return SolveOutcome(
+            x=x,
+            success=success,
+            status="converged" if success else "max iterations",
+            iterations=it,
+            time_s=time.perf_counter() - t0,
+        )

@@ -1,0 +1,81 @@
+"""The fast Gauss-Newton path against the IPOPT reference on the same agent problems."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from controllers.agent_problem import AgentProblem
+from controllers.gauss_newton import BoxGaussNewton
+from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solver import Solver
+from mjdmpc import presets
+
+
+def random_case(rng, params, n_neighbours):
+    x0 = np.r_[rng.uniform(0, 20, 3), rng.uniform(-0.05, 0.05, 3)]
+    u_prev = rng.uniform(-1, 1, 6) * [2.5, 2.5, 2.5, 0.075, 0.075, 0.075]
+    goal = rng.uniform(0, 20, 3)
+    others = []
+    for _ in range(n_neighbours):
+        v = rng.uniform(-2.5, 2.5, 3)
+        q = x0[:3] + rng.normal(0, 3, 3)
+        others.append([q + v * params.T_c * (k + 1) for k in range(params.horizon)])
+    return x0, goal, u_prev, np.array(others) if others else None
+
+
+@pytest.mark.parametrize("preset", sorted(presets.PRESETS))
+def test_gauss_newton_agrees_with_ipopt_without_neighbours(preset):
+    """Without neighbours the problem is a smooth, nearly linear least squares: one optimum.
+
+    Tolerance 1e-5: the cost is flat in the body rates P, Q (they move the position only
+    through the attitude), where both solvers stop within ~1e-6 of each other."""
+    p = presets.get(preset).mpc
+    lim = VehicleLimits()
+    fast = AgentProblem(p, lim, 0, solver=Solver.GAUSS_NEWTON)
+    ref = AgentProblem(p, lim, 0, solver=Solver.IPOPT)
+    rng = np.random.default_rng(11)
+    for _ in range(100):
+        x0, goal, u_prev, _ = random_case(rng, p, 0)
+        a = fast.solve(x0, goal, u_prev)
+        b = ref.solve(x0, goal, u_prev)
+        assert a.outcome.success and b.outcome.success
+        np.testing.assert_allclose(a.moves, b.moves, atol=1e-5)
+    assert fast.reference_solves == 0
+
+
+@pytest.mark.parametrize("preset", sorted(presets.PRESETS))
+def test_gauss_newton_matches_ipopt_with_neighbours(preset):
+    """With neighbours the collision term makes the problem non-convex, so two solvers may
+    stop at different local optima; on at least 90 % of random cases they agree to 1e-5, and
+    the fast path never stops at a point IPOPT can improve on from there."""
+    p = presets.get(preset).mpc
+    lim = VehicleLimits()
+    fast = AgentProblem(p, lim, 4, solver=Solver.GAUSS_NEWTON)
+    ref = AgentProblem(p, lim, 4, solver=Solver.IPOPT)
+    rng = np.random.default_rng(12)
+    agree = 0
+    for _ in range(100):
+        x0, goal, u_prev, others = random_case(rng, p, 4)
+        a = fast.solve(x0, goal, u_prev, others)
+        b = ref.solve(x0, goal, u_prev, others)
+        agree += np.max(np.abs(a.moves - b.moves)) <= 1e-5
+        polished = ref.solve(x0, goal, u_prev, others, warm=a.moves)
+        np.testing.assert_allclose(polished.moves, a.moves, atol=1e-4)
+    assert agree >= 90
+
+
+def test_box_gauss_newton_solves_a_bounded_linear_least_squares_exactly():
+    """min ||A x - b||^2 s.t. 0 <= x <= 1, against the solution worked out by hand."""
+    x = ca.SX.sym("x", 2)
+    p = ca.SX.sym("p", 0)
+    solver = BoxGaussNewton("lsq", x, p, ca.vertcat(x[0] - 2.0, x[1] - 0.25, 0.1 * (x[0] + x[1])))
+    out = solver.solve(np.zeros(2), np.zeros(0), np.zeros(2), np.ones(2))
+    assert out.success
+    # x0 is pushed to its upper bound 1; then x1 minimises (x1 - .25)^2 + .01 (1 + x1)^2
+    np.testing.assert_allclose(out.x, [1.0, (0.25 - 0.01) / 1.01], atol=1e-9)
+
+
+def test_gauss_newton_refuses_a_control_horizon_above_one():
+    with pytest.raises(ValueError, match="N_c must be 1, got 2"):
+        AgentProblem(MPCParameters(N_c=2), VehicleLimits(), 0, solver=Solver.GAUSS_NEWTON)
+    assert AgentProblem(MPCParameters(N_c=2), VehicleLimits(), 0).solver is Solver.IPOPT
