@@ -1,0 +1,243 @@
+"""MujocoPlant: Euler angles, the velocity-command mapping, flights, contacts, divergence."""
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from controllers import kinematics
+from mjdmpc.plant import PlantStep
+from mjdmpc.plant_mujoco import (
+    Disturbances,
+    MujocoPlant,
+    SafetyBounds,
+    SimulationUnstableError,
+    quat_to_euler_zyx,
+)
+
+T_C = 0.2
+
+
+def composed_quat(phi: float, theta: float, psi: float) -> np.ndarray:
+    """Rz(psi) Ry(theta) Rx(phi) as a quaternion, composed with MuJoCo's quaternion product."""
+    q = np.array([1.0, 0.0, 0.0, 0.0])
+    for axis, angle in (([0, 0, 1], psi), ([0, 1, 0], theta), ([1, 0, 0], phi)):
+        step = np.zeros(4)
+        mujoco.mju_axisAngle2Quat(step, np.array(axis, float), angle)
+        mujoco.mju_mulQuat(q, q.copy(), step)
+    return q
+
+
+def test_quat_to_euler_inverts_an_independent_composition():
+    rng = np.random.default_rng(5)
+    euler = np.column_stack(
+        [
+            rng.uniform(-np.pi, np.pi, 200),
+            rng.uniform(-1.5, 1.5, 200),
+            rng.uniform(-np.pi, np.pi, 200),
+        ]
+    )
+    quats = np.array([composed_quat(*e) for e in euler])
+    np.testing.assert_allclose(quat_to_euler_zyx(quats), euler, atol=1e-9)
+    np.testing.assert_allclose(quat_to_euler_zyx(-quats), euler, atol=1e-9)  # q and -q agree
+    for q, e in zip(quats[:20], euler[:20], strict=True):
+        R = np.zeros(9)
+        mujoco.mju_quat2Mat(R, q)
+        np.testing.assert_allclose(R.reshape(3, 3), kinematics.rotation_matrix(*e), atol=1e-12)
+
+
+def test_quat_to_euler_at_gimbal_lock_keeps_the_rotation():
+    q = composed_quat(0.3, np.pi / 2, 0.2)
+    phi, theta, psi = quat_to_euler_zyx(q)
+    assert theta == pytest.approx(np.pi / 2, abs=1e-6)
+    R = np.zeros(9)
+    mujoco.mju_quat2Mat(R, q)
+    np.testing.assert_allclose(
+        kinematics.rotation_matrix(phi, theta, psi), R.reshape(3, 3), atol=1e-6
+    )
+
+
+@pytest.fixture(scope="module")
+def two_uavs() -> MujocoPlant:
+    return MujocoPlant(
+        np.array([[0.0, 0.0, 0.0], [5.0, 0.0, 0.0]]), np.array([0.0, np.pi / 2]), T_C
+    )
+
+
+def test_reset_gives_the_start_state_on_the_ground(two_uavs):
+    state = two_uavs.reset()
+    np.testing.assert_allclose(state, [[0, 0, 0, 0, 0, 0], [5, 0, 0, 0, 0, np.pi / 2]], atol=1e-9)
+
+
+def test_constant_command_moves_the_state_accordingly(two_uavs):
+    """Climb at W = 1 m/s, then add U = 1 m/s: the yawed vehicle moves along world y."""
+    state0 = two_uavs.reset()
+    u = np.zeros((2, 6))
+    u[:, kinematics.W] = 1.0
+    for _ in range(10):
+        step = two_uavs.step(u)
+    assert isinstance(step, PlantStep)
+    assert step.state[:, kinematics.Z] == pytest.approx(2.0, abs=0.3)
+    u[:, kinematics.U] = 1.0
+    for _ in range(15):
+        step = two_uavs.step(u)
+    moved = step.state[:, :3] - state0[:, :3]
+    assert moved[0, 0] == pytest.approx(3.0, abs=0.5) and abs(moved[0, 1]) < 0.05
+    assert moved[1, 1] == pytest.approx(3.0, abs=0.5) and abs(moved[1, 0]) < 0.05
+    assert np.all(moved[:, 2] == pytest.approx(5.0, abs=0.4))
+    np.testing.assert_allclose(step.info["v_w"], [[1, 0, 1], [0, 1, 1]], atol=0.1)
+    n_inner = round(T_C * 100)
+    assert step.fine_positions.shape == (n_inner, 2, 3)
+    np.testing.assert_array_equal(step.fine_positions[-1], step.state[:, :3])
+    assert np.all(np.diff(step.fine_positions[:, :, 2], axis=0) > 0)  # climbing within T_c
+    summary = two_uavs.summary()
+    json.dumps(summary)
+    assert summary["sim_time_s"] == pytest.approx(25 * T_C)
+    assert not summary["uav_collision"] and summary["first_uav_contact_time_s"] is None
+    K_v = two_uavs.controller.gains.K_v_xy  # the 1 m/s step in U asks for K_v * 1 m/s^2 at most
+    assert summary["tilt_max_deg"] < np.degrees(np.arctan(K_v * 1.0 / 9.81)) + 1.0
+    for key in ("v_cmd_w", "v_w", "tilt_max", "saturated", "v_err_rms", "euler_measured"):
+        assert step.info[key].shape[0] == 2
+
+
+def test_virtual_roll_and_pitch_follow_the_commanded_rates(two_uavs):
+    """P, Q integrate into the MPC's roll and pitch; the vehicle tracks R(phi_c, theta_c, psi) u."""
+    two_uavs.reset()
+    u = np.zeros((2, 6))
+    u[:, kinematics.W] = 1.0
+    for _ in range(5):
+        two_uavs.step(u)
+    u[:, kinematics.P] = 0.05
+    u[:, kinematics.Q] = -0.04
+    for _ in range(10):
+        step = two_uavs.step(u)
+    expected = kinematics.rk4_step(np.array([[0, 0, 0, 0, 0, 0.0]]), u[:1], 2.0)[0]
+    np.testing.assert_allclose(step.state[:, kinematics.PHI], expected[kinematics.PHI], atol=2e-3)
+    np.testing.assert_allclose(
+        step.state[:, kinematics.THETA], expected[kinematics.THETA], atol=2e-3
+    )
+    psi = step.state[:, kinematics.PSI]
+    R = kinematics.rotation_matrix(step.state[:, 3], step.state[:, 4], psi)
+    w_cmd = np.einsum("nij,j->ni", R, [0.0, 0.0, 1.0])
+    np.testing.assert_allclose(step.info["v_cmd_w"], w_cmd, atol=0.01)
+    assert np.all(np.abs(step.info["euler_measured"][:, :2]) < 0.05)  # real attitude near level
+
+
+def test_mass_mismatch_and_motor_lag_edit_the_simulated_model_only():
+    """The loops keep the nominal mass; their velocity integrator carries the extra weight.
+
+    Theory: the integral term settles at (s - 1) g (nominal-mass units), so the altitude lost,
+    the integral of the velocity error, is (s - 1) g / K_i_z = 0.25 * 9.81 / 1.0 = 2.45 m.
+    """
+    dist = Disturbances(mass_scale=1.25, motor_tau=0.03, c_d=0.0)
+    plant = MujocoPlant(np.array([[0.0, 0.0, 5.0]]), np.zeros(1), T_C, disturbances=dist)
+    root = plant.model.body("uav0/base").id
+    assert plant.model.body_subtreemass[root] == pytest.approx(1.25 * plant.vehicle.m)
+    assert plant.vehicle.m == pytest.approx(1.2)
+    assert np.all(plant.model.actuator_dyntype == mujoco.mjtDyn.mjDYN_FILTEREXACT)
+    np.testing.assert_allclose(plant.model.actuator_dynprm[:, 0], 0.03)
+    for _ in range(100):
+        step = plant.step(np.zeros((1, 6)))
+    K_i_z = plant.controller.gains.K_i_z
+    assert 5.0 - step.state[0, 2] == pytest.approx(0.25 * 9.81 / K_i_z, rel=0.05)
+    assert abs(step.info["v_w"][0, 2]) < 0.02
+
+
+def test_wind_pushes_and_the_loops_hold_velocity():
+    dist = Disturbances(wind=(4.0, 0.0, 0.0), gust_std=0.5)
+    plant = MujocoPlant(
+        np.array([[0.0, 0.0, 5.0]]),
+        np.zeros(1),
+        T_C,
+        disturbances=dist,
+        rng=np.random.default_rng(7),
+    )
+    steps = [plant.step(np.zeros((1, 6))) for _ in range(40)]
+    assert steps[3].state[0, 0] > 0.02  # drift downwind before the integrator catches up
+    assert abs(steps[-1].info["v_w"][0, 0]) < 0.3
+    assert steps[-1].info["tilt_max"][0] > 0.03  # leaning into the wind
+
+
+def test_uav_uav_contact_is_counted_and_ground_contact_is_not():
+    plant = MujocoPlant(np.array([[0.0, 0.0, 2.0], [0.9, 0.0, 2.0]]), np.array([0.0, np.pi]), T_C)
+    u = np.zeros((2, 6))
+    for _ in range(3):
+        plant.step(u)
+    assert not plant.summary()["uav_collision"]
+    u[:, kinematics.U] = 1.0  # head-on
+    for _ in range(5):
+        plant.step(u)
+    summary = plant.summary()
+    assert summary["uav_collision"] and summary["first_uav_contact_pair"] == [0, 1]
+    assert 0.6 < summary["first_uav_contact_time_s"] < 1.6
+    assert summary["uav_contact_samples"] > 0
+
+
+def test_resting_on_the_ground_counts_no_uav_contact(two_uavs):
+    two_uavs.reset()
+    u = np.zeros((2, 6))
+    u[:, kinematics.W] = -0.5  # pressed onto the ground: the feet carry load
+    for _ in range(5):
+        two_uavs.step(u)
+    assert two_uavs.data.ncon >= 8
+    assert not two_uavs.summary()["uav_collision"]
+
+
+def test_sluggish_motors_lose_the_vehicle_and_raise():
+    """A 0.5 s motor lag under a 25 1/s rate loop: the attitude oscillation grows until it flips."""
+    plant = MujocoPlant(
+        np.array([[0.0, 0.0, 10.0]]), np.zeros(1), T_C, disturbances=Disturbances(motor_tau=0.5)
+    )
+    u = np.zeros((1, 6))
+    u[0, kinematics.U] = 1.0
+    with pytest.raises(SimulationUnstableError, match=r"uav0 lost attitude control at t = \d"):
+        for _ in range(50):
+            plant.step(u)
+    assert plant.summary()["tilt_max_deg"] > 30.0
+
+
+def test_nan_state_raises_with_mujocos_warning(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # MuJoCo appends its warnings to ./MUJOCO_LOG.TXT
+    plant = MujocoPlant(np.array([[0.0, 0.0, 3.0], [4.0, 0.0, 3.0]]), np.zeros(2), T_C)
+    plant.step(np.zeros((2, 6)))
+    plant.data.qvel[plant.model.jnt_dofadr[1]] = np.nan
+    with pytest.raises(SimulationUnstableError, match=r"mjWARN_BADQVEL at t = 0.2\d* s .*uav1"):
+        plant.step(np.zeros((2, 6)))
+
+
+def test_runaway_speed_raises_naming_the_vehicle():
+    plant = MujocoPlant(
+        np.array([[0.0, 0.0, 3.0], [4.0, 0.0, 3.0]]),
+        np.zeros(2),
+        T_C,
+        bounds=SafetyBounds(v_max=1.5),
+    )
+    u = np.zeros((2, 6))
+    u[1, kinematics.U] = 2.5
+    with pytest.raises(SimulationUnstableError, match=r"uav1 ran away at t = .* above 1.5 m/s"):
+        for _ in range(20):
+            plant.step(u)
+
+
+@pytest.mark.parametrize(
+    ("kwargs", "message"),
+    [
+        ({"mass_scale": 0.0}, "mass_scale must be positive"),
+        ({"motor_tau": -0.1}, "motor_tau must be finite and non-negative"),
+        ({"wind": (1.0, 0.0, 0.0), "c_d": 0.0}, "need c_d > 0"),
+    ],
+)
+def test_bad_disturbances_are_refused(kwargs, message):
+    with pytest.raises(ValueError, match=message):
+        Disturbances(**kwargs)
+
+
+def test_rates_that_do_not_divide_t_c_are_refused():
+    with pytest.raises(ValueError, match="T_c = 0.25 s must be a whole multiple"):
+        MujocoPlant(np.zeros((1, 3)), np.zeros(1), 0.25, f_inner=40.0 / 3.0)
+
+
+def test_bad_command_shape_is_refused(two_uavs):
+    with pytest.raises(ValueError, match=r"shape \(2, 6\)"):
+        two_uavs.step(np.zeros((3, 6)))

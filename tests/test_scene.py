@@ -1,0 +1,120 @@
+"""The multi-UAV scene: prefixed names, colours, start poses, vehicles standing on the ground."""
+
+import mujoco
+import numpy as np
+import pytest
+
+from mjdmpc.meshes import MESH_DIR, write_meshes
+from mjdmpc.scene import (
+    MODEL_PATH,
+    PALETTE,
+    build_scene,
+    compile_scene,
+    ground_height,
+    uav_prefix,
+    uav_root_bodies,
+)
+
+PAPER_STARTS = np.array(
+    [[0.0, 0.0, 0.0], [20.0, 0.0, 0.0], [20.0, 20.0, 0.0], [0.0, 20.0, 0.0], [10.0, 10.0, 0.0]]
+)
+
+
+def test_ground_is_where_the_feet_rest_with_the_origin_at_zero():
+    model = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    feet = [model.geom(f"foot_{corner}") for corner in ("fr", "fl", "rl", "rr")]
+    lowest = min(foot.pos[2] - foot.size[0] for foot in feet)  # sphere centre minus radius
+    assert ground_height() == pytest.approx(lowest)
+    assert ground_height() < -0.05
+
+
+@pytest.mark.parametrize("n", [2, 5])
+def test_scene_has_prefixed_vehicles_with_distinct_colours(n):
+    yaws = np.linspace(0.0, 1.0, n)
+    model = compile_scene(MODEL_PATH, PAPER_STARTS[:n], yaws)
+    single = mujoco.MjModel.from_xml_path(str(MODEL_PATH))
+    assert model.nu == n * single.nu
+    assert model.njnt == n
+    roots = uav_root_bodies(model, n)
+    for i in range(n):
+        assert model.body(roots[i]).name == f"{uav_prefix(i)}base"
+        assert model.actuator(i * single.nu).name.startswith(uav_prefix(i))
+        qadr = model.jnt_qposadr[model.body_jntadr[roots[i]]]
+        np.testing.assert_allclose(model.qpos0[qadr : qadr + 3], PAPER_STARTS[i])
+        np.testing.assert_allclose(
+            model.qpos0[qadr + 3 : qadr + 7],
+            [np.cos(yaws[i] / 2), 0, 0, np.sin(yaws[i] / 2)],
+            atol=1e-12,
+        )
+    colours = np.array([model.material(f"{uav_prefix(i)}livery").rgba for i in range(n)])
+    np.testing.assert_allclose(colours, np.array(PALETTE[:n]), atol=1e-6)
+    assert len({tuple(c) for c in colours}) == n
+    assert model.geom("ground").pos[2] == pytest.approx(ground_height())
+    assert model.ntex >= 2 and model.nlight >= 1
+
+
+def test_vehicles_stand_on_the_ground_without_exploding():
+    spec = build_scene(MODEL_PATH, PAPER_STARTS, np.zeros(5))
+    model = spec.compile()
+    data = mujoco.MjData(model)
+    mujoco.mj_step(model, data, round(2.0 / model.opt.timestep))
+    assert not data.warning.number.any()
+    roots = uav_root_bodies(model, 5)
+    np.testing.assert_allclose(data.xpos[roots, 2], 0.0, atol=0.005)
+    np.testing.assert_allclose(data.xpos[roots, :2], PAPER_STARTS[:, :2], atol=1e-3)
+    assert np.max(np.abs(data.qvel)) < 1e-2
+    ground = model.geom("ground").id
+    touching = data.contact.geom[: data.ncon]
+    assert data.ncon >= 5 * 4  # every foot
+    assert np.all((touching == ground).any(axis=1))  # only ground contacts, no UAV-UAV ones
+
+
+def test_explicit_colours_are_used():
+    colours = np.array([[1.0, 0.0, 0.0, 1.0], [0.0, 0.0, 1.0, 0.5]])
+    model = compile_scene(MODEL_PATH, PAPER_STARTS[:2], np.zeros(2), colours)
+    np.testing.assert_allclose(model.material("uav1/livery").rgba, colours[1])
+
+
+@pytest.mark.parametrize(
+    ("starts", "yaws", "colors", "message"),
+    [
+        (np.zeros((2, 2)), np.zeros(2), None, r"starts must have shape \(n, 3\)"),
+        (np.zeros((2, 3)), np.zeros(3), None, r"yaws must have shape \(2,\)"),
+        (np.zeros((11, 3)), np.zeros(11), None, "pass colors"),
+        (np.zeros((2, 3)), np.zeros(2), np.zeros((2, 3)), r"colors must have shape \(2, 4\)"),
+    ],
+)
+def test_bad_scene_arguments_are_refused(starts, yaws, colors, message):
+    with pytest.raises(ValueError, match=message):
+        build_scene(MODEL_PATH, starts, yaws, colors)
+
+
+def test_model_without_a_single_root_body_is_refused(tmp_path):
+    path = tmp_path / "two.xml"
+    path.write_text(
+        "<mujoco><worldbody><body name='a'><freejoint/><geom size='0.1'/></body>"
+        "<body name='b'><freejoint/><geom size='0.1'/></body></worldbody></mujoco>"
+    )
+    with pytest.raises(ValueError, match="exactly one top-level body, found 2"):
+        build_scene(path, np.zeros((1, 3)), np.zeros(1))
+
+
+def test_visual_geoms_carry_no_mass_and_no_contacts():
+    spec = mujoco.MjSpec.from_file(str(MODEL_PATH))
+    full = spec.compile()
+    visual = [g for g in spec.geoms if g.classname.name == "visual"]
+    assert any(g.type == mujoco.mjtGeom.mjGEOM_MESH for g in visual)
+    assert all(g.contype == 0 and g.conaffinity == 0 for g in visual)
+    for geom in visual:
+        spec.delete(geom)
+    bare = spec.compile()
+    assert bare.body_mass[1] == pytest.approx(full.body_mass[1])
+    np.testing.assert_allclose(bare.body_inertia[1], full.body_inertia[1])
+
+
+def test_mesh_generator_writes_small_closed_meshes(tmp_path):
+    written = write_meshes(tmp_path)
+    assert sorted(written) == ["arm", "body", "rotor"]
+    for path in written.values():
+        assert 0 < path.stat().st_size < 200_000
+        assert path.read_bytes() == (MESH_DIR / path.name).read_bytes()  # the kept files
