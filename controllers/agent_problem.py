@@ -81,11 +81,36 @@ class AgentProblem:
             self._fast = BoxGaussNewton("agent", w, p, r)
         else:
             self._fast = None
+        self._objective = ca.Function("objective", [w, p], [ca.sumsqr(r)])
         g = ca.vertcat(*g) if g else None
         self._reference = NlpSolver("agent", w, p, ca.sumsqr(r), g, solver_options)
         self.solver = solver
         self.reference_solves = 0
         """Solves where the fast solver did not converge and IPOPT took over."""
+
+    def _parameter_vector(self, x0, goal, u_prev, neighbours) -> np.ndarray:
+        p, nk = self.params, self.n_neighbours
+        others = np.zeros((nk, 3 * p.N_D))
+        active = np.zeros(nk)
+        if neighbours is not None and len(neighbours):
+            k = len(neighbours)
+            if k > nk:
+                raise ValueError(f"{k} neighbours given, the problem has {nk} slots")
+            others[:k] = np.asarray(neighbours)[:, : p.N_D].reshape(k, -1)
+            active[:k] = 1.0
+        return np.concatenate([x0, goal, u_prev, others.ravel(order="F"), active])
+
+    def cost(
+        self,
+        x0: np.ndarray,
+        goal: np.ndarray,
+        u_prev: np.ndarray,
+        neighbours: np.ndarray | None,
+        moves: np.ndarray,
+    ) -> float:
+        """The objective ||r||^2 at the given (N_c, 6) moves (arguments as in :meth:`solve`)."""
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours)
+        return float(self._objective(np.ravel(moves), pv))
 
     def solve(
         self,
@@ -105,19 +130,11 @@ class AgentProblem:
                 shifted by the right-hand rule); unused slots are inactive.
             warm: (N_c, 6) initial guess (default: u_prev held).
         """
-        p, nk = self.params, self.n_neighbours
-        others = np.zeros((nk, 3 * p.N_D))
-        active = np.zeros(nk)
-        if neighbours is not None and len(neighbours):
-            k = len(neighbours)
-            if k > nk:
-                raise ValueError(f"{k} neighbours given, the problem has {nk} slots")
-            others[:k] = np.asarray(neighbours)[:, : p.N_D].reshape(k, -1)
-            active[:k] = 1.0
+        p = self.params
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours)
         lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
         guess = np.tile(u_prev, p.N_c) if warm is None else np.ravel(warm)
         guess = np.clip(guess, lbx, ubx)
-        pv = np.concatenate([x0, goal, u_prev, others.ravel(order="F"), active])
         if self._fast is not None:
             out = self._fast.solve(guess, pv, lbx, ubx)
             if out.success:

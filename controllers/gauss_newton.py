@@ -5,6 +5,8 @@ only (the rate bound of a single move is a box). Such a problem is solved in a f
 Gauss-Newton steps: H = J^T J is positive semidefinite, the free variables take the Newton
 step, variables at a bound whose gradient points outward stay there (Bertsekas' projected
 Newton), and a backtracking line search along the projection arc keeps the cost decreasing.
+Where the Gauss-Newton step makes no progress (a collision term about to switch on, which the
+model cannot see), the projected Cauchy step along the gradient is taken instead.
 The residual and its Jacobian are one compiled CasADi function, built once.
 
 It finds the same point as IPOPT on the same problem (the tests compare them); it is about
@@ -50,6 +52,18 @@ class BoxGaussNewton:
         r, j = self._f(x, p)
         return r.full().ravel(), j.full()
 
+    def _line_search(self, x, f, g, direction, p, lbx, ubx, min_step):
+        """Backtracking (Armijo) along the projection arc; None if no step >= min_step."""
+        step = 1.0
+        while step >= min_step:
+            xn = np.clip(x + step * direction, lbx, ubx)
+            rn, jn = self._eval(xn, p)
+            fn = rn @ rn
+            if fn < f and fn <= f + 2 * ARMIJO * (g @ (xn - x)):
+                return xn, rn, jn, fn
+            step *= 0.5
+        return None
+
     def solve(
         self,
         x0: np.ndarray,
@@ -73,26 +87,27 @@ class BoxGaussNewton:
             if np.max(np.abs(projected)) <= TOL * max(1.0, f):
                 success = True
                 break
-            at_lb = (x <= lbx) & (g > 0)
-            at_ub = (x >= ubx) & (g < 0)
-            free = ~(at_lb | at_ub)
+            free = ~(((x <= lbx) & (g > 0)) | ((x >= ubx) & (g < 0)))
             h = jac.T @ jac
             h[np.diag_indices_from(h)] += REGULARISATION * max(1.0, float(np.max(np.diag(h))))
-            dx = np.zeros_like(x)
-            if free.any():
-                dx[free] = -np.linalg.solve(h[np.ix_(free, free)], g[free])
-            step = 1.0
-            while True:
-                xn = np.clip(x + step * dx, lbx, ubx)
-                rn, jn = self._eval(xn, p)
-                fn = rn @ rn
-                if fn <= f + 2 * ARMIJO * (g @ (xn - x)) or step < 1e-10:
-                    break
-                step *= 0.5
+            newton = np.zeros_like(x)
+            newton[free] = -np.linalg.solve(h[np.ix_(free, free)], g[free])
+            found = self._line_search(x, f, g, newton, p, lbx, ubx, min_step=1e-3)
+            if found is None:
+                # The Gauss-Newton model misses collision terms about to switch on (their
+                # residual is zero, so is their Jacobian): fall back to the Cauchy step.
+                d = np.where(free, -g, 0.0)
+                curvature = d @ h @ d
+                t = (d @ d) / curvature if curvature > 0 else 1.0
+                found = self._line_search(x, f, g, t * d, p, lbx, ubx, min_step=1e-12)
+            if found is None:  # no descent along either direction: a kink at a minimum
+                success = True
+                break
+            xn, rn, jn, fn = found
             moved = np.max(np.abs(xn - x))
             decrease = f - fn
             x, r, jac, f = xn, rn, jn, fn
-            if moved <= TOL or 0.0 <= decrease <= FTOL * max(1.0, f):
+            if moved <= TOL or decrease <= FTOL * max(1.0, f):
                 success = True
                 break
         return SolveOutcome(

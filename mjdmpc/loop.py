@@ -8,6 +8,7 @@ until ``t_max``. A run that fails part-way keeps what it recorded: the exception
 from __future__ import annotations
 
 import enum
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
 
@@ -25,6 +26,14 @@ class Controller(Protocol):
 
     def step(self, state: np.ndarray) -> ControllerStep:
         """Inputs (and what the step learned) from the measured (n, 6) states."""
+
+
+class Observer(Protocol):
+    """Watches the run (a streamer, a pacer); it never owns the loop."""
+
+    def on_step(self, t: float, state: np.ndarray, step: ControllerStep) -> None:
+        """Called after each control step: t [s] at which ``step.u`` is applied to the (n, 6)
+        measured ``state``."""
 
 
 class Outcome(enum.Enum):
@@ -119,6 +128,7 @@ def run_closed_loop(
     r_goal: float = metrics.R_GOAL,
     hold_s: float = 2.0,
     progress: Any = None,
+    observers: Sequence[Observer] = (),
 ) -> tuple[Recorder, Outcome, str | None]:
     """Runs controller and plant until settled or t_max.
 
@@ -128,6 +138,7 @@ def run_closed_loop(
         r_goal: arrival radius [m].
         hold_s: the UAVs count as settled once all have stayed within r_goal this long [s].
         progress: an optional tqdm-like object with ``update(n)``.
+        observers: told of every control step, before the plant applies it.
 
     Returns:
         (recorder, outcome, error text or None). Exceptions of the controller or plant are
@@ -143,6 +154,8 @@ def run_closed_loop(
         recorder.start(state)
         for _ in range(max_steps):
             step = controller.step(state)
+            for observer in observers:
+                observer.on_step(recorder.t[-1], state, step)
             plant_step = plant.step(step.u)
             recorder.record(step, plant_step)
             state = plant_step.state

@@ -255,6 +255,7 @@ class MujocoPlant:
         rates, d, m, c_d = self.rates, self.data, self.model, self.disturbances.c_d
         T, n_inner = rates.T_inner, rates.n_inner
         fine = np.empty((n_inner, self.n, 3))
+        fine_quat = np.empty((n_inner, self.n, 4))
         err_sq = np.zeros(self.n)
         err_peak = np.zeros(self.n)
         cos_tilt_min = np.ones(self.n)
@@ -286,6 +287,7 @@ class MujocoPlant:
             saturated |= out.allocation.saturated
             self._saturation_time += T * out.allocation.saturated
             fine[k] = d.qpos[self._i_pos]
+            fine_quat[k] = d.qpos[self._i_quat]
             R, twist = self._R_twist()
             self._check_stable(fine[k], R, twist)
             if d.ncon:
@@ -306,6 +308,7 @@ class MujocoPlant:
             "tilt_max": tilt_max,
             "euler_measured": euler,
             "saturated": saturated,
+            "fine_quat": fine_quat,
         }
         return PlantStep(state=self._state(), fine_positions=fine, info=info)
 

@@ -51,7 +51,7 @@ PRESETS = {
     ),
     "safe": Preset(
         "safe",
-        MPCParameters(N_p=6, N_D=7, w_ij=3e4, D_margin=0.5, right_hand=0.3),
+        MPCParameters(N_p=5, N_D=8, w_ij=1e5, D_margin=0.3, right_hand=0.2),
         VehicleLimits(),
         "paper limits and algorithm; collision look-ahead, margin on D, right-hand rule",
         centralized=MPCParameters(N_p=7, N_D=6, D_margin=0.1, right_hand=0.05),

@@ -3,9 +3,12 @@
 from __future__ import annotations
 
 import enum
+import logging
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
+import numpy as np
 from tqdm import tqdm
 
 from controllers.centralized import CentralizedMPC
@@ -14,7 +17,10 @@ from controllers.distributed import DistributedMPC
 from controllers.parameters import MPCParameters, VehicleLimits
 from mjdmpc import loop, presets, recorder
 from mjdmpc.plant import KinematicPlant, Plant
+from mjdmpc.plant_mujoco import Disturbances
 from mjdmpc.scenario import Scenario
+
+log = logging.getLogger(__name__)
 
 
 class ControllerKind(enum.Enum):
@@ -29,7 +35,7 @@ CONTROLLERS = {
     ControllerKind.DECENTRALIZED: DecentralizedMPC,
 }
 
-PLANTS = ("kinematic",)
+PLANTS = ("kinematic", "mujoco")
 """Plants this build can run."""
 
 
@@ -42,6 +48,10 @@ class RunRequest:
     preset: str = presets.DEFAULT_PRESET
     plant: str = "kinematic"
     t_max: float = 60.0
+    disturbances: Disturbances | None = None
+    """MuJoCo plant only: wind, gusts, mass mismatch, motor lag (None: still air)."""
+    seed: int = 0
+    """Seed of the plant's randomness (gusts)."""
 
     def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
         p = presets.get(self.preset)
@@ -49,18 +59,43 @@ class RunRequest:
 
     @property
     def stem(self) -> str:
-        return f"{self.scenario.name}-{self.controller.value}-{self.preset}-{self.plant}"
+        tag = "-disturbed" if self.disturbances is not None else ""
+        return f"{self.scenario.name}-{self.controller.value}-{self.preset}-{self.plant}{tag}"
 
 
 def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
     """The plant named by the request."""
+    scn = request.scenario
+    if request.plant != "mujoco" and request.disturbances is not None:
+        raise ValueError(f"disturbances need --plant mujoco, got --plant {request.plant}")
     if request.plant == "kinematic":
-        return KinematicPlant(request.scenario.initial_state(), params.T_c)
+        return KinematicPlant(scn.initial_state(), params.T_c)
+    if request.plant == "mujoco":
+        from mjdmpc.plant_mujoco import MujocoPlant
+
+        if np.any(scn.attitudes[:, :2] != 0.0):
+            log.warning(
+                "the MuJoCo vehicles start level: the scenario's initial roll and "
+                "pitch are not applied"
+            )
+        return MujocoPlant(
+            scn.starts,
+            scn.attitudes[:, 2],
+            params.T_c,
+            disturbances=request.disturbances,
+            rng=np.random.default_rng(request.seed),
+        )
     raise ValueError(f"unknown plant {request.plant!r}: expected one of {list(PLANTS)}")
 
 
-def execute(request: RunRequest, *, progress: bool = True) -> loop.Run:
-    """Builds controller and plant, runs the closed loop, returns the run (even a failed one)."""
+def execute(
+    request: RunRequest, *, progress: bool = True, observers: Sequence[loop.Observer] = ()
+) -> loop.Run:
+    """Builds controller and plant, runs the closed loop, returns the run (even a failed one).
+
+    Errors building the plant or controller (a bad model, bad parameters) are raised before
+    any work; errors during the run end it and are kept in the run (``Run.error``).
+    """
     params, limits = request.parameters()
     plant = make_plant(request, params)
     controller = CONTROLLERS[request.controller](request.scenario.goals, params, limits)
@@ -68,7 +103,12 @@ def execute(request: RunRequest, *, progress: bool = True) -> loop.Run:
     desc = f"{request.scenario.name} {request.controller.value} ({request.preset})"
     with tqdm(total=total, desc=desc, unit="step", leave=False, disable=not progress) as bar:
         rec, outcome, error = loop.run_closed_loop(
-            controller, plant, request.scenario.goals, t_max=request.t_max, progress=bar
+            controller,
+            plant,
+            request.scenario.goals,
+            t_max=request.t_max,
+            progress=bar,
+            observers=observers,
         )
     summary = plant.summary()
     return loop.Run(

@@ -1,0 +1,65 @@
+"""The command line: runs, summaries, and clear errors for bad requests."""
+
+import json
+
+import pytest
+
+from mjdmpc.cli import main
+from tests.test_loop import REQUIRED
+
+
+def test_run_writes_the_run_the_json_summary_and_plots(tmp_path, capsys):
+    out = tmp_path / "out"
+    js = tmp_path / "summary.json"
+    rc = main(
+        ["run", "paper-2", "--preset", "paper", "--out", str(out), "--json", str(js), "--quiet"]
+    )
+    assert rc == 0
+    summary = json.loads(js.read_text())
+    assert REQUIRED <= set(summary)
+    assert summary["reached"] and summary["n"] == 2 and summary["preset"] == "paper"
+    stem = "paper-2-distributed-paper-kinematic"
+    for suffix in (".npz", ".json", "-trajectories.png", "-distances.png"):
+        assert (out / f"{stem}{suffix}").exists()
+    assert "paper-2 distributed (paper, kinematic): reached" in capsys.readouterr().out
+
+
+def test_scenarios_lists_builtins_and_presets(capsys):
+    assert main(["scenarios"]) == 0
+    text = capsys.readouterr().out
+    assert "paper-5" in text and "safe" in text and "(default)" in text
+
+
+@pytest.mark.parametrize(
+    "argv,message",
+    [
+        (["run", "paper-2", "--controller", "greedy"], "invalid choice: 'greedy'"),
+        (["run", "paper-2", "--t-max", "-3"], "--t-max: expected a positive finite number"),
+        (["run", "paper-2", "--t-max", "abc"], "--t-max: expected a number, got 'abc'"),
+        (["run", "paper-2", "--bogus"], "unrecognized arguments: --bogus"),
+    ],
+)
+def test_bad_flags_exit_2_naming_the_flag(argv, message, capsys):
+    with pytest.raises(SystemExit) as e:
+        main(argv)
+    assert e.value.code == 2
+    assert message in capsys.readouterr().err
+
+
+def test_unknown_scenario_and_bad_file(tmp_path, capsys):
+    assert main(["run", "paper-9"]) == 2
+    assert "unknown scenario 'paper-9'" in capsys.readouterr().err
+    bad = tmp_path / "bad.toml"
+    bad.write_text("[[agents]]\nstart = [0, 0]\ngoal = [1, 1, 1]\n")
+    assert main(["run", str(bad), "--out", str(tmp_path)]) == 2
+    assert "agents[0].start: must be a list of 3 numbers, got [0, 0]" in capsys.readouterr().err
+
+
+def test_unwritable_output_folder_fails_before_the_run(tmp_path, capsys):
+    """A file where the folder should be (chmod does not stop root, so no permission test)."""
+    target = tmp_path / "file"
+    target.write_text("not a folder")
+    assert main(["run", "paper-2", "--out", str(target / "sub")]) == 2
+    assert "--out: cannot create the folder" in capsys.readouterr().err
+    assert main(["run", "paper-2", "--out", str(tmp_path), "--json", "/nonexistent/x.json"]) == 2
+    assert "--json: the folder of '/nonexistent/x.json' does not exist" in capsys.readouterr().err

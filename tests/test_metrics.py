@@ -1,0 +1,72 @@
+"""Metrics on trajectories whose answers are known by construction."""
+
+import numpy as np
+import pytest
+
+from controllers.parameters import MPCParameters, VehicleLimits
+from mjdmpc import metrics
+
+
+def straight(t, start, velocity):
+    return np.asarray(start)[None] + t[:, None] * np.asarray(velocity)[None]
+
+
+def test_flight_settle_and_overshoot_of_a_uav_that_overshoots():
+    """A UAV moving at 1 m/s along x passes its goal at x = 5, overshoots to 6, comes back."""
+    t = np.linspace(0, 10, 1001)
+    x = np.where(t <= 6, t, 12 - t)  # out to 6 m, then back: at 5 m again at t = 7
+    x = np.where(t >= 7, 5.0, x)
+    pos = np.stack([x, 0 * t, 0 * t], axis=1)[:, None]
+    goals = np.array([[5.0, 0, 0]])
+    dist = metrics.goal_distances(pos, goals)
+    assert metrics.flight_time(t, dist, 0.5) == pytest.approx(4.5, abs=0.01)
+    assert metrics.settle_time(t, dist, 0.5) == pytest.approx(6.5, abs=0.011)
+    assert metrics.overshoot(t, dist, 0.5) == pytest.approx(1.0, abs=1e-9)
+
+
+def test_flight_time_is_the_last_uav_to_arrive_and_nan_if_one_never_does():
+    t = np.linspace(0, 10, 101)
+    pos = np.stack([straight(t, [0, 0, 0], [1, 0, 0]), straight(t, [0, 9, 0], [2, 0, 0])], 1)
+    goals = np.array([[5.0, 0, 0], [10.5, 9, 0]])
+    dist = metrics.goal_distances(pos, goals)
+    assert metrics.flight_time(t, dist, 0.5) == pytest.approx(5.0)  # the second, at x = 10
+    goals[1, 0] = 100.0
+    assert np.isnan(metrics.flight_time(t, metrics.goal_distances(pos, goals), 0.5))
+
+
+def test_min_separation_is_found_between_samples_at_the_fine_resolution():
+    """Two UAVs crossing at right angles; their closest approach is at t = 5."""
+    t = np.linspace(0, 10, 1001)
+    a = straight(t, [-5, 0, 0], [1, 0, 0])
+    b = straight(t, [0, -5, 0.3], [0, 1, 0])
+    sep = metrics.min_separation(t, np.stack([a, b], 1))
+    assert sep.distance_m == pytest.approx(0.3)
+    assert sep.time_s == pytest.approx(5.0)
+    assert sep.pair == (0, 1)
+    coarse = metrics.min_separation(t[::300], np.stack([a, b], 1)[::300])
+    assert coarse.distance_m > 1.4  # samples 3 s apart alone would miss it
+
+
+def test_bound_violations_counts_speed_and_rate():
+    p, lim = MPCParameters(), VehicleLimits()
+    u = np.zeros((3, 1, 6))
+    u[0, 0, 0] = 0.25
+    u[1, 0, 0] = 0.5
+    u[2, 0, 0] = 0.75
+    assert metrics.bound_violations(u, p, lim) == 0
+    u[2, 0, 0] = 0.8  # a jump of 0.3 > 0.25
+    assert metrics.bound_violations(u, p, lim) == 1
+    u[2, 0, 3] = 0.1  # |P| > 0.075 and a jump of 0.1 > 0.005
+    assert metrics.bound_violations(u, p, lim) == 3
+
+
+def test_time_stats():
+    s = metrics.time_stats(np.array([1.0, 2.0, 4.0]))
+    assert s == {
+        "min": 1.0,
+        "mean": pytest.approx(7 / 3),
+        "median": 2.0,
+        "max": 4.0,
+        "std": pytest.approx(np.std([1, 2, 4])),
+    }
+    assert metrics.time_stats(np.array([]))["median"] is None
