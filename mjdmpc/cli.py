@@ -5,11 +5,12 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from mjdmpc import paper, plots, presets, runner, scenario
+from mjdmpc import paper, plots, presets, runner, scenario, validate
 
 log = logging.getLogger(__name__)
 
@@ -26,6 +27,75 @@ def _positive_float(text: str) -> float:
     if not value > 0 or value == float("inf"):
         raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
     return value
+
+
+def _vector3(text: str) -> tuple[float, float, float]:
+    parts = text.split(",")
+    try:
+        values = tuple(float(x) for x in parts)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected three numbers 'x,y,z', got {text!r}") from None
+    if len(values) != 3 or not all(math.isfinite(v) for v in values):
+        raise argparse.ArgumentTypeError(f"expected three finite numbers 'x,y,z', got {text!r}")
+    return values  # type: ignore[return-value]
+
+
+def _non_negative_float(text: str) -> float:
+    try:
+        value = float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
+    if not (math.isfinite(value) and value >= 0):
+        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
+    return value
+
+
+def _add_plant_arguments(parser: argparse.ArgumentParser) -> None:
+    g = parser.add_argument_group("MuJoCo plant disturbances (with --plant mujoco)")
+    g.add_argument(
+        "--wind", type=_vector3, metavar="VX,VY,VZ", help="constant wind, world ENU [m/s]"
+    )
+    g.add_argument(
+        "--gust-std",
+        type=_non_negative_float,
+        metavar="M/S",
+        help="standard deviation of the gusts per axis [m/s] (seeded)",
+    )
+    g.add_argument(
+        "--mass-scale",
+        type=_positive_float,
+        metavar="K",
+        help="simulated mass over the MJCF's, the loops keep the MJCF's (e.g. 1.2)",
+    )
+    g.add_argument(
+        "--motor-lag",
+        type=_non_negative_float,
+        metavar="S",
+        help="first-order lag of the motors [s]",
+    )
+    g.add_argument("--seed", type=int, default=0, help="seed of the gusts (default: 0)")
+
+
+def _disturbances(args: argparse.Namespace):
+    """The Disturbances the flags ask for, or None for still air and the nominal model."""
+    from mjdmpc.plant_mujoco import Disturbances
+
+    given = {
+        k: getattr(args, a)
+        for k, a in (
+            ("wind", "wind"),
+            ("gust_std", "gust_std"),
+            ("mass_scale", "mass_scale"),
+            ("motor_tau", "motor_lag"),
+        )
+        if getattr(args, a, None) is not None
+    }
+    if not given:
+        return None
+    try:
+        return Disturbances(**given)
+    except ValueError as e:
+        raise CliError(f"disturbances: {e}") from e
 
 
 def _writable_dir(path: Path) -> Path:
@@ -54,7 +124,13 @@ def _write_json(path: Path, data: object) -> None:
 def cmd_run(args: argparse.Namespace) -> int:
     scn = scenario.load(args.scenario)
     req = runner.RunRequest(
-        scn, runner.ControllerKind(args.controller), args.preset, args.plant, args.t_max
+        scn,
+        runner.ControllerKind(args.controller),
+        args.preset,
+        args.plant,
+        args.t_max,
+        _disturbances(args),
+        args.seed,
     )
     req.parameters()  # overrides checked before any work
     out = _writable_dir(args.out)
@@ -83,6 +159,59 @@ def cmd_paper(args: argparse.Namespace) -> int:
         _write_json(args.json, {"rows": rows})
     print(f"\nruns and plots saved under {out}")
     return 0
+
+
+VALIDATE_DISTURBANCES = {
+    "wind": (3.0, 0.0, 0.0),
+    "gust_std": 0.5,
+    "mass_scale": 1.1,
+    "motor_tau": 0.03,
+}
+"""What ``mjdmpc validate --disturbed`` applies when no disturbance flag is given."""
+
+
+def cmd_validate(args: argparse.Namespace) -> int:
+    from mjdmpc.plant_mujoco import Disturbances
+
+    scn = scenario.load(args.scenario)
+    out = _writable_dir(args.out)
+    _check_json_path(args.json)
+    kind = runner.ControllerKind(args.controller)
+    requests = [
+        runner.RunRequest(scn, kind, args.preset, "kinematic", args.t_max),
+        runner.RunRequest(scn, kind, args.preset, "mujoco", args.t_max),
+    ]
+    disturbed = _disturbances(args)
+    if disturbed is None and args.disturbed:
+        disturbed = Disturbances(**VALIDATE_DISTURBANCES)
+    if disturbed is not None:
+        requests.append(
+            runner.RunRequest(scn, kind, args.preset, "mujoco", args.t_max, disturbed, args.seed)
+        )
+    requests[0].parameters()
+    runs, rows = {}, []
+    for req in requests:
+        run = runner.execute(req, progress=not args.quiet)
+        runner.save_run(run, out, req.stem)
+        label = req.plant + (" + disturbances" if req.disturbances is not None else "")
+        runs[label] = run.recorder.arrays()
+        row = run.summary()
+        row["label"] = label
+        rows.append(row)
+        if run.error:
+            print(f"{label}: {run.error}", file=sys.stderr)
+    print(validate.format_side_by_side(rows))
+    first, *others = runs
+    path = plots.trajectories(
+        runs[first],
+        out / f"{scn.name}-{kind.value}-validate.png",
+        f"{scn.name}, {kind.value} MPC: {' vs '.join(runs)}",
+        others={k: runs[k] for k in others},
+    )
+    print(f"\nplot: {path}")
+    if args.json:
+        _write_json(args.json, {"rows": rows})
+    return 1 if any(r["error"] for r in rows) else 0
 
 
 def cmd_scenarios(args: argparse.Namespace) -> int:
@@ -138,6 +267,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default: runs)")
     run.add_argument("--json", type=Path, help="also write the JSON summary here")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_plant_arguments(run)
     run.set_defaults(func=cmd_run)
 
     pap = sub.add_parser(
@@ -160,6 +290,31 @@ def build_parser() -> argparse.ArgumentParser:
     pap.add_argument("--json", type=Path, help="write {'rows': [...]} here")
     pap.add_argument("--quiet", action="store_true", help="no progress bars")
     pap.set_defaults(func=cmd_paper)
+
+    val = sub.add_parser(
+        "validate",
+        help="the same scenario on the kinematic and MuJoCo plants",
+        description="Fly one scenario on the kinematic plant and on MuJoCo "
+        "(and with disturbances when asked) and print the "
+        "metrics side by side, with a plot of the trajectories.",
+    )
+    val.add_argument("scenario", help="a built-in name or a .toml file")
+    val.add_argument(
+        "--controller", choices=[k.value for k in runner.ControllerKind], default="distributed"
+    )
+    val.add_argument("--preset", choices=sorted(presets.PRESETS), default=presets.DEFAULT_PRESET)
+    val.add_argument("--t-max", type=_positive_float, default=60.0, dest="t_max")
+    val.add_argument(
+        "--disturbed",
+        action="store_true",
+        help="add a disturbed MuJoCo run (default disturbances: "
+        f"{VALIDATE_DISTURBANCES}, or those the flags give)",
+    )
+    val.add_argument("--out", type=Path, default=Path("runs/validate"))
+    val.add_argument("--json", type=Path, help="write {'rows': [...]} here")
+    val.add_argument("--quiet", action="store_true")
+    _add_plant_arguments(val)
+    val.set_defaults(func=cmd_validate)
 
     scn = sub.add_parser("scenarios", help="list the built-in scenarios and presets")
     scn.set_defaults(func=cmd_scenarios)

@@ -63,3 +63,35 @@ def test_unwritable_output_folder_fails_before_the_run(tmp_path, capsys):
     assert "--out: cannot create the folder" in capsys.readouterr().err
     assert main(["run", "paper-2", "--out", str(tmp_path), "--json", "/nonexistent/x.json"]) == 2
     assert "--json: the folder of '/nonexistent/x.json' does not exist" in capsys.readouterr().err
+
+
+def test_validate_prints_kinematic_and_mujoco_side_by_side(tmp_path, capsys):
+    js = tmp_path / "v.json"
+    argv = [
+        "validate",
+        "paper-2",
+        "--t-max",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--json",
+        str(js),
+        "--quiet",
+        "--wind",
+        "1,0,0",
+    ]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "kinematic" in text and "mujoco + disturbances" in text and "max tilt" in text
+    rows = json.loads(js.read_text())["rows"]
+    assert [r["plant"] for r in rows] == ["kinematic", "mujoco", "mujoco"]
+    assert rows[2]["plant_summary"]["uav_collision"] is False
+    assert (tmp_path / "paper-2-distributed-validate.png").exists()
+
+
+def test_disturbances_need_the_mujoco_plant(tmp_path, capsys):
+    assert main(["run", "paper-2", "--wind", "1,0,0", "--out", str(tmp_path)]) == 2
+    assert "disturbances need --plant mujoco" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["run", "paper-2", "--wind", "1,0"])
+    assert "expected three numbers" in capsys.readouterr().err
