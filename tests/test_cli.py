@@ -94,4 +94,4 @@ def test_disturbances_need_the_mujoco_plant(tmp_path, capsys):
     assert "disturbances need --plant mujoco" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["run", "paper-2", "--wind", "1,0"])
-    assert "expected three numbers" in capsys.readouterr().err
+    assert "--wind: expected three finite numbers 'x,y,z', got '1,0'" in capsys.readouterr().err
