@@ -13,6 +13,9 @@ X_c = [x, y, z, phi_c, theta_c, psi] (measured position and yaw, virtual roll an
 
 The MPC is given X_c back, so its roll/pitch states evolve as it predicts while position and yaw
 are measured. The command is re-evaluated at every inner-loop step as psi and phi_c, theta_c move.
+
+The scene, loops and physics are :class:`MujocoVehicles`, which flies world-velocity and yaw-rate
+targets; the SITL endpoint (``mjdmpc.sitl``) flies it with targets received over MAVLink.
 """
 
 from __future__ import annotations
@@ -28,7 +31,12 @@ import numpy as np
 
 from controllers import kinematics
 from controllers.vehicle import VehicleModel
-from controllers.velocity_loops import LoopRates, VelocityLoopController, VelocityLoopGains
+from controllers.velocity_loops import (
+    LoopOutput,
+    LoopRates,
+    VelocityLoopController,
+    VelocityLoopGains,
+)
 from mjdmpc.plant import PlantStep
 from mjdmpc.scene import MODEL_PATH, build_scene, uav_prefix, uav_root_bodies
 
@@ -116,56 +124,50 @@ def quat_to_euler_zyx(quat: np.ndarray) -> np.ndarray:
     return np.stack([phi, np.arcsin(sin_theta), psi], axis=-1)
 
 
-class MujocoPlant:
-    """n multirotors in MuJoCo behind the :class:`mjdmpc.plant.Plant` interface.
+class MujocoVehicles:
+    """n multirotors in one MuJoCo scene, flown by velocity loops toward world-frame targets.
 
-    Per inner-loop period (``1 / f_inner``): measure, evaluate the velocity command at the
-    virtual state, run the velocity loops, apply controls and air forces, ``mj_step`` the physics
-    ``n_physics`` times, check for divergence and contacts. ``T_c`` holds a whole number of
-    inner-loop periods and ``fine_positions`` has one row per period.
+    The core shared by :class:`MujocoPlant` and the SITL endpoint (``mjdmpc.sitl``): it owns the
+    scene, the nominal vehicle model, the velocity loops and the simulated air. One :meth:`step`
+    is one inner-loop period ``rates.T_inner``: run the loops on the last measurement, apply
+    controls and air forces, ``mj_step`` the physics ``rates.n_physics`` times, measure, check
+    for divergence and contacts.
+
+    Args:
+        starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
+        yaws: Start yaws, (n,) (rad).
+        rates: Physics step and inner-loop rate (its ``T_c`` is the caller's business).
+        model_path: Vehicle MJCF.
+        gains: Velocity-loop gains.
+        disturbances: Wind, gusts, drag, mass mismatch, motor lag.
+        bounds: Divergence bounds.
+        rng: Source of the gusts; a fixed seed when not given.
+        colors: RGBA per vehicle, (n, 4).
+
+    Raises:
+        ValueError: bad shapes, or vehicles that differ.
+        UnflyableModelError: the model cannot fly.
     """
 
     def __init__(
         self,
         starts: np.ndarray,
         yaws: np.ndarray,
-        T_c: float,
+        rates: LoopRates,
         *,
         model_path: Path | str = MODEL_PATH,
         gains: VelocityLoopGains | None = None,
-        dt: float = 0.0025,
-        f_inner: float = 100.0,
         disturbances: Disturbances | None = None,
         bounds: SafetyBounds | None = None,
         rng: np.random.Generator | None = None,
         colors: np.ndarray | None = None,
     ) -> None:
-        """Build the scene, the nominal vehicle model and the loops.
-
-        Args:
-            starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
-            yaws: Start yaws, (n,) (rad).
-            T_c: MPC sampling time (s).
-            model_path: Vehicle MJCF.
-            gains: Velocity-loop gains.
-            dt: Physics time step (s).
-            f_inner: Velocity-loop rate (Hz).
-            disturbances: Wind, gusts, drag, mass mismatch, motor lag.
-            bounds: Divergence bounds.
-            rng: Source of the gusts; a fixed seed when not given.
-            colors: RGBA per vehicle, (n, 4).
-
-        Raises:
-            ValueError: rates that do not divide, bad shapes, or vehicles that differ.
-            UnflyableModelError: the model cannot fly.
-        """
-        self.rates = LoopRates(dt=dt, f_inner=f_inner, T_c=T_c)
-        self.T_c = self.rates.T_c
+        self.rates = rates
         self.disturbances = Disturbances() if disturbances is None else disturbances
         self.bounds = SafetyBounds() if bounds is None else bounds
         self._cos_tilt_bound = math.cos(self.bounds.tilt_max)
         self._rng = np.random.default_rng(0) if rng is None else rng
-        spec = build_scene(model_path, starts, yaws, colors, timestep=dt)
+        spec = build_scene(model_path, starts, yaws, colors, timestep=rates.dt)
         self.n = len(starts)
 
         nominal = spec.compile()
@@ -182,7 +184,7 @@ class MujocoPlant:
         self._apply_disturbances(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
-        self.controller = VelocityLoopController(self.vehicle, self.n, gains, self.rates)
+        self.controller = VelocityLoopController(self.vehicle, self.n, gains, rates)
 
         m = self.model
         joints = m.body_jntadr[roots]
@@ -211,108 +213,71 @@ class MujocoPlant:
                 actuator.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
                 actuator.dynprm[0] = dist.motor_tau
 
-    def reset(self) -> np.ndarray:
-        """Vehicles at rest at their start poses; returns the (n, 6) MPC state."""
+    def reset(self) -> None:
+        """Vehicles at rest at their start poses, loops and counters cleared, t = 0."""
         mujoco.mj_resetData(self.model, self.data)
         mujoco.mj_forward(self.model, self.data)
-        quat = self.data.qpos[self._i_quat]
-        self.controller.reset(self._R_twist()[0])
+        self._R, self._twist = self._measure()
+        self.controller.reset(self._R)
         self.t = 0.0
-        self._virtual = np.zeros((self.n, 2))
-        self._psi = quat_to_euler_zyx(quat)[:, 2]
         dist = self.disturbances
         self._wind = np.asarray(dist.wind, dtype=float)
         self._gust = dist.gust_std * self._rng.standard_normal((self.n, 3))
-        self._err_sq_sum = 0.0
-        self._err_max = 0.0
-        self._samples = 0
-        self._tilt_max = 0.0
         self._saturation_time = np.zeros(self.n)
         self._contact_samples = 0
         self._first_contact: tuple[float, int, int] | None = None
-        self._wall_time = 0.0
-        return self._state()
 
-    def _state(self) -> np.ndarray:
-        state = np.empty((self.n, kinematics.NX))
-        state[:, : kinematics.PHI] = self.data.qpos[self._i_pos]
-        state[:, kinematics.PHI : kinematics.PSI] = self._virtual
-        state[:, kinematics.PSI] = self._psi
-        return state
+    @property
+    def positions(self) -> np.ndarray:
+        """Vehicle origins, world ENU, (n, 3) (m); a copy."""
+        return self.data.qpos[self._i_pos]
 
-    def step(self, u: np.ndarray) -> PlantStep:
-        """Hold the body-velocity command ``u`` (n, 6) for ``T_c``.
+    @property
+    def quats(self) -> np.ndarray:
+        """Attitudes as quaternions [w, x, y, z], body FLU to world ENU, (n, 4); a copy."""
+        return self.data.qpos[self._i_quat]
+
+    @property
+    def rotations(self) -> np.ndarray:
+        """Body-to-world rotations at the last measurement, (n, 3, 3); do not modify."""
+        return self._R
+
+    @property
+    def twist(self) -> np.ndarray:
+        """[world ENU linear velocity (m/s), body FLU angular velocity (rad/s)] at the last
+        measurement, (n, 6); do not modify."""
+        return self._twist
+
+    def step(self, v_cmd: np.ndarray, psi_dot_cmd: np.ndarray) -> LoopOutput:
+        """Fly one inner-loop period toward a world velocity and a yaw rate.
+
+        Args:
+            v_cmd: Commanded velocities, world ENU, (n, 3) (m/s).
+            psi_dot_cmd: Commanded yaw rates (Z-Y-X Euler rate, ENU), (n,) (rad/s).
+
+        Returns:
+            The loops' output for the period.
 
         Raises:
-            ValueError: ``u`` of the wrong shape or not finite.
             SimulationUnstableError: the simulation diverged (the vehicle, what, when).
-            kinematics.SingularPitchError: the virtual pitch reached +-90 deg.
         """
-        u = np.asarray(u, dtype=float)
-        if u.shape != (self.n, kinematics.NU) or not np.all(np.isfinite(u)):
-            raise ValueError(f"u must be finite with shape ({self.n}, 6), got {u.shape}")
-        wall_start = time.perf_counter()
-        rates, d, m, c_d = self.rates, self.data, self.model, self.disturbances.c_d
-        T, n_inner = rates.T_inner, rates.n_inner
-        fine = np.empty((n_inner, self.n, 3))
-        fine_quat = np.empty((n_inner, self.n, 4))
-        err_sq = np.zeros(self.n)
-        err_peak = np.zeros(self.n)
-        cos_tilt_min = np.ones(self.n)
-        saturated = np.zeros(self.n, dtype=bool)
-        u_cols = tuple(u.T)
-        R, twist = self._R_twist()
-        for k in range(n_inner):
-            v = twist[:, :3]
-            psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
-            virtual_state = (None, None, None, self._virtual[:, 0], self._virtual[:, 1], psi)
-            rates_c = kinematics.derivative_entries(virtual_state, u_cols, np.sin, np.cos)
-            v_cmd = np.empty((self.n, 3))
-            v_cmd[:, 0], v_cmd[:, 1], v_cmd[:, 2] = rates_c[: kinematics.PHI]
-            out = self.controller.update(R, v, twist[:, 3:], v_cmd, rates_c[kinematics.PSI])
-            d.ctrl[self._i_ctrl] = out.ctrl
-            if c_d > 0.0:
-                d.xfrc_applied[self._roots, :3] = c_d * (self._air(T) - v)
-            mujoco.mj_step(m, d, rates.n_physics)
-            mujoco.mj_kinematics(m, d)
-            self.t += T
-            self._virtual[:, 0] += T * rates_c[kinematics.PHI]
-            self._virtual[:, 1] += T * rates_c[kinematics.THETA]
+        R, twist, d = self._R, self._twist, self.data
+        T, v, c_d = self.rates.T_inner, twist[:, :3], self.disturbances.c_d
+        out = self.controller.update(R, v, twist[:, 3:], v_cmd, psi_dot_cmd)
+        d.ctrl[self._i_ctrl] = out.ctrl
+        if c_d > 0.0:
+            d.xfrc_applied[self._roots, :3] = c_d * (self._air(T) - v)
+        mujoco.mj_step(self.model, d, self.rates.n_physics)
+        mujoco.mj_kinematics(self.model, d)
+        self.t += T
+        self._saturation_time += T * out.allocation.saturated
+        self._R, self._twist = self._measure()
+        self._check_stable(self.positions, self._R, self._twist)
+        if d.ncon:
+            self._record_contacts()
+        return out
 
-            e = v_cmd - v
-            e_sq = (e * e).sum(axis=1)
-            err_sq += e_sq
-            np.maximum(err_peak, e_sq, out=err_peak)
-            np.minimum(cos_tilt_min, R[:, 2, 2], out=cos_tilt_min)
-            saturated |= out.allocation.saturated
-            self._saturation_time += T * out.allocation.saturated
-            fine[k] = d.qpos[self._i_pos]
-            fine_quat[k] = d.qpos[self._i_quat]
-            R, twist = self._R_twist()
-            self._check_stable(fine[k], R, twist)
-            if d.ncon:
-                self._record_contacts()
-        kinematics.check_pitch(self._virtual[:, 1])
-        euler = quat_to_euler_zyx(d.qpos[self._i_quat])
-        self._psi = self._psi + (euler[:, 2] - self._psi + np.pi) % (2.0 * np.pi) - np.pi
-        self._err_sq_sum += float(err_sq.sum())
-        self._err_max = max(self._err_max, math.sqrt(float(err_peak.max())))
-        self._samples += n_inner * self.n
-        tilt_max = np.arccos(np.clip(cos_tilt_min, -1.0, 1.0))
-        self._tilt_max = max(self._tilt_max, float(tilt_max.max()))
-        self._wall_time += time.perf_counter() - wall_start
-        info = {
-            "v_cmd_w": v_cmd,
-            "v_w": twist[:, :3],
-            "v_err_rms": np.sqrt(err_sq / n_inner),
-            "tilt_max": tilt_max,
-            "euler_measured": euler,
-            "saturated": saturated,
-            "fine_quat": fine_quat,
-        }
-        return PlantStep(state=self._state(), fine_positions=fine, info=info)
-
-    def _R_twist(self) -> tuple[np.ndarray, np.ndarray]:
+    def _measure(self) -> tuple[np.ndarray, np.ndarray]:
         """Body-to-world rotations (n, 3, 3) and [world linear velocity, body angular velocity]
         (n, 6) of the vehicles (m/s, rad/s)."""
         return self.data.xmat[self._roots].reshape(-1, 3, 3), self.data.qvel[self._i_twist]
@@ -394,16 +359,9 @@ class MujocoPlant:
                 logger.warning("uav%d and uav%d touched at t = %.3f s", i, j, self.t)
 
     def summary(self) -> dict:
-        """Run metrics: tracking, tilt, saturation, UAV-UAV contacts, speed (JSON-ready)."""
-        samples = max(self._samples, 1)
+        """Saturation, UAV-UAV contacts and rates (JSON-ready)."""
         first = self._first_contact
         return {
-            "sim_time_s": self.t,
-            "wall_time_s": self._wall_time,
-            "real_time_factor": self.t / self._wall_time if self._wall_time > 0.0 else None,
-            "v_err_rms_mps": math.sqrt(self._err_sq_sum / samples),
-            "v_err_max_mps": self._err_max,
-            "tilt_max_deg": math.degrees(self._tilt_max),
             "saturation_time_s": float(self._saturation_time.sum()),
             "saturation_time_max_uav_s": float(self._saturation_time.max()),
             "uav_collision": first is not None,
@@ -412,4 +370,165 @@ class MujocoPlant:
             "first_uav_contact_pair": None if first is None else [first[1], first[2]],
             "physics_dt_s": self.rates.dt,
             "inner_loop_hz": self.rates.f_inner,
+        }
+
+
+class MujocoPlant:
+    """n multirotors in MuJoCo behind the :class:`mjdmpc.plant.Plant` interface.
+
+    Per inner-loop period (``1 / f_inner``): evaluate the velocity command at the virtual state
+    and fly one :meth:`MujocoVehicles.step`. ``T_c`` holds a whole number of inner-loop periods
+    and ``fine_positions`` has one row per period.
+    """
+
+    def __init__(
+        self,
+        starts: np.ndarray,
+        yaws: np.ndarray,
+        T_c: float,
+        *,
+        model_path: Path | str = MODEL_PATH,
+        gains: VelocityLoopGains | None = None,
+        dt: float = 0.0025,
+        f_inner: float = 100.0,
+        disturbances: Disturbances | None = None,
+        bounds: SafetyBounds | None = None,
+        rng: np.random.Generator | None = None,
+        colors: np.ndarray | None = None,
+    ) -> None:
+        """Build the scene, the nominal vehicle model and the loops.
+
+        Args:
+            starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
+            yaws: Start yaws, (n,) (rad).
+            T_c: MPC sampling time (s).
+            model_path: Vehicle MJCF.
+            gains: Velocity-loop gains.
+            dt: Physics time step (s).
+            f_inner: Velocity-loop rate (Hz).
+            disturbances: Wind, gusts, drag, mass mismatch, motor lag.
+            bounds: Divergence bounds.
+            rng: Source of the gusts; a fixed seed when not given.
+            colors: RGBA per vehicle, (n, 4).
+
+        Raises:
+            ValueError: rates that do not divide, bad shapes, or vehicles that differ.
+            UnflyableModelError: the model cannot fly.
+        """
+        self.rates = LoopRates(dt=dt, f_inner=f_inner, T_c=T_c)
+        self.T_c = self.rates.T_c
+        self.vehicles = MujocoVehicles(
+            starts,
+            yaws,
+            self.rates,
+            model_path=model_path,
+            gains=gains,
+            disturbances=disturbances,
+            bounds=bounds,
+            rng=rng,
+            colors=colors,
+        )
+        self.n = self.vehicles.n
+        self.disturbances = self.vehicles.disturbances
+        self.bounds = self.vehicles.bounds
+        self.vehicle = self.vehicles.vehicle
+        self.model = self.vehicles.model
+        self.data = self.vehicles.data
+        self.controller = self.vehicles.controller
+        self.reset()
+
+    @property
+    def t(self) -> float:
+        """Simulated time since :meth:`reset` (s)."""
+        return self.vehicles.t
+
+    def reset(self) -> np.ndarray:
+        """Vehicles at rest at their start poses; returns the (n, 6) MPC state."""
+        self.vehicles.reset()
+        self._virtual = np.zeros((self.n, 2))
+        self._psi = quat_to_euler_zyx(self.vehicles.quats)[:, 2]
+        self._err_sq_sum = 0.0
+        self._err_max = 0.0
+        self._samples = 0
+        self._tilt_max = 0.0
+        self._wall_time = 0.0
+        return self._state()
+
+    def _state(self) -> np.ndarray:
+        state = np.empty((self.n, kinematics.NX))
+        state[:, : kinematics.PHI] = self.vehicles.positions
+        state[:, kinematics.PHI : kinematics.PSI] = self._virtual
+        state[:, kinematics.PSI] = self._psi
+        return state
+
+    def step(self, u: np.ndarray) -> PlantStep:
+        """Hold the body-velocity command ``u`` (n, 6) for ``T_c``.
+
+        Raises:
+            ValueError: ``u`` of the wrong shape or not finite.
+            SimulationUnstableError: the simulation diverged (the vehicle, what, when).
+            kinematics.SingularPitchError: the virtual pitch reached +-90 deg.
+        """
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.n, kinematics.NU) or not np.all(np.isfinite(u)):
+            raise ValueError(f"u must be finite with shape ({self.n}, 6), got {u.shape}")
+        wall_start = time.perf_counter()
+        vehicles, T, n_inner = self.vehicles, self.rates.T_inner, self.rates.n_inner
+        fine = np.empty((n_inner, self.n, 3))
+        fine_quat = np.empty((n_inner, self.n, 4))
+        err_sq = np.zeros(self.n)
+        err_peak = np.zeros(self.n)
+        cos_tilt_min = np.ones(self.n)
+        saturated = np.zeros(self.n, dtype=bool)
+        u_cols = tuple(u.T)
+        for k in range(n_inner):
+            R, v = vehicles.rotations, vehicles.twist[:, :3]
+            psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+            virtual_state = (None, None, None, self._virtual[:, 0], self._virtual[:, 1], psi)
+            rates_c = kinematics.derivative_entries(virtual_state, u_cols, np.sin, np.cos)
+            v_cmd = np.empty((self.n, 3))
+            v_cmd[:, 0], v_cmd[:, 1], v_cmd[:, 2] = rates_c[: kinematics.PHI]
+            out = vehicles.step(v_cmd, rates_c[kinematics.PSI])
+            self._virtual[:, 0] += T * rates_c[kinematics.PHI]
+            self._virtual[:, 1] += T * rates_c[kinematics.THETA]
+
+            e = v_cmd - v
+            e_sq = (e * e).sum(axis=1)
+            err_sq += e_sq
+            np.maximum(err_peak, e_sq, out=err_peak)
+            np.minimum(cos_tilt_min, R[:, 2, 2], out=cos_tilt_min)
+            saturated |= out.allocation.saturated
+            fine[k] = vehicles.positions
+            fine_quat[k] = vehicles.quats
+        kinematics.check_pitch(self._virtual[:, 1])
+        euler = quat_to_euler_zyx(vehicles.quats)
+        self._psi = self._psi + (euler[:, 2] - self._psi + np.pi) % (2.0 * np.pi) - np.pi
+        self._err_sq_sum += float(err_sq.sum())
+        self._err_max = max(self._err_max, math.sqrt(float(err_peak.max())))
+        self._samples += n_inner * self.n
+        tilt_max = np.arccos(np.clip(cos_tilt_min, -1.0, 1.0))
+        self._tilt_max = max(self._tilt_max, float(tilt_max.max()))
+        self._wall_time += time.perf_counter() - wall_start
+        info = {
+            "v_cmd_w": v_cmd,
+            "v_w": vehicles.twist[:, :3],
+            "v_err_rms": np.sqrt(err_sq / n_inner),
+            "tilt_max": tilt_max,
+            "euler_measured": euler,
+            "saturated": saturated,
+            "fine_quat": fine_quat,
+        }
+        return PlantStep(state=self._state(), fine_positions=fine, info=info)
+
+    def summary(self) -> dict:
+        """Run metrics: tracking, tilt, saturation, UAV-UAV contacts, speed (JSON-ready)."""
+        samples = max(self._samples, 1)
+        return {
+            "sim_time_s": self.t,
+            "wall_time_s": self._wall_time,
+            "real_time_factor": self.t / self._wall_time if self._wall_time > 0.0 else None,
+            "v_err_rms_mps": math.sqrt(self._err_sq_sum / samples),
+            "v_err_max_mps": self._err_max,
+            "tilt_max_deg": math.degrees(self._tilt_max),
+            **self.vehicles.summary(),
         }

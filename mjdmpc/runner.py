@@ -35,8 +35,9 @@ CONTROLLERS = {
     ControllerKind.DECENTRALIZED: DecentralizedMPC,
 }
 
-PLANTS = ("kinematic", "mujoco")
-"""Plants this build can run."""
+PLANTS = ("kinematic", "mujoco", "mavlink:URL")
+"""Plants this build can run (mavlink:URL: vehicles behind a MAVLink link, e.g. ``mjdmpc
+sitl`` or a PX4/ArduPilot SITL)."""
 
 
 @dataclass(frozen=True)
@@ -60,7 +61,8 @@ class RunRequest:
     @property
     def stem(self) -> str:
         tag = "-disturbed" if self.disturbances is not None else ""
-        return f"{self.scenario.name}-{self.controller.value}-{self.preset}-{self.plant}{tag}"
+        plant = self.plant.split(":", 1)[0]
+        return f"{self.scenario.name}-{self.controller.value}-{self.preset}-{plant}{tag}"
 
 
 def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
@@ -85,6 +87,10 @@ def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
             disturbances=request.disturbances,
             rng=np.random.default_rng(request.seed),
         )
+    if request.plant.startswith("mavlink:") and len(request.plant) > len("mavlink:"):
+        from mjdmpc.plant_mavlink import MavlinkPlant
+
+        return MavlinkPlant(request.plant.removeprefix("mavlink:"), scn.n, params.T_c)
     raise ValueError(f"unknown plant {request.plant!r}: expected one of {list(PLANTS)}")
 
 
@@ -97,20 +103,25 @@ def execute(
     any work; errors during the run end it and are kept in the run (``Run.error``).
     """
     params, limits = request.parameters()
-    plant = make_plant(request, params)
     controller = CONTROLLERS[request.controller](request.scenario.goals, params, limits)
+    plant = make_plant(request, params)
     total = int(round(request.t_max / params.T_c))
     desc = f"{request.scenario.name} {request.controller.value} ({request.preset})"
-    with tqdm(total=total, desc=desc, unit="step", leave=False, disable=not progress) as bar:
-        rec, outcome, error = loop.run_closed_loop(
-            controller,
-            plant,
-            request.scenario.goals,
-            t_max=request.t_max,
-            progress=bar,
-            observers=observers,
-        )
-    summary = plant.summary()
+    try:
+        with tqdm(total=total, desc=desc, unit="step", leave=False, disable=not progress) as bar:
+            rec, outcome, error = loop.run_closed_loop(
+                controller,
+                plant,
+                request.scenario.goals,
+                t_max=request.t_max,
+                progress=bar,
+                observers=observers,
+            )
+        summary = plant.summary()
+    finally:
+        close = getattr(plant, "close", None)
+        if close is not None:
+            close()
     return loop.Run(
         request.scenario.name,
         request.controller.value,
