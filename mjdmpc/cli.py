@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import math
@@ -10,7 +11,19 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
-from mjdmpc import paper, plots, presets, runner, scenario, validate
+from bridge import BridgeError
+from mjdmpc import (
+    mavlink_stream,
+    paper,
+    plots,
+    presets,
+    render,
+    runner,
+    scenario,
+    sitl,
+    validate,
+)
+from mjdmpc.gl import RenderSetupError
 
 log = logging.getLogger(__name__)
 
@@ -98,6 +111,12 @@ def _disturbances(args: argparse.Namespace):
         raise CliError(f"disturbances: {e}") from e
 
 
+def _plant_name(text: str) -> str:
+    if text in ("kinematic", "mujoco") or (text.startswith("mavlink:") and len(text) > 8):
+        return text
+    raise argparse.ArgumentTypeError(f"expected kinematic, mujoco or mavlink:URL, got {text!r}")
+
+
 def _writable_dir(path: Path) -> Path:
     try:
         path.mkdir(parents=True, exist_ok=True)
@@ -135,7 +154,11 @@ def cmd_run(args: argparse.Namespace) -> int:
     req.parameters()  # overrides checked before any work
     out = _writable_dir(args.out)
     _check_json_path(args.json)
-    run = runner.execute(req, progress=not args.quiet)
+    video = render.video_request_from_args(args, n_uavs=scn.n)  # and the GL, before the run
+    observer = mavlink_stream.observer_from_args(args, scn.n)
+    with observer if observer is not None else contextlib.nullcontext():
+        observers = [observer] if observer is not None else []
+        run = runner.execute(req, progress=not args.quiet, observers=observers)
     npz, js = runner.save_run(run, out, req.stem)
     arrays = run.recorder.arrays()
     title = f"{scn.name}, {req.controller.value} MPC ({req.preset}, {req.plant})"
@@ -146,6 +169,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         _write_json(args.json, summary)
     print(runner.summary_line(summary))
     print(f"saved {npz} and {js}")
+    if video is not None:  # after the run is saved: a rendering error cannot lose it
+        print(f"saved {render.render_run(arrays, summary, video, progress=not args.quiet)}")
     return 1 if run.error else 0
 
 
@@ -253,9 +278,11 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--plant",
-        choices=runner.PLANTS,
+        type=_plant_name,
         default="kinematic",
-        help="what the MPC flies (default: kinematic)",
+        metavar="{kinematic,mujoco,mavlink:URL}",
+        help="what the MPC flies (default: kinematic); mavlink:URL flies the vehicles behind "
+        "a MAVLink link, e.g. `mjdmpc sitl` or a PX4/ArduPilot SITL",
     )
     run.add_argument(
         "--t-max",
@@ -268,6 +295,8 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--json", type=Path, help="also write the JSON summary here")
     run.add_argument("--quiet", action="store_true", help="no progress bar")
     _add_plant_arguments(run)
+    mavlink_stream.add_arguments(run)
+    render.add_video_arguments(run)
     run.set_defaults(func=cmd_run)
 
     pap = sub.add_parser(
@@ -283,7 +312,7 @@ def build_parser() -> argparse.ArgumentParser:
         action="append",
         help="only this preset (repeatable; default: all)",
     )
-    pap.add_argument("--plant", choices=runner.PLANTS, default="kinematic")
+    pap.add_argument("--plant", choices=("kinematic", "mujoco"), default="kinematic")
     pap.add_argument(
         "--out", type=Path, default=Path("runs/paper"), help="output folder (default: runs/paper)"
     )
@@ -316,6 +345,9 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plant_arguments(val)
     val.set_defaults(func=cmd_validate)
 
+    sitl.register(sub)
+    render.register(sub)
+
     scn = sub.add_parser("scenarios", help="list the built-in scenarios and presets")
     scn.set_defaults(func=cmd_scenarios)
     return parser
@@ -326,7 +358,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, scenario.ScenarioError, ValueError) as e:
+    except (CliError, ValueError, BridgeError, RenderSetupError) as e:
         print(f"mjdmpc {args.command}: error: {e}", file=sys.stderr)
         return 2
 

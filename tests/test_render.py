@@ -1,0 +1,411 @@
+"""Off-screen videos of runs: frame timing, poses, what frames show, files, checks, the CLI."""
+
+import argparse
+import math
+
+import imageio.v3 as iio
+import imageio_ffmpeg
+import mujoco
+import numpy as np
+import pytest
+from PIL import Image, ImageSequence
+
+from controllers.kinematics import rotation_entries
+from mjdmpc import gl, render, runner, scenario, video
+from mjdmpc.plant_mujoco import quat_to_euler_zyx
+from mjdmpc.scene import PALETTE
+from mjdmpc.video import Camera, RunFileError, VideoRequest, VideoRequestError
+
+W, H = 128, 96
+
+
+def straight_run(n=2, T=2.0, T_c=0.2, m=10):
+    """UAVs flying straight lines at constant speed; UAVs 0 and 1 cross mid-way at t = T/2."""
+    starts = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0]])[:n]
+    goals = np.array([[10.0, 10.0, 8.0], [0.0, 10.0, 8.0], [10.0, 0.0, 8.0]])[:n]
+    K = round(T / T_c)
+    fine_t = np.linspace(0.0, T, 1 + K * m)
+    s = (fine_t / T)[:, None, None]
+    fine_positions = starts + s * (goals - starts)
+    t = fine_t[::m]
+    euler = np.zeros((K + 1, n, 3))
+    euler[:, :, 2] = np.linspace(0.0, 1.0, K + 1)[:, None]
+    states = np.concatenate([fine_positions[::m], euler], axis=2)
+    arrays = {
+        "t": t,
+        "states": states,
+        "fine_t": fine_t,
+        "fine_positions": fine_positions,
+        "goals": goals,
+    }
+    summary = {"scenario": "straight", "controller": "none", "preset": "-", "plant": "kinematic"}
+    return arrays, summary | {"n": n, "D_m": 2.0}
+
+
+def near(frame, rgba, tol=6):
+    """Number of pixels within tol (per channel, 0..255) of an RGBA colour."""
+    target = np.round(np.array(rgba[:3]) * 255)
+    return int((np.abs(frame.astype(int) - target).max(axis=2) <= tol).sum())
+
+
+def all_frames(arrays, summary, **kw):
+    request = VideoRequest(
+        kw.pop("path", "unused.gif"), kw.pop("width", W), kw.pop("height", H), **kw
+    )
+    return list(render.frames(arrays, summary, request))
+
+
+@pytest.fixture(scope="module")
+def kinematic_run():
+    run = runner.execute(
+        runner.RunRequest(scenario.load("paper-2"), plant="kinematic", t_max=2.0), progress=False
+    )
+    return run
+
+
+@pytest.fixture(scope="module")
+def mujoco_run():
+    run = runner.execute(
+        runner.RunRequest(scenario.load("paper-2"), plant="mujoco", t_max=1.0), progress=False
+    )
+    return run.recorder.arrays(), run.summary()
+
+
+@pytest.fixture
+def fresh_gl():
+    gl.check_gl.cache_clear()
+    yield
+    gl.check_gl.cache_clear()
+
+
+# --- timing and poses -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "duration,fps,speed,count",
+    [(2.0, 10, 1, 21), (2.0, 10, 2, 11), (2.05, 10, 1, 21), (1.0, 30, 1, 31), (0.0, 30, 1, 1)],
+)
+def test_frame_count_is_floor_duration_fps_over_speed_plus_one(duration, fps, speed, count):
+    t = video.frame_times(duration, fps, speed)
+    assert len(t) == count
+    np.testing.assert_allclose(t, np.arange(count) * speed / fps)
+    assert t[-1] <= duration + 1e-12
+
+
+def test_euler_to_quaternion_matches_the_kinematic_rotation_and_inverts():
+    rng = np.random.default_rng(0)
+    euler = rng.uniform([-3, -1.5, -3], [3, 1.5, 3], size=(50, 3))
+    q = video.euler_zyx_to_quat(euler)
+    np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0)
+    for angles, quat in zip(euler, q, strict=True):
+        R = np.empty(9)
+        mujoco.mju_quat2Mat(R, quat)
+        np.testing.assert_allclose(R, rotation_entries(*angles, np.sin, np.cos), atol=1e-12)
+    np.testing.assert_allclose(quat_to_euler_zyx(q), euler, atol=1e-9)
+
+
+def test_quaternion_interpolation_takes_the_short_way_and_stays_unit():
+    times = np.array([0.0, 1.0])
+    yaw90 = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
+    quats = np.array([[[1.0, 0.0, 0.0, 0.0]], [-yaw90]])  # -q is the same rotation as q
+    mid = video.interpolate_quats(times, quats, np.array([0.5]))[0, 0]
+    expected = np.array([math.cos(math.pi / 8), 0.0, 0.0, math.sin(math.pi / 8)])
+    np.testing.assert_allclose(mid, expected, atol=1e-12)
+    p = video.interpolate_positions(
+        times, np.array([[[0.0, 0, 0]], [[2.0, 4, 6]]]), np.array([0.25, 2.0])
+    )
+    np.testing.assert_allclose(p[:, 0], [[0.5, 1.0, 1.5], [2.0, 4.0, 6.0]])
+
+
+def test_kinematic_attitudes_come_from_the_euler_states():
+    arrays, summary = straight_run()
+    play = video.playback(arrays, summary, VideoRequest("v.gif", W, H, fps=5.0))
+    # frame times 0, 0.2, ... coincide with the control samples
+    np.testing.assert_allclose(play.t, arrays["t"], atol=1e-12)
+    expected = video.euler_zyx_to_quat(arrays["states"][:, :, 3:])
+    np.testing.assert_allclose(play.quats, expected, atol=1e-9)
+
+
+def test_mujoco_attitudes_are_the_recorded_quaternions(mujoco_run):
+    arrays, summary = mujoco_run
+    play = video.playback(arrays, summary, VideoRequest("v.gif", W, H, fps=10.0))
+    fine = arrays["info_fine_quat"].reshape(-1, 2, 4)
+    k = np.searchsorted(arrays["fine_t"], play.t[1:] - 1e-9)  # fine sample at each frame time
+    np.testing.assert_allclose(play.quats[1:], fine[k - 1], atol=1e-6)
+    assert np.abs(play.quats[-1] - play.quats[0]).max() > 1e-4  # the vehicles did tilt
+
+
+def test_trails_are_decimated_to_the_budget():
+    t = np.linspace(0.0, 1.0, 1001)
+    path = np.stack([10.0 * t, 0 * t, 0 * t], axis=1)
+    trail = video.decimate_path(t, path, 1.0)
+    np.testing.assert_allclose(trail.positions[:, 0], np.arange(11.0), atol=0.011)
+    assert len(video.decimate_path(t, np.zeros((1001, 3)), 1.0).t) == 1
+    arrays, summary = straight_run(n=3, m=200)
+    play = video.playback(arrays, summary, VideoRequest("v.gif", 480, 360), trail_knots=60)
+    assert sum(len(tr.t) for tr in play.trails) <= 60
+
+
+# --- what frames show -------------------------------------------------------------------------
+
+
+def test_frames_show_each_agent_with_a_growing_trail():
+    arrays, summary = straight_run()
+    frames = all_frames(arrays, summary, fps=5.0)
+    assert len(frames) == 11 and frames[0].shape == (H, W, 3) and frames[0].dtype == np.uint8
+    assert all(np.any(a != b) for a, b in zip(frames[:-1], frames[1:], strict=True))
+    for i in range(2):
+        counts = [near(f, PALETTE[i]) for f in frames]
+        assert counts[-1] >= 10, counts
+        assert counts[-1] > counts[5] > counts[0], counts
+
+
+def reddish(frame):
+    """Pixels of the close-pair red (the orange and blue of agents 0 and 1 do not count)."""
+    rgb = frame.astype(int)
+    return int(((rgb[..., 0] > 180) & (rgb[..., 1:].max(axis=-1) < 70)).sum())
+
+
+def test_a_pair_closer_than_D_is_marked_red():
+    arrays, summary = straight_run()
+    frames = all_frames(arrays, summary, fps=10.0)  # UAVs 0 and 1 are 1 m apart at t = 0.9 s
+    assert reddish(frames[0]) == 0
+    assert reddish(frames[9]) >= 8
+
+
+def test_the_three_cameras_see_different_pictures():
+    arrays, summary = straight_run()
+    shots = {c: all_frames(arrays, summary, fps=2.0, camera=c)[2] for c in Camera}
+    for a, b in (
+        (Camera.OVERVIEW, Camera.FOLLOW),
+        (Camera.OVERVIEW, Camera.ORBIT),
+        (Camera.FOLLOW, Camera.ORBIT),
+    ):
+        assert np.abs(shots[a].astype(int) - shots[b]).mean() > 3.0, (a, b)
+
+
+def test_a_saved_run_gives_the_same_frames_as_the_run_in_memory(kinematic_run, tmp_path):
+    npz, _ = runner.save_run(kinematic_run, tmp_path, "run")
+    request = VideoRequest(tmp_path / "v.gif", W, H, fps=4.0)
+    live = render.frames(kinematic_run.recorder.arrays(), kinematic_run.summary(), request)
+    saved = render.frames(*video.load_run_file(npz), request)
+    pairs = list(zip(live, saved, strict=True))
+    assert len(pairs) == 9
+    assert all(np.array_equal(a, b) for a, b in pairs)
+
+
+def test_a_mujoco_run_is_posed_from_its_quaternions(mujoco_run):
+    arrays, summary = mujoco_run
+    kw = {"fps": 2.0, "camera": "follow"}
+    recorded = all_frames(arrays, summary, **kw)
+    rolled = dict(arrays, info_fine_quat=np.roll(arrays["info_fine_quat"], 1, axis=-1))
+    assert len(recorded) == 3
+    changed = np.any(recorded[-1] != all_frames(rolled, summary, **kw)[-1], axis=-1)
+    assert changed.sum() > 20  # the same arrays give the same frame; only the attitudes differ
+
+
+# --- files ------------------------------------------------------------------------------------
+
+
+def test_gif_has_one_frame_per_frame_time(tmp_path):
+    arrays, summary = straight_run()
+    request = VideoRequest(tmp_path / "run.gif", W, H, fps=10.0)
+    path = render.render_run(arrays, summary, request, progress=False)
+    decoded = iio.imread(path, index=None)[..., :3]
+    assert decoded.shape == (21, H, W, 3)  # 2 s at 10 fps: floor(2 * 10) + 1
+    assert all(np.any(a != b) for a, b in zip(decoded[:-1], decoded[1:], strict=True))
+    for i in range(2):
+        assert near(decoded[-1], PALETTE[i], tol=12) > near(decoded[0], PALETTE[i], tol=12)
+
+
+def test_mp4_is_h264_yuv420p_with_one_frame_per_frame_time(kinematic_run, tmp_path):
+    request = VideoRequest(tmp_path / "run.mp4", W, H, fps=10.0, speed=2.0)
+    render.render_run(
+        kinematic_run.recorder.arrays(), kinematic_run.summary(), request, progress=False
+    )
+    reader = imageio_ffmpeg.read_frames(str(request.path))
+    meta = next(reader)
+    assert meta["size"] == (W, H) and meta["codec"].startswith("h264")
+    assert meta["pix_fmt"].startswith("yuv420p")
+    assert sum(1 for _ in reader) == 11  # 2 s at speed 2, 10 fps: floor(2 * 10 / 2) + 1
+
+
+@pytest.mark.parametrize("suffix", [".gif", ".mp4"])
+def test_a_failed_rendering_leaves_no_partial_file(tmp_path, suffix):
+    request = VideoRequest(tmp_path / f"v{suffix}", 16, 16)
+    with pytest.raises(RuntimeError, match="GL lost"), video.VideoWriter(request) as writer:
+        writer.write(np.zeros((16, 16, 3), np.uint8))
+        raise RuntimeError("GL lost")
+    assert not request.path.exists()
+
+
+def test_gif_delays_add_up_to_the_frame_rate(tmp_path):
+    request = VideoRequest(tmp_path / "v.gif", 16, 16, fps=30.0)
+    rng = np.random.default_rng(1)
+    with video.VideoWriter(request) as writer:
+        for _ in range(31):
+            writer.write(rng.integers(0, 256, (16, 16, 3), dtype=np.uint8))
+    delays = [frame.info["duration"] for frame in ImageSequence.Iterator(Image.open(request.path))]
+    assert len(delays) == 31 and sum(delays[:30]) == 1000  # 30 frames: 1 s, in whole cs
+
+
+# --- bad requests -----------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize(
+    "kwargs,field,value",
+    [
+        ({"path": "v.avi"}, "path", "'.avi'"),
+        ({"width": 0}, "width", "0"),
+        ({"height": -4}, "height", "-4"),
+        ({"width": 101}, "width", "101"),
+        ({"height": 75}, "height", "75"),
+        ({"width": 9000}, "width", "9000"),
+        ({"fps": 0.0}, "fps", "0.0"),
+        ({"fps": float("nan")}, "fps", "nan"),
+        ({"speed": -1.0}, "speed", "-1.0"),
+        ({"camera": "top"}, "camera", "'top'"),
+        ({"follow": -1}, "follow", "-1"),
+        ({"path": "v.gif", "fps": 60.0}, "fps", "60.0"),
+    ],
+)
+def test_bad_requests_name_the_field_and_value(kwargs, field, value):
+    kw = {"path": "v.mp4", "width": 64, "height": 48} | kwargs
+    with pytest.raises(VideoRequestError, match=rf"^{field}:.*{value}"):
+        VideoRequest(**kw)
+
+
+def test_odd_frame_sizes_are_allowed_for_gif():
+    assert VideoRequest("v.gif", 101, 75).width == 101
+
+
+@pytest.fixture
+def no_rendering(monkeypatch):
+    def fail(*args, **kwargs):
+        pytest.fail("rendering started before the request was checked")
+
+    monkeypatch.setattr(render, "OffscreenRenderer", fail)
+    monkeypatch.setattr(render, "VideoWriter", fail)
+
+
+def test_a_follow_index_out_of_range_fails_before_rendering(no_rendering, tmp_path):
+    arrays, summary = straight_run(n=2)
+    request = VideoRequest(tmp_path / "v.gif", W, H, camera="follow", follow=2)
+    with pytest.raises(VideoRequestError, match=r"^follow: UAV index 2 is out of range for 2"):
+        render.render_run(arrays, summary, request, progress=False)
+
+
+def test_an_unwritable_folder_fails_before_rendering(no_rendering, tmp_path):
+    """A file where the folder should be (chmod does not stop root, so no permission test)."""
+    blocker = tmp_path / "file"
+    blocker.write_text("")
+    arrays, summary = straight_run()
+    request = VideoRequest(blocker / "v.gif", W, H)
+    with pytest.raises(VideoRequestError, match=r"^path: cannot write into the folder .*file"):
+        render.render_run(arrays, summary, request, progress=False)
+    assert blocker.is_file()
+
+
+def test_run_files_that_are_missing_or_malformed_are_named(tmp_path):
+    request = VideoRequest(tmp_path / "v.gif", W, H)
+    missing = tmp_path / "nope.npz"
+    with pytest.raises(RunFileError, match="nope.npz: no such run file"):
+        render.render_run_file(missing, request, progress=False)
+    garbage = tmp_path / "garbage.npz"
+    garbage.write_text("not a zip")
+    with pytest.raises(RunFileError, match="garbage.npz: not a saved mjdmpc run"):
+        render.render_run_file(garbage, request, progress=False)
+    partial = tmp_path / "partial.npz"
+    np.savez(partial, summary_json=np.array('{"D_m": 2.0}'), t=np.zeros(1))
+    with pytest.raises(RunFileError, match="partial.npz: no array 'states'"):
+        render.render_run_file(partial, request, progress=False)
+    assert not request.path.exists()
+
+
+# --- GL backend -------------------------------------------------------------------------------
+
+
+def test_gl_falls_back_to_osmesa_and_sets_mujoco_gl(fresh_gl, monkeypatch):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    tried = []
+
+    def probe(backend):
+        tried.append(backend)
+        return "libEGL.so.1: cannot open shared object file" if backend == "egl" else None
+
+    monkeypatch.setattr(gl, "_probe", probe)
+    assert gl.check_gl() == "osmesa"
+    assert tried == ["egl", "osmesa"]
+    assert gl.os.environ["MUJOCO_GL"] == "osmesa"
+
+
+def test_no_gl_names_the_packages_to_install(fresh_gl, monkeypatch):
+    monkeypatch.delenv("MUJOCO_GL", raising=False)
+    monkeypatch.setattr(gl, "_probe", lambda backend: "cannot open shared object file")
+    with pytest.raises(gl.RenderSetupError) as e:
+        gl.check_gl()
+    for package in ("libegl1", "libgl1-mesa-dri", "libosmesa6"):
+        assert package in str(e.value)
+
+
+def test_a_user_chosen_backend_is_the_only_one_tried(fresh_gl, monkeypatch):
+    monkeypatch.setenv("MUJOCO_GL", "glx")
+    with pytest.raises(gl.RenderSetupError, match="MUJOCO_GL='glx'"):
+        gl.check_gl()
+    monkeypatch.setenv("MUJOCO_GL", "osmesa")
+    tried = []
+    monkeypatch.setattr(gl, "_probe", lambda backend: tried.append(backend) or "missing")
+    with pytest.raises(gl.RenderSetupError, match="libosmesa6"):
+        gl.check_gl()
+    assert tried == ["osmesa"]
+
+
+def test_gl_works_here(fresh_gl):
+    assert gl.check_gl() in gl.DEBIAN_PACKAGES
+
+
+# --- command line -----------------------------------------------------------------------------
+
+
+def render_parser():
+    parser = argparse.ArgumentParser(prog="mjdmpc")
+    render.register(parser.add_subparsers(dest="command", required=True))
+    return parser
+
+
+def test_render_subcommand_writes_the_video(kinematic_run, tmp_path, capsys):
+    npz, _ = runner.save_run(kinematic_run, tmp_path, "run")
+    out = tmp_path / "videos" / "run.gif"
+    argv = ["render", str(npz), "--video", str(out), "--size", "64x48", "--fps", "5", "--quiet"]
+    args = render_parser().parse_args(argv)
+    assert args.func is render.cmd_render
+    assert args.func(args) == 0
+    assert iio.imread(out, index=None).shape[:3] == (11, 48, 64)
+    assert str(out) in capsys.readouterr().out
+
+
+def test_render_help_and_bad_size(capsys):
+    with pytest.raises(SystemExit) as e:
+        render_parser().parse_args(["render", "--help"])
+    assert e.value.code == 0
+    text = capsys.readouterr().out
+    for option in ("RUN_FILE", "--video", "--size", "--fps", "--speed", "--camera", "--follow"):
+        assert option in text
+    with pytest.raises(SystemExit) as e:
+        render_parser().parse_args(["render", "r.npz", "--video", "v.mp4", "--size", "64by48"])
+    assert e.value.code == 2
+    assert "expected WIDTHxHEIGHT" in capsys.readouterr().err
+
+
+def test_video_options_are_checked_before_a_run(tmp_path):
+    parser = argparse.ArgumentParser()
+    render.add_video_arguments(parser)
+    assert render.video_request_from_args(parser.parse_args([])) is None
+    args = parser.parse_args(["--video", str(tmp_path / "v.mp4"), "--size", "64x48"])
+    request = render.video_request_from_args(args, n_uavs=2)
+    assert (request.width, request.height, request.fps, request.speed) == (64, 48, 30.0, 1.0)
+    assert request.camera is Camera.OVERVIEW and request.follow == 0
+    with pytest.raises(VideoRequestError, match="^fps"):
+        render.video_request_from_args(parser.parse_args(["--video", "v.mp4", "--fps", "-5"]))
+    with pytest.raises(VideoRequestError, match="^follow"):
+        render.video_request_from_args(parser.parse_args(["--video", "v.mp4", "--follow", "3"]), 2)
