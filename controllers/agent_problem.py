@@ -141,7 +141,7 @@ class AgentProblem:
                 return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
             self.reference_solves += 1
             spent = out.time_s
-            out = self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+            out = self._reference.solve(out.x, pv, lbx, ubx, self._lbg, self._ubg)
             out = dataclasses.replace(out, time_s=out.time_s + spent)
         else:
             out = self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)

@@ -47,6 +47,7 @@ class BoxGaussNewton:
         self.name = name
         self.nx = x.numel()
         self._f = ca.Function(name, [x, p], [r, ca.jacobian(r, x)])
+        self._cost = ca.Function(f"{name}_cost", [x, p], [ca.sumsqr(r)])
 
     def _eval(self, x: np.ndarray, p: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r, j = self._f(x, p)
@@ -57,10 +58,10 @@ class BoxGaussNewton:
         step = 1.0
         while step >= min_step:
             xn = np.clip(x + step * direction, lbx, ubx)
-            rn, jn = self._eval(xn, p)
-            fn = rn @ rn
+            fn = float(self._cost(xn, p))  # the cost alone: its Jacobian only once accepted
             if fn < f and fn <= f + 2 * ARMIJO * (g @ (xn - x)):
-                return xn, rn, jn, fn
+                rn, jn = self._eval(xn, p)
+                return xn, rn, jn, rn @ rn
             step *= 0.5
         return None
 
