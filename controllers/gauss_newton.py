@@ -6,7 +6,9 @@ Gauss-Newton steps: H = J^T J is positive semidefinite, the free variables take 
 step, variables at a bound whose gradient points outward stay there (Bertsekas' projected
 Newton), and a backtracking line search along the projection arc keeps the cost decreasing.
 Where the Gauss-Newton step makes no progress (a collision term about to switch on, which the
-model cannot see), the projected Cauchy step along the gradient is taken instead.
+model cannot see), the projected Cauchy step along the gradient is taken instead; after
+MAX_CAUCHY_STEPS such steps in a row the solver stops unconverged, since it is crawling along
+a kink, and the caller's reference solver (IPOPT) finishes from there in a few iterations.
 The residual and its Jacobian are one compiled CasADi function, built once.
 
 It finds the same point as IPOPT on the same problem (the tests compare them); it is about
@@ -28,7 +30,9 @@ TOL = 1e-9
 that lowers ||r||^2 by less than FTOL of itself (at a kink of the collision term, where the
 gradient does not vanish but no step improves the cost)."""
 FTOL = 1e-15
-MAX_ITER = 50
+MAX_ITER = 20
+MAX_CAUCHY_STEPS = 2
+"""Consecutive iterations without a usable Gauss-Newton step before giving up (crawling)."""
 ARMIJO = 1e-4
 REGULARISATION = 1e-10
 """Added to the diagonal of J^T J (relative to its largest diagonal entry)."""
@@ -80,7 +84,7 @@ class BoxGaussNewton:
         r, jac = self._eval(x, p)
         f = r @ r
         success = False
-        it = 0
+        it = cauchy_steps = 0
         while it < MAX_ITER:
             it += 1
             g = jac.T @ r
@@ -94,6 +98,9 @@ class BoxGaussNewton:
             newton = np.zeros_like(x)
             newton[free] = -np.linalg.solve(h[np.ix_(free, free)], g[free])
             found = self._line_search(x, f, g, newton, p, lbx, ubx, min_step=1e-3)
+            cauchy_steps = 0 if found is not None else cauchy_steps + 1
+            if cauchy_steps > MAX_CAUCHY_STEPS:
+                break  # crawling along a kink: not converged, the caller's reference takes over
             if found is None:
                 # The Gauss-Newton model misses collision terms about to switch on (their
                 # residual is zero, so is their Jacobian): fall back to the Cauchy step.
