@@ -20,7 +20,7 @@ from mjdmpc import (
     render,
     runner,
     scenario,
-    sitl,
+    sitl_cli,
     validate,
 )
 from mjdmpc.gl import RenderSetupError
@@ -345,7 +345,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_plant_arguments(val)
     val.set_defaults(func=cmd_validate)
 
-    sitl.register(sub)
+    sitl_cli.register(sub)
     render.register(sub)
 
     scn = sub.add_parser("scenarios", help="list the built-in scenarios and presets")

@@ -24,7 +24,7 @@ def test_two_processes_fly_paper_2_and_the_failsafe_engages_when_the_controller_
     preset = presets.get("safe")
     params, limits = scn.apply(preset.params_for("distributed"), preset.limits)
     sitl = subprocess.Popen(
-        [sys.executable, "-m", "mjdmpc.sitl", "paper-2", "--listen", "udpin:127.0.0.1:0"]
+        [sys.executable, "-m", "mjdmpc.sitl_cli", "paper-2", "--listen", "udpin:127.0.0.1:0"]
         + ["--duration", "35"],
         stdout=subprocess.PIPE,
         text=True,
