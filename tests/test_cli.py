@@ -95,3 +95,36 @@ def test_disturbances_need_the_mujoco_plant(tmp_path, capsys):
     with pytest.raises(SystemExit):
         main(["run", "paper-2", "--wind", "1,0"])
     assert "--wind: expected three finite numbers 'x,y,z', got '1,0'" in capsys.readouterr().err
+
+
+def test_a_rendering_error_after_the_run_keeps_the_saved_run(tmp_path, capsys, monkeypatch):
+    from mjdmpc import render
+    from mjdmpc.gl import RenderSetupError
+
+    def broken(*args, **kwargs):
+        raise RenderSetupError("the GL context was lost")
+
+    monkeypatch.setattr(render, "render_run", broken)
+    argv = [
+        "run",
+        "paper-2",
+        "--t-max",
+        "1",
+        "--out",
+        str(tmp_path),
+        "--quiet",
+        "--video",
+        str(tmp_path / "v.mp4"),
+        "--size",
+        "64x48",
+    ]
+    assert main(argv) == 2
+    assert "the GL context was lost" in capsys.readouterr().err
+    assert (tmp_path / "paper-2-distributed-safe-kinematic.npz").exists()
+
+
+def test_a_bad_video_request_fails_before_the_run(tmp_path, capsys):
+    argv = ["run", "paper-2", "--out", str(tmp_path), "--video", str(tmp_path / "v.avi")]
+    assert main(argv) == 2
+    assert ".avi" in capsys.readouterr().err
+    assert not list(tmp_path.glob("*.npz"))
