@@ -13,6 +13,7 @@ from pathlib import Path
 
 from bridge import BridgeError
 from mjdmpc import (
+    families,
     mavlink_stream,
     paper,
     plots,
@@ -242,6 +243,9 @@ def cmd_validate(args: argparse.Namespace) -> int:
 def cmd_scenarios(args: argparse.Namespace) -> int:
     for name, text in scenario.BUILTINS.items():
         print(f"{name:10} {text}")
+    print("\ngenerated families (e.g. swap-20, grid-10, random-30-s4):")
+    for name, text in families.DESCRIPTIONS.items():
+        print(f"{name:17} {text}")
     print("\npresets:")
     for p in presets.PRESETS.values():
         default = " (default)" if p.name == presets.DEFAULT_PRESET else ""

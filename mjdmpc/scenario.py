@@ -98,10 +98,16 @@ def load(name_or_path: str | Path) -> Scenario:
     key = str(name_or_path)
     if key in BUILTINS:
         return paper_scenario(int(key.split("-")[1]))
+    from mjdmpc import families  # families imports this module
+
+    generated = families.generate(key)
+    if generated is not None:
+        return generated
     path = Path(name_or_path)
     if path.suffix != ".toml" and not path.exists():
         raise ScenarioError(
-            f"unknown scenario {key!r}: not a built-in ({', '.join(BUILTINS)}) nor a .toml file"
+            f"unknown scenario {key!r}: not a built-in ({', '.join(BUILTINS)}), a generated "
+            "family (swap-N, grid-N, random-N[-sSEED]) nor a .toml file"
         )
     return load_file(path)
 
