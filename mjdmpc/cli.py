@@ -13,6 +13,7 @@ from pathlib import Path
 
 from bridge import BridgeError
 from mjdmpc import (
+    bench,
     families,
     mavlink_stream,
     paper,
@@ -240,6 +241,33 @@ def cmd_validate(args: argparse.Namespace) -> int:
     return 1 if any(r["error"] for r in rows) else 0
 
 
+def cmd_bench(args: argparse.Namespace) -> int:
+    out = _writable_dir(args.out)
+    _check_json_path(args.json)
+    sizes = tuple(
+        (c, tuple(n for n in ns if args.max_n is None or n <= args.max_n))
+        for c, ns in bench.SWAP_SIZES.items()
+    )
+    settings = bench.BenchSettings(args.preset, args.wall_limit, args.t_max, sizes)
+    rows = bench.run(settings, progress=not args.quiet)
+    print()
+    print(bench.format_report(rows))
+    print(f"\nplot: {bench.plot(rows, out / 'bench-compute-time.png')}")
+    if args.json:
+        _write_json(
+            args.json,
+            {
+                "settings": {
+                    "preset": settings.preset,
+                    "wall_limit_s": settings.wall_limit_s,
+                    "t_max": settings.t_max,
+                },
+                "rows": rows,
+            },
+        )
+    return 0
+
+
 def cmd_scenarios(args: argparse.Namespace) -> int:
     for name, text in scenario.BUILTINS.items():
         print(f"{name:10} {text}")
@@ -348,6 +376,34 @@ def build_parser() -> argparse.ArgumentParser:
     val.add_argument("--quiet", action="store_true")
     _add_plant_arguments(val)
     val.set_defaults(func=cmd_validate)
+
+    ben = sub.add_parser(
+        "bench",
+        help="per-step compute time by number of UAVs, with the outcome of each run",
+        description="Closed-loop runs of the paper cases (Table II form) and of swap-N for "
+        "growing N with the centralized and distributed MPC; prints per-step compute time, "
+        "growth exponents and each run's outcome.",
+    )
+    ben.add_argument("--preset", choices=sorted(presets.PRESETS), default=presets.DEFAULT_PRESET)
+    ben.add_argument(
+        "--wall-limit",
+        type=_positive_float,
+        default=60.0,
+        metavar="S",
+        help="wall time allowed to one run [s] (default: 60)",
+    )
+    ben.add_argument(
+        "--t-max",
+        type=_positive_float,
+        default=40.0,
+        dest="t_max",
+        help="simulated time limit of one run [s] (default: 40)",
+    )
+    ben.add_argument("--max-n", type=int, metavar="N", help="skip swap sizes above N")
+    ben.add_argument("--out", type=Path, default=Path("runs/bench"))
+    ben.add_argument("--json", type=Path, help="write {'settings':..., 'rows': [...]} here")
+    ben.add_argument("--quiet", action="store_true")
+    ben.set_defaults(func=cmd_bench)
 
     sitl_cli.register(sub)
     render.register(sub)

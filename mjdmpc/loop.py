@@ -8,6 +8,7 @@ until ``t_max``. A run that fails part-way keeps what it recorded: the exception
 from __future__ import annotations
 
 import enum
+import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any, Protocol
@@ -39,6 +40,7 @@ class Observer(Protocol):
 class Outcome(enum.Enum):
     SETTLED = "settled"
     TIME_LIMIT = "time-limit"
+    WALL_LIMIT = "wall-limit"
     FAILED = "failed"
 
 
@@ -129,6 +131,7 @@ def run_closed_loop(
     hold_s: float = 2.0,
     progress: Any = None,
     observers: Sequence[Observer] = (),
+    wall_limit_s: float | None = None,
 ) -> tuple[Recorder, Outcome, str | None]:
     """Runs controller and plant until settled or t_max.
 
@@ -139,6 +142,7 @@ def run_closed_loop(
         hold_s: the UAVs count as settled once all have stayed within r_goal this long [s].
         progress: an optional tqdm-like object with ``update(n)``.
         observers: told of every control step, before the plant applies it.
+        wall_limit_s: stop (``Outcome.WALL_LIMIT``) once the run has taken this long [s].
 
     Returns:
         (recorder, outcome, error text or None). Exceptions of the controller or plant are
@@ -149,6 +153,7 @@ def run_closed_loop(
     hold_steps = max(1, int(round(hold_s / plant.T_c)))
     max_steps = int(round(t_max / plant.T_c))
     inside_for = 0
+    deadline = None if wall_limit_s is None else time.perf_counter() + wall_limit_s
     try:
         state = plant.reset()
         recorder.start(state)
@@ -165,6 +170,8 @@ def run_closed_loop(
             inside_for = inside_for + 1 if np.all(dist <= r_goal) else 0
             if inside_for >= hold_steps:
                 return recorder, Outcome.SETTLED, None
+            if deadline is not None and time.perf_counter() > deadline:
+                return recorder, Outcome.WALL_LIMIT, None
     except Exception as e:  # noqa: BLE001 - any failure of a block ends the run, kept
         return recorder, Outcome.FAILED, f"{type(e).__name__}: {e}"
     return recorder, Outcome.TIME_LIMIT, None

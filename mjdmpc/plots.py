@@ -85,6 +85,24 @@ def compute_time(
     return _save(fig, path)
 
 
+def compute_time_series(
+    series: dict[str, tuple[Sequence[int], Sequence[float]]],
+    path: str | Path,
+    title: str = "Mean computation time per control step",
+) -> Path:
+    """Like :func:`compute_time`, each series with its own sizes, log-log."""
+    fig, ax = plt.subplots(figsize=(5.5, 3.8))
+    for label, (ns, values) in series.items():
+        ax.plot(ns, values, "o-", label=label)
+    ax.set_xlabel("number of UAVs")
+    ax.set_ylabel("time per step [s]")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_title(title)
+    ax.legend(fontsize=7)
+    return _save(fig, path)
+
+
 def _save(fig: plt.Figure, path: str | Path) -> Path:
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)

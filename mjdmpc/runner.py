@@ -95,7 +95,11 @@ def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
 
 
 def execute(
-    request: RunRequest, *, progress: bool = True, observers: Sequence[loop.Observer] = ()
+    request: RunRequest,
+    *,
+    progress: bool = True,
+    observers: Sequence[loop.Observer] = (),
+    wall_limit_s: float | None = None,
 ) -> loop.Run:
     """Builds controller and plant, runs the closed loop, returns the run (even a failed one).
 
@@ -116,6 +120,7 @@ def execute(
                 t_max=request.t_max,
                 progress=bar,
                 observers=observers,
+                wall_limit_s=wall_limit_s,
             )
         summary = plant.summary()
     finally:

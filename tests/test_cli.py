@@ -128,3 +128,28 @@ def test_a_bad_video_request_fails_before_the_run(tmp_path, capsys):
     assert main(argv) == 2
     assert ".avi" in capsys.readouterr().err
     assert not list(tmp_path.glob("*.npz"))
+
+
+def test_bench_prints_table_II_form_and_swap_sizes(tmp_path, capsys):
+    js = tmp_path / "b.json"
+    argv = [
+        "bench",
+        "--t-max",
+        "0.6",
+        "--max-n",
+        "2",
+        "--out",
+        str(tmp_path),
+        "--json",
+        str(js),
+        "--quiet",
+    ]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert "Table II form" in text and "n =    2 distributed" in text
+    rows = json.loads(js.read_text())["rows"]
+    assert {(r["family"], r["n"]) for r in rows} == {("paper", n) for n in (2, 3, 4, 5)} | {
+        ("swap", 2)
+    }
+    assert all(r["steps"] == 3 for r in rows)
+    assert (tmp_path / "bench-compute-time.png").exists()
