@@ -88,17 +88,17 @@ class AgentProblem:
         self.reference_solves = 0
         """Solves where the fast solver did not converge and IPOPT took over."""
 
-    def _parameter_vector(self, x0, goal, u_prev, neighbours) -> np.ndarray:
+    def _parameter_vector(self, x0, goal, u_prev, neighbours, active=None) -> np.ndarray:
         p, nk = self.params, self.n_neighbours
         others = np.zeros((nk, 3 * p.N_D))
-        active = np.zeros(nk)
+        flags = np.zeros(nk)
         if neighbours is not None and len(neighbours):
             k = len(neighbours)
             if k > nk:
                 raise ValueError(f"{k} neighbours given, the problem has {nk} slots")
             others[:k] = np.asarray(neighbours)[:, : p.N_D].reshape(k, -1)
-            active[:k] = 1.0
-        return np.concatenate([x0, goal, u_prev, others.ravel(order="F"), active])
+            flags[:k] = 1.0 if active is None else np.asarray(active, dtype=float)
+        return np.concatenate([x0, goal, u_prev, others.ravel(order="F"), flags])
 
     def cost(
         self,
@@ -119,6 +119,7 @@ class AgentProblem:
         u_prev: np.ndarray,
         neighbours: np.ndarray | None = None,
         warm: np.ndarray | None = None,
+        active: np.ndarray | None = None,
     ) -> AgentSolution:
         """Solves the agent's problem.
 
@@ -129,9 +130,11 @@ class AgentProblem:
             neighbours: (k, N_D, 3) positions shared by k <= n_neighbours neighbours (already
                 shifted by the right-hand rule); unused slots are inactive.
             warm: (N_c, 6) initial guess (default: u_prev held).
+            active: (k,) 0/1 flags for the k neighbours given (default: all 1); a 0 row takes
+                no part in the cost.
         """
         p = self.params
-        pv = self._parameter_vector(x0, goal, u_prev, neighbours)
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours, active)
         lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
         guess = np.tile(u_prev, p.N_c) if warm is None else np.ravel(warm)
         guess = np.clip(guess, lbx, ubx)

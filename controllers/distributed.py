@@ -22,7 +22,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import formulation
+from controllers import formulation, neighbours
 from controllers.agent_problem import AgentProblem
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solver import Solver
@@ -42,6 +42,47 @@ class PredictionMessage:
     positions: np.ndarray
 
 
+SLOT_CAP = 16
+"""Teams of up to SLOT_CAP + 1 agents give every agent one slot per team-mate; larger teams
+give it only as many slots as neighbours within the pruning radius (at least SLOT_CAP, rounded
+up to a multiple of SLOT_STEP, so that few problems are built)."""
+SLOT_STEP = 8
+
+
+class ProblemCache:
+    """The agent problems of one team, built once per slot count and shared by its agents
+    (each still solves only its own instance)."""
+
+    def __init__(
+        self,
+        params: MPCParameters,
+        limits: VehicleLimits,
+        n_agents: int,
+        solver_options: dict | None = None,
+        solver: Solver = Solver.AUTO,
+    ):
+        self.params, self.limits, self.n_agents = params, limits, n_agents
+        self._options, self._solver = solver_options, solver
+        self._built: dict[int, AgentProblem] = {}
+
+    def get(self, n_neighbours: int) -> AgentProblem:
+        """A problem with at least ``n_neighbours`` slots."""
+        if self.n_agents - 1 <= SLOT_CAP:
+            slots = self.n_agents - 1
+        else:
+            slots = max(SLOT_CAP, SLOT_STEP * -(-n_neighbours // SLOT_STEP))
+        if slots not in self._built:
+            self._built[slots] = AgentProblem(
+                self.params, self.limits, slots, self._options, self._solver
+            )
+        return self._built[slots]
+
+    @property
+    def reference_solves(self) -> int:
+        """IPOPT hand-overs of all the problems built."""
+        return sum(p.reference_solves for p in self._built.values())
+
+
 class DistributedAgent:
     """One UAV's controller: its own problem, costs, bounds and memory.
 
@@ -50,8 +91,8 @@ class DistributedAgent:
         goal: (3,) destination, ENU [m].
         params, limits: its MPC parameters and vehicle limits.
         n_agents: the number of agents in the team (it sizes the neighbour slots).
-        problem: an already built problem with the same parameters, to share the compiled
-            solver between identical agents (each still solves only its own instance).
+        problems: the team's :class:`ProblemCache`, to share compiled solvers between
+            identical agents.
     """
 
     def __init__(
@@ -61,12 +102,13 @@ class DistributedAgent:
         params: MPCParameters,
         limits: VehicleLimits,
         n_agents: int,
-        problem: AgentProblem | None = None,
+        problems: ProblemCache | None = None,
     ):
         self.index = index
         self.goal = np.asarray(goal, dtype=float)
         self.params, self.limits = params, limits
-        self.problem = problem or AgentProblem(params, limits, n_agents - 1)
+        self.n_agents = n_agents
+        self.problems = problems or ProblemCache(params, limits, n_agents)
         self.u_prev = np.zeros(6)
         self._state = np.zeros(6)
         self._moves = np.zeros((params.N_c, 6))
@@ -85,12 +127,23 @@ class DistributedAgent:
         return self.message()
 
     def iterate(self, inbox: list[PredictionMessage]) -> float:
-        """One Jacobi iteration given the others' latest messages; returns K_i."""
+        """One Jacobi iteration given the latest messages of (at least) the neighbours within
+        the pruning radius; returns K_i."""
         p = self.params
         shift = p.right_hand * formulation.left_unit(self._state[:3], self.goal)
-        others = [m.positions[: p.N_D] + shift for m in inbox if m.sender != self.index]
-        sol = self.problem.solve(
-            self._state, self.goal, self.u_prev, np.array(others) if others else None, self._warm
+        others = [m for m in inbox if m.sender != self.index]
+        problem = self.problems.get(len(others))
+        if problem.n_neighbours == self.n_agents - 1:  # one slot per agent, in sender order
+            rows = np.zeros((problem.n_neighbours, p.N_D, 3))
+            active = np.zeros(problem.n_neighbours)
+            for m in others:
+                slot = m.sender - (m.sender > self.index)
+                rows[slot], active[slot] = m.positions[: p.N_D] + shift, 1.0
+        else:
+            rows = np.array([m.positions[: p.N_D] + shift for m in others]).reshape(-1, p.N_D, 3)
+            active = None
+        sol = problem.solve(
+            self._state, self.goal, self.u_prev, rows if len(rows) else None, self._warm, active
         )
         self.compute_time_s += sol.outcome.time_s
         if sol.outcome.success:
@@ -138,8 +191,11 @@ class DistributedMPC:
         goals = np.asarray(goals, dtype=float)
         self.params, self.limits = params, limits
         n = len(goals)
-        shared = AgentProblem(params, limits, n - 1, solver_options, solver)
-        self.agents = [DistributedAgent(i, goals[i], params, limits, n, shared) for i in range(n)]
+        self.problems = ProblemCache(params, limits, n, solver_options, solver)
+        self.agents = [
+            DistributedAgent(i, goals[i], params, limits, n, self.problems) for i in range(n)
+        ]
+        self.radius = neighbours.pruning_radius(params, limits)
 
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
@@ -149,7 +205,10 @@ class DistributedMPC:
         k = np.full(len(self.agents), p.K_i)
         iteration = 0
         while np.max(k) > p.eps and iteration < p.P_max:
-            k = np.array([a.iterate(inbox) for a in self.agents])
+            near = neighbours.neighbours_within(
+                np.array([m.positions[0] for m in inbox]), self.radius
+            )
+            k = np.array([a.iterate([inbox[j] for j in near[a.index]]) for a in self.agents])
             inbox = [a.message() for a in self.agents]
             iteration += 1
         u = np.array([a.commit() for a in self.agents])

@@ -1,0 +1,75 @@
+"""Neighbour pruning never drops an agent that could come within D in the look-ahead."""
+
+import numpy as np
+import pytest
+
+from controllers import neighbours
+from controllers.distributed import SLOT_CAP, DistributedMPC, PredictionMessage
+from controllers.parameters import MPCParameters, VehicleLimits
+from mjdmpc import presets
+
+
+def test_grid_search_equals_all_pairs():
+    rng = np.random.default_rng(4)
+    points = rng.uniform(-30, 30, (300, 3))
+    radius = 7.5
+    found = neighbours.neighbours_within(points, radius)
+    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    for i in range(len(points)):
+        expected = np.flatnonzero((d[i] <= radius) & (np.arange(len(points)) != i))
+        np.testing.assert_array_equal(found[i], expected)
+
+
+@pytest.mark.parametrize("preset", sorted(presets.PRESETS))
+def test_radius_is_the_worst_case_closing_distance(preset):
+    p, lim = presets.get(preset).mpc, presets.get(preset).limits
+    r = neighbours.pruning_radius(p, lim)
+    v = np.sqrt(3) * lim.v_max
+    assert r == pytest.approx(p.D_eff + p.right_hand + 2 * v * p.T_c * (p.N_D + 1))
+
+
+def head_on(gap, params):
+    """Two agents flying at each other at full speed, their first predicted positions `gap`
+    apart (the distance the pruning measures)."""
+    v = VehicleLimits().v_max * np.sqrt(3)
+    k = np.arange(1, params.horizon + 1)[:, None] * params.T_c
+    mine = np.hstack([v * k, 0 * k, 0 * k])
+    theirs = np.hstack([gap + 2 * v * params.T_c - v * k, 0 * k, 0 * k])
+    return mine, theirs
+
+
+@pytest.mark.parametrize("inside", [True, False])
+def test_an_agent_just_inside_the_radius_is_kept_and_one_just_outside_is_dropped(inside):
+    p = presets.get("safe").mpc
+    r = neighbours.pruning_radius(p, VehicleLimits())
+    gap = r - 0.01 if inside else r + 0.01
+    mine, theirs = head_on(gap, p)
+    near = neighbours.neighbours_within(np.array([mine[0], theirs[0]]), r)
+    assert (1 in near[0]) is inside
+    if not inside:  # what was dropped could not have come within D_eff in the look-ahead
+        closest = np.linalg.norm(mine[: p.N_D] - theirs[: p.N_D], axis=1).min()
+        assert closest > p.D_eff + p.right_hand
+
+
+def test_pruned_far_agents_change_nothing():
+    """Far-apart teams: with or without the far agents in the problem, the same inputs."""
+    p = MPCParameters()
+    goals = np.array([[10.0, 0, 0], [500.0, 0, 0], [0, 500.0, 0]])
+    state = np.zeros((3, 6))
+    state[1, 0], state[2, 1] = 490.0, 490.0
+    ctrl = DistributedMPC(goals, p)
+    step = ctrl.step(state)
+    alone = DistributedMPC(goals[:1], p).step(state[:1])
+    np.testing.assert_allclose(step.u[0], alone.u[0], atol=1e-12)
+
+
+def test_large_teams_get_only_the_slots_they_need():
+    n = SLOT_CAP + 10
+    goals = np.zeros((n, 3))
+    goals[:, 0] = 100.0 * np.arange(n)
+    ctrl = DistributedMPC(goals, MPCParameters())
+    agent = ctrl.agents[0]
+    agent.begin_step(np.zeros(6))
+    close = [PredictionMessage(j, np.full((agent.params.horizon, 3), 1.0 * j)) for j in (1, 2)]
+    agent.iterate(close)
+    assert set(ctrl.problems._built) == {SLOT_CAP}
