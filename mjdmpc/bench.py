@@ -181,4 +181,4 @@ def plot(rows: list[dict], path: Path) -> Path:
             (2, 3, 4, 5),
             [paper.TABLE_II[controller][n][1] for n in (2, 3, 4, 5)],
         )
-    return plots.compute_time_series(series, path)
+    return plots.compute_time(series, path)

@@ -67,17 +67,19 @@ def run_all(
         ns_run = sorted({r["n"] for r in sel})
         series = {}
         for kind in CONTROLLERS:
-            series[f"{kind.value} (this machine)"] = [
-                next(
-                    r["step_time_s"]["mean"]
-                    for r in sel
-                    if r["n"] == n and r["controller"] == kind.value
-                )
-                for n in ns_run
-            ]
-            series[f"{kind.value} (paper)"] = [TABLE_II[kind.value][n][1] for n in ns_run]
+            series[f"{kind.value} (this machine)"] = (
+                ns_run,
+                [
+                    next(
+                        r["step_time_s"]["mean"]
+                        for r in sel
+                        if r["n"] == n and r["controller"] == kind.value
+                    )
+                    for n in ns_run
+                ],
+            )
+            series[f"{kind.value} (paper)"] = (ns_run, [TABLE_II[kind.value][n][1] for n in ns_run])
         plots.compute_time(
-            ns_run,
             series,
             out_dir / f"compute-time-{preset}.png",
             f"Mean computation time per step ({preset} preset)",

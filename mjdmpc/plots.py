@@ -68,29 +68,15 @@ def distances(arrays: dict[str, np.ndarray], D: float, path: str | Path, title: 
 
 
 def compute_time(
-    ns: Sequence[int],
-    series: dict[str, Sequence[float]],
-    path: str | Path,
-    title: str = "Mean computation time per control step",
-) -> Path:
-    """Mean compute time against the number of UAVs (the paper's Fig. 19), log scale."""
-    fig, ax = plt.subplots(figsize=(5, 3.5))
-    for label, values in series.items():
-        ax.plot(ns, values, "o-", label=label)
-    ax.set_xlabel("number of UAVs")
-    ax.set_ylabel("time per step [s]")
-    ax.set_yscale("log")
-    ax.set_title(title)
-    ax.legend(fontsize=7)
-    return _save(fig, path)
-
-
-def compute_time_series(
     series: dict[str, tuple[Sequence[int], Sequence[float]]],
     path: str | Path,
     title: str = "Mean computation time per control step",
 ) -> Path:
-    """Like :func:`compute_time`, each series with its own sizes, log-log."""
+    """Mean compute time against the number of UAVs (the paper's Fig. 19), log-log.
+
+    Args:
+        series: label -> (numbers of UAVs, mean step times [s]).
+    """
     fig, ax = plt.subplots(figsize=(5.5, 3.8))
     for label, (ns, values) in series.items():
         ax.plot(ns, values, "o-", label=label)
