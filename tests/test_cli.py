@@ -153,3 +153,15 @@ def test_bench_prints_table_II_form_and_swap_sizes(tmp_path, capsys):
     }
     assert all(r["steps"] == 3 for r in rows)
     assert (tmp_path / "bench-compute-time.png").exists()
+
+
+def test_paper_tables_print_the_measured_beside_the_papers(tmp_path):
+    from mjdmpc import paper
+
+    rows = paper.run_all(["paper"], tmp_path, ns=(2,), progress=False)
+    text = paper.format_tables(rows)
+    assert "Table III" in text and "Table II" in text
+    assert "paper    2 centralized" in text and "8.8" in text  # Table III's 2-UAV time
+    assert "420 / 6800 / 12420 / 3530" in text  # Table II's centralized 2-UAV row, in ms
+    assert (tmp_path / "compute-time-paper.png").exists()
+    assert (tmp_path / "paper-2-distributed-paper-kinematic-trajectories.png").exists()
