@@ -13,7 +13,11 @@ Hard constraints can be infeasible: the rate bound may leave no input that resto
 N_D steps once two UAVs are close. The step then solves the elastic version of the same
 problem -- each collision constraint gets a slack s >= 0, ||.||^2 >= D_eff^2 - s, paid for with
 RELAX_WEIGHT * s -- which applies the input that violates D least, and counts it as relaxed.
-Only when that also fails is the safe fallback applied.
+When that also fails, both are tried once more with a quasi-Newton (L-BFGS, positive definite)
+Hessian from a guess that turns every UAV toward its goal -- with the exact Hessian IPOPT can
+creep for its 200 iterations along the negative curvature that the body-velocity box puts in
+the body rates, e.g. two UAVs swapping places along one axis -- and only then is the safe
+fallback applied.
 """
 
 from __future__ import annotations
@@ -81,20 +85,52 @@ class CentralizedMPC:
         n_col = len(collide)
         self._lbg = np.concatenate([np.ravel(b) for b in lbg] + [np.full(n_col, d2)])
         self._ubg = np.concatenate([np.ravel(b) for b in ubg] + [np.full(n_col, np.inf)])
-        self._solver = NlpSolver("centralized", w, p, f, ca.vertcat(*g, *collide), solver_options)
         slack = ca.SX.sym("s", n_col)
         g_elastic = ca.vertcat(*g, ca.vertcat(*collide) + slack) if n_col else ca.vertcat(*g)
-        self._elastic = NlpSolver(
-            "centralized_elastic",
-            ca.vertcat(w, slack),
-            p,
-            f + RELAX_WEIGHT * ca.sum1(slack),
-            g_elastic,
-            solver_options,
-        )
+        hard = (w, p, f, ca.vertcat(*g, *collide))
+        elastic = (ca.vertcat(w, slack), p, f + RELAX_WEIGHT * ca.sum1(slack), g_elastic)
+        self._solvers = {}
+        for name, exact in (("exact", True), ("bfgs", False)):
+            options = dict(solver_options or {})
+            if not exact:  # positive definite: no creeping along negative curvature
+                options["ipopt.hessian_approximation"] = "limited-memory"
+            self._solvers[name] = (
+                NlpSolver(f"centralized_{name}", *hard, options),
+                NlpSolver(f"centralized_{name}_elastic", *elastic, options),
+            )
         self._n_slack = n_col
         self.u_prev = np.zeros((n, 6))
         self._warm: np.ndarray | None = None
+
+    def _solve(self, guess, pv, lbx, ubx, hessian="exact"):
+        """The hard problem, then its elastic version if that fails: (outcome, relaxed 0/1)."""
+        hard, soft = self._solvers[hessian]
+        out = hard.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+        if out.success or not self._n_slack:
+            return out, 0
+        z = np.zeros(self._n_slack)
+        elastic = soft.solve(
+            np.concatenate([guess, z]),
+            pv,
+            np.concatenate([lbx, z]),
+            np.concatenate([ubx, np.full_like(z, np.inf)]),
+            self._lbg,
+            self._ubg,
+        )
+        x = elastic.x[: len(guess)]
+        return dataclasses.replace(elastic, x=x, time_s=out.time_s + elastic.time_s), 1
+
+    def _toward_goals(self, state, lbx, ubx):
+        """A second initial guess: every UAV's linear velocity turned toward its goal (body
+        frame), as far as the rate bound allows; body rates held. It moves IPOPT off the
+        saddle at which a still, level team can start (the body-velocity box makes the cost
+        non-convex in the body rates), where it otherwise runs out of iterations."""
+        guess = np.tile(self.u_prev, (1, self.params.N_c)).reshape(self.n, self.params.N_c, 6)
+        for i in range(self.n):
+            d = self.goals[i] - state[i, :3]
+            rot = kinematics.rotation_matrix(*state[i, 3:6])
+            guess[i, :, :3] = rot.T @ d / max(float(np.linalg.norm(d)), 1e-9) * self.limits.v_max
+        return np.clip(guess.ravel(), lbx, ubx)
 
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
@@ -107,22 +143,11 @@ class CentralizedMPC:
         shift = p.right_hand * formulation.left_unit(state[:, :3], self.goals)
         pv = np.concatenate([state.ravel(), self.goals.ravel(), self.u_prev.ravel(), shift.ravel()])
         guess = np.clip(guess, lbx, ubx)
-        out = self._solver.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
-        relaxed = 0
-        if not out.success and self._n_slack:
-            relaxed = 1
-            z = np.zeros(self._n_slack)
-            elastic = self._elastic.solve(
-                np.concatenate([guess, z]),
-                pv,
-                np.concatenate([lbx, z]),
-                np.concatenate([ubx, np.full_like(z, np.inf)]),
-                self._lbg,
-                self._ubg,
-            )
-            out = dataclasses.replace(
-                elastic, x=elastic.x[: len(guess)], time_s=out.time_s + elastic.time_s
-            )
+        out, relaxed = self._solve(guess, pv, lbx, ubx)
+        if not out.success:  # start again away from the guess, toward the goals
+            guess = self._toward_goals(state, lbx, ubx)
+            retry, relaxed = self._solve(guess, pv, lbx, ubx, hessian="bfgs")
+            out = dataclasses.replace(retry, time_s=out.time_s + retry.time_s)
         if out.success:
             moves = out.x.reshape(n, p.N_c, 6)
             self._warm = out.x

@@ -69,3 +69,32 @@ def test_no_bound_violations_and_no_solver_failures(n, controller, preset):
 def test_decentralized_baseline_collides_so_the_checks_are_not_vacuous():
     seps = [summary(n, "decentralized", "safe")["min_separation_m"] for n in (4, 5)]
     assert min(seps) < 2.0
+
+
+def test_head_on_swap_along_one_axis():
+    """grid-2: two UAVs swapping places along x, exactly face to face. Without the
+    right-hand rule the distributed MPC deadlocks; with it both controllers pass."""
+    import dataclasses
+
+    from controllers.distributed import DistributedMPC
+    from mjdmpc.loop import Outcome, run_closed_loop
+    from mjdmpc.plant import KinematicPlant
+
+    for controller in ("centralized", "distributed"):
+        s = summary_of(
+            RunRequest(scenario.load("grid-2"), ControllerKind(controller), "safe", t_max=20.0)
+        )
+        assert s["reached"] and s["min_separation_m"] >= 2.0, controller
+    s = scenario.load("grid-2")
+    params = dataclasses.replace(runner.presets.get("safe").mpc, right_hand=0.0)
+    _, outcome, _ = run_closed_loop(
+        DistributedMPC(s.goals, params),
+        KinematicPlant(s.initial_state(), params.T_c),
+        s.goals,
+        t_max=20.0,
+    )
+    assert outcome is Outcome.TIME_LIMIT  # face to face for good
+
+
+def summary_of(request: RunRequest) -> dict:
+    return runner.execute(request, progress=False).summary()
