@@ -3,7 +3,6 @@
 import contextlib
 import logging
 import math
-import os
 import socket
 import subprocess
 import sys
@@ -34,18 +33,6 @@ from bridge import (
 
 RATE_HZ = 20.0
 PHASE_S = 0.8  # two phases of streaming, one command each
-
-
-@pytest.fixture(autouse=True)
-def _restore_pymavlink_globals():
-    """pymavlink switches its process-wide dialect when it meets MAVLink 2; undo that."""
-    saved = (mavutil.mavlink, mavutil.current_dialect, os.environ.get("MAVLINK20"))
-    yield
-    mavutil.mavlink, mavutil.current_dialect = saved[:2]
-    if saved[2] is None:
-        os.environ.pop("MAVLINK20", None)
-    else:
-        os.environ["MAVLINK20"] = saved[2]
 
 
 @pytest.fixture

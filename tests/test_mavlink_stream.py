@@ -1,7 +1,6 @@
 """Streaming a run's setpoints: decoded by an independent pymavlink receiver on 127.0.0.1."""
 
 import math
-import os
 import socket
 import threading
 import time
@@ -24,18 +23,6 @@ from mjdmpc.mavlink_stream import (
 )
 
 RATE_HZ = 20.0
-
-
-@pytest.fixture(autouse=True)
-def _restore_pymavlink_globals():
-    """mavutil switches its process-wide dialect when it reads MAVLink 2; undo that."""
-    saved = (mavutil.mavlink, mavutil.current_dialect, os.environ.get("MAVLINK20"))
-    yield
-    mavutil.mavlink, mavutil.current_dialect = saved[:2]
-    if saved[2] is None:
-        os.environ.pop("MAVLINK20", None)
-    else:
-        os.environ["MAVLINK20"] = saved[2]
 
 
 class Receiver:
