@@ -281,6 +281,39 @@ def cmd_scenarios(args: argparse.Namespace) -> int:
     return 0
 
 
+def _add_flight_arguments(parser: argparse.ArgumentParser) -> None:
+    """SCENARIO, --controller, --preset and --t-max, as ``run`` and ``validate`` take them."""
+    parser.add_argument("scenario", help="a built-in name (see `mjdmpc scenarios`) or a .toml file")
+    parser.add_argument(
+        "--controller",
+        choices=[k.value for k in runner.ControllerKind],
+        default="distributed",
+        help="which MPC (default: distributed)",
+    )
+    parser.add_argument(
+        "--preset",
+        choices=sorted(presets.PRESETS),
+        default=presets.DEFAULT_PRESET,
+        help=f"parameter preset (default: {presets.DEFAULT_PRESET})",
+    )
+    parser.add_argument(
+        "--t-max",
+        type=_positive_float,
+        default=60.0,
+        dest="t_max",
+        help="time limit [s] (default: 60)",
+    )
+
+
+def _add_output_arguments(parser: argparse.ArgumentParser, out: str, json_help: str) -> None:
+    """--out, --json and --quiet."""
+    parser.add_argument(
+        "--out", type=Path, default=Path(out), help=f"output folder (default: {out})"
+    )
+    parser.add_argument("--json", type=Path, help=json_help)
+    parser.add_argument("--quiet", action="store_true", help="no progress bars")
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mjdmpc",
@@ -295,19 +328,7 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly one scenario in closed loop and save the run "
         "(.npz + .json) and its plots.",
     )
-    run.add_argument("scenario", help="a built-in name (see `mjdmpc scenarios`) or a .toml file")
-    run.add_argument(
-        "--controller",
-        choices=[k.value for k in runner.ControllerKind],
-        default="distributed",
-        help="which MPC (default: distributed)",
-    )
-    run.add_argument(
-        "--preset",
-        choices=sorted(presets.PRESETS),
-        default=presets.DEFAULT_PRESET,
-        help=f"parameter preset (default: {presets.DEFAULT_PRESET})",
-    )
+    _add_flight_arguments(run)
     run.add_argument(
         "--plant",
         type=_plant_name,
@@ -316,16 +337,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="what the MPC flies (default: kinematic); mavlink:URL flies the vehicles behind "
         "a MAVLink link, e.g. `mjdmpc sitl` or a PX4/ArduPilot SITL",
     )
-    run.add_argument(
-        "--t-max",
-        type=_positive_float,
-        default=60.0,
-        dest="t_max",
-        help="time limit [s] (default: 60)",
-    )
-    run.add_argument("--out", type=Path, default=Path("runs"), help="output folder (default: runs)")
-    run.add_argument("--json", type=Path, help="also write the JSON summary here")
-    run.add_argument("--quiet", action="store_true", help="no progress bar")
+    _add_output_arguments(run, "runs", "also write the JSON summary here")
     _add_plant_arguments(run)
     mavlink_stream.add_arguments(run)
     render.add_video_arguments(run)
@@ -345,11 +357,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="only this preset (repeatable; default: all)",
     )
     pap.add_argument("--plant", choices=("kinematic", "mujoco"), default="kinematic")
-    pap.add_argument(
-        "--out", type=Path, default=Path("runs/paper"), help="output folder (default: runs/paper)"
-    )
-    pap.add_argument("--json", type=Path, help="write {'rows': [...]} here")
-    pap.add_argument("--quiet", action="store_true", help="no progress bars")
+    _add_output_arguments(pap, "runs/paper", "write {'rows': [...]} here")
     pap.set_defaults(func=cmd_paper)
 
     val = sub.add_parser(
@@ -359,21 +367,14 @@ def build_parser() -> argparse.ArgumentParser:
         "(and with disturbances when asked) and print the "
         "metrics side by side, with a plot of the trajectories.",
     )
-    val.add_argument("scenario", help="a built-in name or a .toml file")
-    val.add_argument(
-        "--controller", choices=[k.value for k in runner.ControllerKind], default="distributed"
-    )
-    val.add_argument("--preset", choices=sorted(presets.PRESETS), default=presets.DEFAULT_PRESET)
-    val.add_argument("--t-max", type=_positive_float, default=60.0, dest="t_max")
+    _add_flight_arguments(val)
     val.add_argument(
         "--disturbed",
         action="store_true",
         help="add a disturbed MuJoCo run (default disturbances: "
         f"{VALIDATE_DISTURBANCES}, or those the flags give)",
     )
-    val.add_argument("--out", type=Path, default=Path("runs/validate"))
-    val.add_argument("--json", type=Path, help="write {'rows': [...]} here")
-    val.add_argument("--quiet", action="store_true")
+    _add_output_arguments(val, "runs/validate", "write {'rows': [...]} here")
     _add_plant_arguments(val)
     val.set_defaults(func=cmd_validate)
 
@@ -400,9 +401,7 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulated time limit of one run [s] (default: 40)",
     )
     ben.add_argument("--max-n", type=int, metavar="N", help="skip swap sizes above N")
-    ben.add_argument("--out", type=Path, default=Path("runs/bench"))
-    ben.add_argument("--json", type=Path, help="write {'settings':..., 'rows': [...]} here")
-    ben.add_argument("--quiet", action="store_true")
+    _add_output_arguments(ben, "runs/bench", "write {'settings':..., 'rows': [...]} here")
     ben.set_defaults(func=cmd_bench)
 
     sitl_cli.register(sub)

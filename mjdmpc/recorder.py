@@ -34,6 +34,7 @@ class Recorder:
     fine_t: list[np.ndarray] = field(default_factory=list)
     fine_positions: list[np.ndarray] = field(default_factory=list)
     info: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    _arrays: tuple[int, dict[str, np.ndarray]] | None = field(default=None, repr=False)
 
     def start(self, state: np.ndarray) -> None:
         """Records the initial state at t = 0."""
@@ -59,7 +60,10 @@ class Recorder:
         return len(self.steps)
 
     def arrays(self) -> dict[str, np.ndarray]:
-        """Everything as numpy arrays (see the class docstring)."""
+        """Everything as numpy arrays (see the class docstring); built once per length of the
+        record (summary, saving and plotting all read them)."""
+        if self._arrays is not None and self._arrays[0] == len(self.t):
+            return self._arrays[1]
         n = len(self.goals)
         s = self.steps
         out = {
@@ -81,6 +85,7 @@ class Recorder:
         }
         for key, values in self.info.items():
             out[f"info_{key}"] = np.array(values)
+        self._arrays = (len(self.t), out)
         return out
 
 
