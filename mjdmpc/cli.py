@@ -44,6 +44,16 @@ def _positive_float(text: str) -> float:
     return value
 
 
+def _positive_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
+    return value
+
+
 def _vector3(text: str) -> tuple[float, float, float]:
     parts = text.split(",")
     try:
@@ -400,7 +410,7 @@ def build_parser() -> argparse.ArgumentParser:
         dest="t_max",
         help="simulated time limit of one run [s] (default: 40)",
     )
-    ben.add_argument("--max-n", type=int, metavar="N", help="skip swap sizes above N")
+    ben.add_argument("--max-n", type=_positive_int, metavar="N", help="skip swap sizes above N")
     _add_output_arguments(ben, "runs/bench", "write {'settings':..., 'rows': [...]} here")
     ben.set_defaults(func=cmd_bench)
 
