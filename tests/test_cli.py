@@ -37,7 +37,7 @@ def test_scenarios_lists_builtins_and_presets(capsys):
         (["run", "paper-2", "--t-max", "-3"], "--t-max: expected a positive finite number"),
         (["run", "paper-2", "--t-max", "abc"], "--t-max: expected a number, got 'abc'"),
         (["run", "paper-2", "--bogus"], "unrecognized arguments: --bogus"),
-    (["bench", "--max-n", "0"], "--max-n: expected an integer >= 1, got '0'"),
+        (["bench", "--max-n", "0"], "--max-n: expected an integer >= 1, got '0'"),
     ],
 )
 def test_bad_flags_exit_2_naming_the_flag(argv, message, capsys):
