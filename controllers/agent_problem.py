@@ -70,7 +70,9 @@ class AgentProblem:
         g = formulation.rate_constraints(moves)
         p = ca.vertcat(x0, goal, u_prev, ca.vec(others), active)
         self._lbg, self._ubg = formulation.rate_bounds(params, limits)
-        if solver is Solver.AUTO:
+        if solver in (Solver.AUTO, Solver.NATIVE):
+            # NATIVE batches a team's agents (controllers.native_gn); alone, an agent solves
+            # with the same algorithm in Python.
             solver = Solver.GAUSS_NEWTON if params.N_c == 1 else Solver.IPOPT
         if solver is Solver.GAUSS_NEWTON:
             if g:
@@ -138,14 +140,31 @@ class AgentProblem:
         lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
         guess = np.tile(u_prev, p.N_c) if warm is None else np.ravel(warm)
         guess = np.clip(guess, lbx, ubx)
-        if self._fast is not None:
-            out = self._fast.solve(guess, pv, lbx, ubx)
-            if out.success:
-                return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
-            self.reference_solves += 1
-            spent = out.time_s
-            out = self._reference.solve(out.x, pv, lbx, ubx, self._lbg, self._ubg)
-            out = dataclasses.replace(out, time_s=out.time_s + spent)
-        else:
+        if self._fast is None:
             out = self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+            return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
+        out = self._fast.solve(guess, pv, lbx, ubx)
+        if out.success:
+            return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
+        return self.refine(x0, goal, u_prev, neighbours, out.x, active, spent_s=out.time_s)
+
+    def refine(
+        self,
+        x0: np.ndarray,
+        goal: np.ndarray,
+        u_prev: np.ndarray,
+        neighbours: np.ndarray | None,
+        start: np.ndarray,
+        active: np.ndarray | None = None,
+        spent_s: float = 0.0,
+    ) -> AgentSolution:
+        """IPOPT from ``start`` (the last iterate of a fast solver that did not converge);
+        ``spent_s`` is added to the solve time. Counted in ``reference_solves``."""
+        p = self.params
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours, active)
+        lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
+        self.reference_solves += 1
+        start = np.clip(np.ravel(start), lbx, ubx)
+        out = self._reference.solve(start, pv, lbx, ubx, self._lbg, self._ubg)
+        out = dataclasses.replace(out, time_s=out.time_s + spent_s)
         return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)

@@ -22,10 +22,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers import formulation, neighbours
-from controllers.agent_problem import AgentProblem
+from controllers import formulation, native_gn, neighbours
+from controllers.agent_problem import AgentProblem, AgentSolution
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import Solver
+from controllers.solver import SolveOutcome, Solver
 from controllers.step import ControllerStep
 
 
@@ -83,6 +83,28 @@ class ProblemCache:
         return sum(p.reference_solves for p in self._built.values())
 
 
+@dataclass(frozen=True)
+class AgentRequest:
+    """One agent's problem in one Jacobi iteration, as the solvers take it.
+
+    Attributes:
+        state: (6,) the agent's measured state.
+        goal: (3,) its destination [m].
+        u_prev: (6,) its previous applied input.
+        neighbours: (k, N_D, 3) the positions its neighbours shared, shifted by the
+            right-hand rule, or None.
+        active: (k,) 0/1 flags (a 0 row is an unused slot), or None when every row is used.
+        warm: (N_c, 6) initial guess, or None (u_prev held).
+    """
+
+    state: np.ndarray
+    goal: np.ndarray
+    u_prev: np.ndarray
+    neighbours: np.ndarray | None
+    active: np.ndarray | None
+    warm: np.ndarray | None
+
+
 class DistributedAgent:
     """One UAV's controller: its own problem, costs, bounds and memory.
 
@@ -117,6 +139,16 @@ class DistributedAgent:
         self.failures = 0
         self.fell_back = False
 
+    @property
+    def moves(self) -> np.ndarray:
+        """(N_c, 6) the current iterate of the agent's moves."""
+        return self._moves
+
+    @property
+    def state(self) -> np.ndarray:
+        """(6,) the state measured at the start of the step."""
+        return self._state
+
     def begin_step(self, state: np.ndarray) -> PredictionMessage:
         """Takes the agent's own measured (6,) state; returns its iteration-0 message."""
         self._state = np.asarray(state, dtype=float)
@@ -126,25 +158,41 @@ class DistributedAgent:
         self.fell_back = False
         return self.message()
 
-    def iterate(self, inbox: list[PredictionMessage]) -> float:
-        """One Jacobi iteration given the latest messages of (at least) the neighbours within
-        the pruning radius; returns K_i."""
+    def request(self, inbox: list[PredictionMessage]) -> AgentRequest:
+        """The agent's problem given the latest messages of (at least) the neighbours within
+        the pruning radius. In a team of up to SLOT_CAP + 1 agents each team-mate has its
+        own slot, in sender order (unused slots inactive)."""
         p = self.params
         shift = p.right_hand * formulation.left_unit(self._state[:3], self.goal)
         others = [m for m in inbox if m.sender != self.index]
-        problem = self.problems.get(len(others))
-        if problem.n_neighbours == self.n_agents - 1:  # one slot per agent, in sender order
-            rows = np.zeros((problem.n_neighbours, p.N_D, 3))
-            active = np.zeros(problem.n_neighbours)
+        rows, active = None, None
+        if self.n_agents - 1 <= SLOT_CAP:
+            rows = np.zeros((self.n_agents - 1, p.N_D, 3))
+            active = np.zeros(self.n_agents - 1)
             for m in others:
                 slot = m.sender - (m.sender > self.index)
                 rows[slot], active[slot] = m.positions[: p.N_D] + shift, 1.0
-        else:
-            rows = np.array([m.positions[: p.N_D] + shift for m in others]).reshape(-1, p.N_D, 3)
-            active = None
-        sol = problem.solve(
-            self._state, self.goal, self.u_prev, rows if len(rows) else None, self._warm, active
+        elif others:
+            rows = np.array([m.positions[: p.N_D] + shift for m in others])
+        if rows is not None and not len(rows):
+            rows, active = None, None
+        return AgentRequest(self._state, self.goal, self.u_prev, rows, active, self._warm)
+
+    def solve(self, request: AgentRequest) -> AgentSolution:
+        """Solves a request alone (the per-agent path; a team may batch them instead)."""
+        k = 0 if request.neighbours is None else len(request.neighbours)
+        return self.problems.get(k).solve(
+            request.state,
+            request.goal,
+            request.u_prev,
+            request.neighbours,
+            request.warm,
+            request.active,
         )
+
+    def conclude(self, sol: AgentSolution) -> float:
+        """Takes the solution of this iteration's problem; returns K_i."""
+        p = self.params
         self.compute_time_s += sol.outcome.time_s
         if sol.outcome.success:
             moves_star = sol.moves
@@ -160,10 +208,18 @@ class DistributedAgent:
         self._moves = moves_new
         return k_i
 
-    def message(self) -> PredictionMessage:
-        """The positions predicted under the agent's current iterate of its moves."""
-        pos = formulation.predict_positions(self._state[None], self._moves[None], self.params)[0]
-        return PredictionMessage(sender=self.index, positions=pos)
+    def iterate(self, inbox: list[PredictionMessage]) -> float:
+        """One Jacobi iteration on its own: request, solve, conclude; returns K_i."""
+        return self.conclude(self.solve(self.request(inbox)))
+
+    def message(self, positions: np.ndarray | None = None) -> PredictionMessage:
+        """The positions predicted under the agent's current iterate of its moves (or the
+        (H, 3) ``positions`` a team computed for that iterate in one batch)."""
+        if positions is None:
+            positions = formulation.predict_positions(
+                self._state[None], self._moves[None], self.params
+            )[0]
+        return PredictionMessage(sender=self.index, positions=positions)
 
     def commit(self) -> np.ndarray:
         """Ends the step: the first move of the current iterate becomes the applied input."""
@@ -174,10 +230,15 @@ class DistributedAgent:
 class DistributedMPC:
     """Runs the agents' Jacobi iteration each control step.
 
+    Where the compiled solver is used (``Solver.NATIVE``, or ``AUTO`` with N_c = 1 and a C
+    compiler), the agents' independent problems of one iteration are solved in one batch
+    spread over the cores, and their messages predicted in one call; an agent whose
+    Gauss-Newton solve does not converge is finished by IPOPT, as on the per-agent path.
+
     Args:
         goals: (n, 3) destinations, ENU [m].
         solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
-        solver: the agents' solver (default: Gauss-Newton where N_c = 1, else IPOPT).
+        solver: the agents' solver (default AUTO, see :class:`controllers.solver.Solver`).
     """
 
     def __init__(
@@ -191,11 +252,56 @@ class DistributedMPC:
         goals = np.asarray(goals, dtype=float)
         self.params, self.limits = params, limits
         n = len(goals)
-        self.problems = ProblemCache(params, limits, n, solver_options, solver)
+        self.native = native_gn.team_solver(params, solver)
+        per_agent = Solver.IPOPT if self.native is not None else solver
+        self.problems = ProblemCache(params, limits, n, solver_options, per_agent)
         self.agents = [
             DistributedAgent(i, goals[i], params, limits, n, self.problems) for i in range(n)
         ]
         self.radius = neighbours.pruning_radius(params, limits)
+
+    def _solve_all(self, requests: list[AgentRequest]) -> list[AgentSolution]:
+        if self.native is None:
+            return [a.solve(r) for a, r in zip(self.agents, requests, strict=True)]
+        rows = [
+            r.neighbours if r.active is None or r.neighbours is None else r.neighbours[r.active > 0]
+            for r in requests
+        ]
+        u_prev = np.array([r.u_prev for r in requests])
+        bounds = [formulation.move_bounds(u, self.params, self.limits) for u in u_prev]
+        lb, ub = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+        guess = np.array([r.u_prev if r.warm is None else r.warm[0] for r in requests])
+        batch = self.native.solve(
+            np.array([r.state for r in requests]),
+            np.array([r.goal for r in requests]),
+            u_prev,
+            lb,
+            ub,
+            guess,
+            rows,
+        )
+        out = []
+        for i, r in enumerate(requests):
+            if batch.success[i]:
+                outcome = SolveOutcome(
+                    batch.x[i], True, "converged", int(batch.iterations[i]), batch.time_s[i]
+                )
+                out.append(AgentSolution(batch.x[i][None], outcome))
+                continue
+            k = 0 if r.neighbours is None else len(r.neighbours)
+            out.append(
+                self.problems.get(k).refine(
+                    r.state, r.goal, r.u_prev, r.neighbours, batch.x[i], r.active, batch.time_s[i]
+                )
+            )
+        return out
+
+    def _messages(self) -> list[PredictionMessage]:
+        if self.native is None:
+            return [a.message() for a in self.agents]
+        states = np.array([a.state for a in self.agents])
+        positions = self.native.predict(states, np.array([a.moves[0] for a in self.agents]))
+        return [a.message(positions[a.index]) for a in self.agents]
 
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
@@ -208,8 +314,10 @@ class DistributedMPC:
             near = neighbours.neighbours_within(
                 np.array([m.positions[0] for m in inbox]), self.radius
             )
-            k = np.array([a.iterate([inbox[j] for j in near[a.index]]) for a in self.agents])
-            inbox = [a.message() for a in self.agents]
+            requests = [a.request([inbox[j] for j in near[a.index]]) for a in self.agents]
+            solutions = self._solve_all(requests)
+            k = np.array([a.conclude(s) for a, s in zip(self.agents, solutions, strict=True)])
+            inbox = self._messages()
             iteration += 1
         u = np.array([a.commit() for a in self.agents])
         predictions = np.array([m.positions for m in inbox])

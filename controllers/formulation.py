@@ -37,16 +37,17 @@ def predict(x0: Any, moves: list[Any], params: MPCParameters) -> list[Any]:
 
 
 @functools.lru_cache(maxsize=32)
-def _prediction_function(params: MPCParameters) -> ca.Function:
+def _prediction_function(params: MPCParameters, n: int) -> ca.Function:
     x0 = ca.SX.sym("x0", kinematics.NX)
     w = ca.SX.sym("u", kinematics.NU, params.N_c)
     states = predict(x0, [w[:, j] for j in range(params.N_c)], params)
-    pos = ca.horzcat(*[s[0:3] for s in states])
-    return ca.Function("predict_positions", [x0, w], [pos])
+    pos = ca.vertcat(*[s[0:3] for s in states])
+    return ca.Function("predict_positions", [x0, ca.vec(w)], [pos]).map(n)
 
 
 def predict_positions(x0: np.ndarray, moves: np.ndarray, params: MPCParameters) -> np.ndarray:
-    """Numeric evaluation of :func:`predict` for many agents at once (the same expressions).
+    """Numeric evaluation of :func:`predict` for many agents at once (the same expressions,
+    one call for all agents).
 
     Args:
         x0: (n, 6) current states.
@@ -55,12 +56,11 @@ def predict_positions(x0: np.ndarray, moves: np.ndarray, params: MPCParameters) 
     Returns:
         (n, H, 3) predicted positions, H = max(N_p, N_D).
     """
-    f = _prediction_function(params)
     x0 = np.asarray(x0, dtype=float)
-    out = np.empty((x0.shape[0], params.horizon, 3))
-    for i in range(x0.shape[0]):
-        out[i] = f(x0[i], np.asarray(moves[i], dtype=float).T).full().T
-    return out
+    n = x0.shape[0]
+    w = np.asarray(moves, dtype=float).reshape(n, -1)
+    out = _prediction_function(params, n)(x0.T, w.T).full()
+    return out.T.reshape(n, params.horizon, 3)
 
 
 def tracking_residual(states: list[Any], goal: Any, params: MPCParameters) -> Any:

@@ -34,6 +34,10 @@ MAX_ITER = 20
 MAX_CAUCHY_STEPS = 2
 """Consecutive iterations without a usable Gauss-Newton step before giving up (crawling)."""
 ARMIJO = 1e-4
+NEWTON_MIN_STEP = 1e-3
+"""Smallest step tried along the Gauss-Newton direction before the Cauchy fallback."""
+CAUCHY_MIN_STEP = 1e-12
+"""Smallest step tried along the Cauchy (projected gradient) direction."""
 REGULARISATION = 1e-10
 """Added to the diagonal of J^T J (relative to its largest diagonal entry)."""
 
@@ -97,7 +101,7 @@ class BoxGaussNewton:
             h[np.diag_indices_from(h)] += REGULARISATION * max(1.0, float(np.max(np.diag(h))))
             newton = np.zeros_like(x)
             newton[free] = -np.linalg.solve(h[np.ix_(free, free)], g[free])
-            found = self._line_search(x, f, g, newton, p, lbx, ubx, min_step=1e-3)
+            found = self._line_search(x, f, g, newton, p, lbx, ubx, min_step=NEWTON_MIN_STEP)
             cauchy_steps = 0 if found is not None else cauchy_steps + 1
             if cauchy_steps > MAX_CAUCHY_STEPS:
                 break  # crawling along a kink: not converged, the caller's reference takes over
@@ -107,7 +111,7 @@ class BoxGaussNewton:
                 d = np.where(free, -g, 0.0)
                 curvature = d @ h @ d
                 t = (d @ d) / curvature if curvature > 0 else 1.0
-                found = self._line_search(x, f, g, t * d, p, lbx, ubx, min_step=1e-12)
+                found = self._line_search(x, f, g, t * d, p, lbx, ubx, min_step=CAUCHY_MIN_STEP)
             if found is None:  # no descent along either direction: a kink at a minimum
                 success = True
                 break

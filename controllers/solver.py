@@ -24,13 +24,17 @@ adaptive barrier update takes ~15 % fewer iterations on the centralized problem 
 class Solver(enum.Enum):
     """Which solver an agent problem uses.
 
-    IPOPT: the reference (any N_c). GAUSS_NEWTON: the fast projected Gauss-Newton
-    (``controllers.gauss_newton``, N_c = 1 only). AUTO: Gauss-Newton where it applies.
+    IPOPT: the reference (any N_c). GAUSS_NEWTON: the projected Gauss-Newton in Python
+    (``controllers.gauss_newton``, N_c = 1 only). NATIVE: the same Gauss-Newton compiled to C,
+    all the agents of a Jacobi iteration in one call (``controllers.native_gn``, N_c = 1, needs
+    a C compiler). AUTO: NATIVE where it applies and a compiler works, else GAUSS_NEWTON where
+    N_c = 1, else IPOPT.
     """
 
     AUTO = "auto"
     IPOPT = "ipopt"
     GAUSS_NEWTON = "gauss-newton"
+    NATIVE = "native"
 
 
 @dataclass(frozen=True)

@@ -90,11 +90,14 @@ def test_gauss_newton_refuses_a_control_horizon_above_one():
     assert AgentProblem(MPCParameters(N_c=2), VehicleLimits(), 0).solver is Solver.IPOPT
 
 
-@pytest.mark.parametrize("preset,n", [("paper", 2), ("paper", 5), ("safe", 2)])
+@pytest.mark.parametrize(
+    "preset,n", [("paper", 2), ("paper", 3), ("paper", 4), ("paper", 5), ("safe", 2), ("safe", 4)]
+)
 def test_fast_and_reference_paths_fly_the_same_closed_loop(preset, n):
-    """Same flight time within one control step and separation within 1 cm. (Not asserted for
-    the safe preset's 3- to 5-UAV cases, where the crossing is decided by who passes first: the
-    two solvers' 1e-8 differences give 10.32 vs 11.72 s on paper-3; README, "sensitive".)"""
+    """Python and compiled Gauss-Newton against IPOPT: the same flight time within one control
+    step and separation within 1 cm. (Not asserted for the safe preset's paper-3 and paper-5,
+    where the crossing is decided by who passes first and the solvers' 1e-8 differences grow:
+    10.32 vs 11.72 s on paper-3, separations 2.168 vs 2.156 m on paper-5; README.)"""
     from controllers.distributed import DistributedMPC
     from mjdmpc.loop import Run, run_closed_loop
     from mjdmpc.plant import KinematicPlant
@@ -104,7 +107,7 @@ def test_fast_and_reference_paths_fly_the_same_closed_loop(preset, n):
     p = presets.get(preset)
     params = p.params_for("distributed")
     out = []
-    for solver in (Solver.IPOPT, Solver.GAUSS_NEWTON):
+    for solver in (Solver.IPOPT, Solver.GAUSS_NEWTON, Solver.NATIVE):
         ctrl = DistributedMPC(s.goals, params, p.limits, solver=solver)
         rec, outcome, err = run_closed_loop(
             ctrl, KinematicPlant(s.initial_state(), params.T_c), s.goals, t_max=30.0
@@ -114,5 +117,6 @@ def test_fast_and_reference_paths_fly_the_same_closed_loop(preset, n):
                 s.name, "distributed", preset, "kinematic", params, p.limits, rec, outcome, {}, err
             ).summary()
         )
-    assert abs(out[0]["flight_time_s"] - out[1]["flight_time_s"]) <= params.T_c
-    assert abs(out[0]["min_separation_m"] - out[1]["min_separation_m"]) <= 0.01
+    for fast in out[1:]:
+        assert abs(out[0]["flight_time_s"] - fast["flight_time_s"]) <= params.T_c
+        assert abs(out[0]["min_separation_m"] - fast["min_separation_m"]) <= 0.01

@@ -1,0 +1,313 @@
+/* The projected Gauss-Newton solver of controllers/gauss_newton.py, in C, for many agents.
+
+   Compiled at run time by controllers/native.py after the CasADi-generated prediction
+   functions of the agent problem (mjd_pred: positions X_1..X_H under a held move;
+   mjd_pred_sens: the same and their Jacobian with respect to the move), so the model is written
+   once, in Python, and only the least-squares assembly of eq. 18 is written here:
+
+     r_T = sqrt(w) (X_k - x_d),                        k = 1..N_p     (tracking)
+     r_u = sqrt(w_u) (u - u_prev)                                     (smoothness)
+     r_D = sqrt(w_ij) max(0, D_eff - ||X_k - X_j,k||),  k = 1..N_D     (collision, per neighbour)
+
+   The Gauss-Newton quantities f = ||r||^2, g = J^T r and H = J^T J are accumulated directly;
+   the iteration (free set, projected Newton step, Armijo backtracking on the projection arc,
+   Cauchy fallback, stopping tests) is line for line the one of BoxGaussNewton.solve, with the
+   same constants, passed in from Python. Agents are independent: they are solved in parallel
+   with OpenMP when more than one thread is asked for. */
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+#include <time.h>
+
+#define NU 6
+
+typedef struct {
+  int n_p, n_d, horizon;
+  double sqrt_w[3], sqrt_wu, sqrt_wij, d_eff, distance_eps;
+  double tol, ftol, armijo, regularisation, newton_min_step, cauchy_min_step;
+  int max_iter, max_cauchy_steps;
+} mjd_settings;
+
+typedef struct {
+  const double *x0, *goal, *u_prev, *lb, *ub; /* (6,), (3,), (6,), (6,), (6,) */
+  const double *others;                       /* (n_others, N_D, 3) shifted positions */
+  int n_others;
+} mjd_agent;
+
+typedef struct {
+  const mjd_settings *s;
+  const mjd_agent *a;
+  const double *arg[2];
+  double *res[2];
+  casadi_int *iw;
+  double *w;
+  double *pos, *dpos; /* (3 H,), (3 H x 6) column-major */
+} mjd_work;
+
+static double now_s(void) {
+  struct timespec t;
+  clock_gettime(CLOCK_MONOTONIC, &t);
+  return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
+}
+
+/* f = ||r(u)||^2 from the predicted positions; with g and h non-NULL also J^T r and J^T J. */
+static double assemble(mjd_work *wk, const double *u, double *g, double *h) {
+  const mjd_settings *s = wk->s;
+  const mjd_agent *a = wk->a;
+  const int rows = 3 * s->horizon;
+  const double *pos = wk->pos, *dp = wk->dpos;
+  double f = 0.0, jrow[NU];
+  if (g) {
+    memset(g, 0, NU * sizeof(double));
+    memset(h, 0, NU * NU * sizeof(double));
+  }
+  for (int k = 0; k < s->n_p; k++) {
+    for (int c = 0; c < 3; c++) {
+      const int row = 3 * k + c;
+      const double r = s->sqrt_w[c] * (pos[row] - a->goal[c]);
+      f += r * r;
+      if (!g) continue;
+      for (int i = 0; i < NU; i++) jrow[i] = s->sqrt_w[c] * dp[i * rows + row];
+      for (int i = 0; i < NU; i++) {
+        g[i] += jrow[i] * r;
+        for (int j = 0; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
+      }
+    }
+  }
+  for (int i = 0; i < NU; i++) {
+    const double r = s->sqrt_wu * (u[i] - a->u_prev[i]);
+    f += r * r;
+    if (!g) continue;
+    g[i] += s->sqrt_wu * r;
+    h[i * NU + i] += s->sqrt_wu * s->sqrt_wu;
+  }
+  for (int j = 0; j < a->n_others; j++) {
+    for (int k = 0; k < s->n_d; k++) {
+      const double *o = a->others + 3 * (j * s->n_d + k);
+      const double dx = pos[3 * k] - o[0], dy = pos[3 * k + 1] - o[1], dz = pos[3 * k + 2] - o[2];
+      const double d = sqrt(dx * dx + dy * dy + dz * dz + s->distance_eps);
+      const double hinge = s->d_eff - d;
+      if (hinge <= 0.0) continue; /* the term and its Jacobian are zero */
+      const double r = s->sqrt_wij * hinge;
+      f += r * r;
+      if (!g) continue;
+      const double cx = -s->sqrt_wij * dx / d, cy = -s->sqrt_wij * dy / d,
+                   cz = -s->sqrt_wij * dz / d;
+      for (int i = 0; i < NU; i++)
+        jrow[i] = cx * dp[i * rows + 3 * k] + cy * dp[i * rows + 3 * k + 1] +
+                  cz * dp[i * rows + 3 * k + 2];
+      for (int i = 0; i < NU; i++) {
+        g[i] += jrow[i] * r;
+        for (int jj = 0; jj < NU; jj++) h[i * NU + jj] += jrow[i] * jrow[jj];
+      }
+    }
+  }
+  return f;
+}
+
+static double evaluate(mjd_work *wk, const double *u, double *g, double *h) {
+  wk->arg[0] = wk->a->x0;
+  wk->arg[1] = u;
+  wk->res[0] = wk->pos;
+  if (g) {
+    wk->res[1] = wk->dpos;
+    mjd_pred_sens(wk->arg, wk->res, wk->iw, wk->w, 0);
+  } else {
+    mjd_pred(wk->arg, wk->res, wk->iw, wk->w, 0);
+  }
+  return assemble(wk, u, g, h);
+}
+
+static void clip(const double *x, const double *lb, const double *ub, double *out) {
+  for (int i = 0; i < NU; i++) out[i] = x[i] < lb[i] ? lb[i] : (x[i] > ub[i] ? ub[i] : x[i]);
+}
+
+/* Backtracking (Armijo) along the projection arc; 1 and (xn, fn, gn, hn) on success. */
+static int line_search(mjd_work *wk, const double *x, double f, const double *g,
+                       const double *dir, double min_step, double *xn, double *fn, double *gn,
+                       double *hn) {
+  const mjd_settings *s = wk->s;
+  double trial[NU];
+  for (double step = 1.0; step >= min_step; step *= 0.5) {
+    for (int i = 0; i < NU; i++) trial[i] = x[i] + step * dir[i];
+    clip(trial, wk->a->lb, wk->a->ub, xn);
+    const double ft = evaluate(wk, xn, NULL, NULL);
+    double slope = 0.0;
+    for (int i = 0; i < NU; i++) slope += g[i] * (xn[i] - x[i]);
+    if (ft < f && ft <= f + 2.0 * s->armijo * slope) {
+      *fn = evaluate(wk, xn, gn, hn);
+      return 1;
+    }
+  }
+  return 0;
+}
+
+/* Solves h[free, free] z = -g[free] by Cholesky (h is J^T J plus a regularised diagonal). */
+static int newton_step(const double *h, const double *g, const int *free_, double *out) {
+  int idx[NU], m = 0;
+  double l[NU * NU], z[NU];
+  for (int i = 0; i < NU; i++) {
+    out[i] = 0.0;
+    if (free_[i]) idx[m++] = i;
+  }
+  for (int i = 0; i < m; i++) {
+    for (int j = 0; j <= i; j++) {
+      double v = h[idx[i] * NU + idx[j]];
+      for (int k = 0; k < j; k++) v -= l[i * NU + k] * l[j * NU + k];
+      if (i == j) {
+        if (v <= 0.0) return 0;
+        l[i * NU + i] = sqrt(v);
+      } else {
+        l[i * NU + j] = v / l[j * NU + j];
+      }
+    }
+  }
+  for (int i = 0; i < m; i++) {
+    double v = -g[idx[i]];
+    for (int k = 0; k < i; k++) v -= l[i * NU + k] * z[k];
+    z[i] = v / l[i * NU + i];
+  }
+  for (int i = m - 1; i >= 0; i--) {
+    double v = z[i];
+    for (int k = i + 1; k < m; k++) v -= l[k * NU + i] * z[k];
+    z[i] = v / l[i * NU + i];
+  }
+  for (int i = 0; i < m; i++) out[idx[i]] = z[i];
+  return 1;
+}
+
+static void solve_one(mjd_work *wk, const double *guess, double *x, int *success,
+                      int *iterations, double *cost) {
+  const mjd_settings *s = wk->s;
+  const double *lb = wk->a->lb, *ub = wk->a->ub;
+  double g[NU], h[NU * NU], xn[NU], gn[NU], hn[NU * NU], dir[NU], fn;
+  int free_[NU], it = 0, cauchy_steps = 0, ok = 0;
+  clip(guess, lb, ub, x);
+  double f = evaluate(wk, x, g, h);
+  while (it < s->max_iter) {
+    it++;
+    double proj = 0.0, diag = 0.0;
+    for (int i = 0; i < NU; i++) {
+      double t = x[i] - g[i];
+      t = t < lb[i] ? lb[i] : (t > ub[i] ? ub[i] : t);
+      proj = fmax(proj, fabs(x[i] - t));
+    }
+    if (proj <= s->tol * fmax(1.0, f)) {
+      ok = 1;
+      break;
+    }
+    for (int i = 0; i < NU; i++) {
+      free_[i] = !((x[i] <= lb[i] && g[i] > 0) || (x[i] >= ub[i] && g[i] < 0));
+      diag = fmax(diag, h[i * NU + i]);
+    }
+    for (int i = 0; i < NU; i++) h[i * NU + i] += s->regularisation * fmax(1.0, diag);
+    int found = newton_step(h, g, free_, dir) &&
+                line_search(wk, x, f, g, dir, s->newton_min_step, xn, &fn, gn, hn);
+    cauchy_steps = found ? 0 : cauchy_steps + 1;
+    if (cauchy_steps > s->max_cauchy_steps) break; /* crawling along a kink: unconverged */
+    if (!found) {
+      double dd = 0.0, curvature = 0.0;
+      for (int i = 0; i < NU; i++) {
+        dir[i] = free_[i] ? -g[i] : 0.0;
+        dd += dir[i] * dir[i];
+      }
+      for (int i = 0; i < NU; i++)
+        for (int j = 0; j < NU; j++) curvature += dir[i] * h[i * NU + j] * dir[j];
+      const double t = curvature > 0.0 ? dd / curvature : 1.0;
+      for (int i = 0; i < NU; i++) dir[i] *= t;
+      found = line_search(wk, x, f, g, dir, s->cauchy_min_step, xn, &fn, gn, hn);
+    }
+    if (!found) { /* no descent along either direction: a kink at a minimum */
+      ok = 1;
+      break;
+    }
+    double moved = 0.0;
+    for (int i = 0; i < NU; i++) moved = fmax(moved, fabs(xn[i] - x[i]));
+    const double decrease = f - fn;
+    memcpy(x, xn, sizeof xn);
+    memcpy(g, gn, sizeof gn);
+    memcpy(h, hn, sizeof hn);
+    f = fn;
+    if (moved <= s->tol || decrease <= s->ftol * fmax(1.0, f)) {
+      ok = 1;
+      break;
+    }
+  }
+  *success = ok;
+  *iterations = it;
+  *cost = f;
+}
+
+static int work_init(mjd_work *wk, const mjd_settings *s) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w, a2, r2, iw2, w2;
+  mjd_pred_sens_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  mjd_pred_work(&a2, &r2, &iw2, &w2);
+  if (iw2 > sz_iw) sz_iw = iw2;
+  if (w2 > sz_w) sz_w = w2;
+  wk->s = s;
+  wk->iw = malloc((size_t)(sz_iw + 1) * sizeof(casadi_int));
+  wk->w = malloc((size_t)(sz_w + 1) * sizeof(double));
+  wk->pos = malloc((size_t)(3 * s->horizon) * sizeof(double));
+  wk->dpos = malloc((size_t)(3 * s->horizon * NU) * sizeof(double));
+  return wk->iw && wk->w && wk->pos && wk->dpos;
+}
+
+static void work_free(mjd_work *wk) {
+  free(wk->iw);
+  free(wk->w);
+  free(wk->pos);
+  free(wk->dpos);
+}
+
+/* Solves n agents' problems. Per agent i: x0, u_prev, lb, ub, guess (6 each), goal (3), its
+   neighbours' rows others[offsets[i] .. offsets[i+1]) of (N_D, 3) positions. Writes the
+   solution x (6), success, iterations, cost and the solve's wall time [s]. Returns 0, or -1
+   when memory ran out. */
+int mjd_solve(int n, const mjd_settings *s, const double *x0, const double *goal,
+              const double *u_prev, const double *lb, const double *ub, const double *guess,
+              const int *offsets, const double *others, double *x, int *success,
+              int *iterations, double *cost, double *time_s, int threads) {
+  int failed = 0;
+#pragma omp parallel num_threads(threads) if (threads > 1 && n > 1)
+  {
+    mjd_work wk;
+    if (!work_init(&wk, s)) {
+#pragma omp atomic write
+      failed = 1;
+    } else {
+#pragma omp for schedule(dynamic, 1)
+      for (int i = 0; i < n; i++) {
+        const double t0 = now_s();
+        mjd_agent a = {x0 + NU * i, goal + 3 * i, u_prev + NU * i, lb + NU * i, ub + NU * i,
+                       others + 3 * (size_t)s->n_d * offsets[i], offsets[i + 1] - offsets[i]};
+        wk.a = &a;
+        solve_one(&wk, guess + NU * i, x + NU * i, success + i, iterations + i, cost + i);
+        time_s[i] = now_s() - t0;
+      }
+    }
+    work_free(&wk);
+  }
+  return failed ? -1 : 0;
+}
+
+/* Positions (n, H, 3) predicted for n agents under their held moves (n, 6). */
+int mjd_predict(int n, int horizon, const double *x0, const double *u, double *pos) {
+  casadi_int sz_arg, sz_res, sz_iw, sz_w;
+  mjd_pred_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
+  casadi_int *iw = malloc((size_t)(sz_iw + 1) * sizeof(casadi_int));
+  double *w = malloc((size_t)(sz_w + 1) * sizeof(double));
+  if (!iw || !w) {
+    free(iw);
+    free(w);
+    return -1;
+  }
+  for (int i = 0; i < n; i++) {
+    const double *arg[2] = {x0 + NU * i, u + NU * i};
+    double *res[1] = {pos + 3 * (size_t)horizon * i};
+    mjd_pred(arg, res, iw, w, 0);
+  }
+  free(iw);
+  free(w);
+  return 0;
+}

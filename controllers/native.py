@@ -1,0 +1,80 @@
+"""C code compiled at run time with the machine's compiler, cached on disk, loaded by ctypes.
+
+A library is named by the SHA-256 of its source, the compiler command and the compiler's
+version, so a changed source or compiler builds anew and an unchanged one is loaded from the
+cache in milliseconds. The cache is ``$MJDMPC_CACHE``, else ``$XDG_CACHE_HOME/mjdmpc``, else
+``~/.cache/mjdmpc``. Builds are written under a temporary name and renamed into place, so
+processes that build the same library at once do not see each other's half-written files.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import hashlib
+import os
+import shutil
+import subprocess
+import tempfile
+from pathlib import Path
+
+CC_FLAGS = ("-O2", "-fPIC", "-shared", "-fopenmp", "-std=c99")
+"""Flags for every build; ``$CC`` chooses the compiler (default: cc, then gcc)."""
+COMPILE_TIMEOUT_S = 300.0
+
+
+class CompilerError(RuntimeError):
+    """No C compiler was found, or it failed on a source (its output is in the message)."""
+
+
+def cache_dir() -> Path:
+    """Where compiled libraries are kept."""
+    if os.environ.get("MJDMPC_CACHE"):
+        return Path(os.environ["MJDMPC_CACHE"])
+    base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+    return Path(base) / "mjdmpc"
+
+
+@functools.cache
+def compiler() -> tuple[str, str]:
+    """(path, version line) of the C compiler; raises CompilerError if there is none."""
+    for name in filter(None, (os.environ.get("CC"), "cc", "gcc", "clang")):
+        path = shutil.which(name)
+        if path:
+            out = subprocess.run([path, "--version"], capture_output=True, text=True, timeout=30)
+            return path, (out.stdout.splitlines() or ["unknown"])[0]
+    raise CompilerError(
+        "no C compiler found ($CC, cc, gcc, clang): install one (Debian: apt install gcc) "
+        "or choose the Python solver (Solver.GAUSS_NEWTON)"
+    )
+
+
+def load(name: str, source: str) -> ctypes.CDLL:
+    """The shared library built from the C ``source`` (compiled once, then cached).
+
+    Raises:
+        CompilerError: no compiler, or the build failed.
+    """
+    cc, version = compiler()
+    key = hashlib.sha256("\0".join((source, cc, version, *CC_FLAGS)).encode()).hexdigest()[:20]
+    directory = cache_dir()
+    target = directory / f"{name}-{key}.so"
+    if not target.exists():
+        directory.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(dir=directory) as tmp:
+            src = Path(tmp) / f"{name}.c"
+            src.write_text(source)
+            out = Path(tmp) / f"{name}.so"
+            try:
+                run = subprocess.run(
+                    [cc, *CC_FLAGS, str(src), "-o", str(out), "-lm"],
+                    capture_output=True,
+                    text=True,
+                    timeout=COMPILE_TIMEOUT_S,
+                )
+            except subprocess.TimeoutExpired as e:
+                raise CompilerError(f"{cc} took over {COMPILE_TIMEOUT_S:.0f} s on {name}") from e
+            if run.returncode != 0:
+                raise CompilerError(f"{cc} failed on {name} ({run.returncode}):\n{run.stderr}")
+            os.replace(out, target)
+    return ctypes.CDLL(str(target))

@@ -1,0 +1,126 @@
+"""The compiled Gauss-Newton solver against the Python one, the CasADi formulation and IPOPT."""
+
+import numpy as np
+import pytest
+
+from controllers import formulation, native
+from controllers.agent_problem import AgentProblem
+from controllers.native_gn import NativeGaussNewton
+from controllers.parameters import VehicleLimits
+from controllers.solver import Solver
+from mjdmpc import presets
+from tests.test_gauss_newton import assert_local_minimum, random_case
+
+LIMITS = VehicleLimits()
+
+
+def batch(params, n_neighbours, count, seed):
+    rng = np.random.default_rng(seed)
+    cases = [random_case(rng, params, n_neighbours) for _ in range(count)]
+    x0, goal, u_prev = (np.array([c[i] for c in cases]) for i in range(3))
+    bounds = [formulation.move_bounds(u, params, LIMITS) for u in u_prev]
+    lb, ub = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+    return x0, goal, u_prev, lb, ub, [c[3] for c in cases]
+
+
+@pytest.mark.parametrize("preset", sorted(presets.PRESETS))
+@pytest.mark.parametrize("n_neighbours", [0, 4])
+def test_native_solver_takes_the_python_solvers_iterates(preset, n_neighbours):
+    """Same algorithm, same constants: the same points to rounding (1e-8) and the same verdict
+    (converged or handed over) on random problems; the cost it reports is the CasADi
+    formulation's ||r||^2 at its point (the C assembly of eq. 18 checked independently)."""
+    p = presets.get(preset).mpc
+    python = AgentProblem(p, LIMITS, n_neighbours, solver=Solver.GAUSS_NEWTON)
+    x0, goal, u_prev, lb, ub, others = batch(p, n_neighbours, 100, seed=12)
+    sol = NativeGaussNewton(p).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    same_verdict = 0
+    for i in range(len(x0)):
+        pv = python._parameter_vector(x0[i], goal[i], u_prev[i], others[i])
+        ref = python._fast.solve(u_prev[i], pv, lb[i], ub[i])
+        np.testing.assert_allclose(sol.x[i], ref.x, atol=1e-8)
+        same_verdict += ref.success == sol.success[i]
+        f = python.cost(x0[i], goal[i], u_prev[i], others[i], sol.x[i])
+        assert sol.cost[i] == pytest.approx(f, rel=1e-10, abs=1e-12)
+    assert same_verdict >= 98
+    assert np.all(sol.time_s > 0) and np.all(sol.iterations >= 1)
+
+
+def test_native_solver_agrees_with_ipopt_and_stops_at_local_minima():
+    """Against the reference directly (as tests/test_gauss_newton.py does for Python)."""
+    p = presets.get("safe").mpc
+    ref = AgentProblem(p, LIMITS, 4, solver=Solver.IPOPT)
+    x0, goal, u_prev, lb, ub, others = batch(p, 4, 100, seed=13)
+    sol = NativeGaussNewton(p).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    rng = np.random.default_rng(0)
+    agree = 0
+    for i in range(len(x0)):
+        b = ref.solve(x0[i], goal[i], u_prev[i], others[i])
+        agree += np.max(np.abs(sol.x[i] - b.moves[0])) <= 1e-5
+        if sol.success[i]:
+            assert_local_minimum(ref, x0[i], goal[i], u_prev[i], others[i], sol.x[i], rng)
+    assert agree >= 85
+
+
+def test_a_batch_of_mixed_neighbour_counts_equals_each_problem_alone():
+    """Agents with 0, 1, 4 and 20 neighbours in one call, over two threads: each result is
+    bit-identical to solving that agent alone on one thread."""
+    p = presets.get("safe").mpc
+    rng = np.random.default_rng(5)
+    cases = [random_case(rng, p, k) for k in (0, 1, 4, 20, 4, 0, 1, 20, 3)]
+    x0, goal, u_prev = (np.array([c[i] for c in cases]) for i in range(3))
+    bounds = [formulation.move_bounds(u, p, LIMITS) for u in u_prev]
+    lb, ub = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
+    others = [c[3] for c in cases]
+    together = NativeGaussNewton(p, threads=2).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    alone = NativeGaussNewton(p, threads=1)
+    for i in range(len(cases)):
+        s = alone.solve(x0[i : i + 1], goal[i : i + 1], u_prev[i : i + 1], lb[i : i + 1],
+                        ub[i : i + 1], u_prev[i : i + 1], [others[i]])  # fmt: skip
+        assert np.array_equal(s.x[0], together.x[i])
+        assert s.success[0] == together.success[i]
+
+
+@pytest.mark.parametrize("preset", sorted(presets.PRESETS))
+def test_native_prediction_is_the_formulations(preset):
+    p = presets.get(preset).mpc
+    rng = np.random.default_rng(3)
+    x0 = np.c_[rng.uniform(-5, 5, (20, 3)), rng.uniform(-0.3, 0.3, (20, 3))]
+    u = rng.uniform(-1, 1, (20, 6)) * LIMITS.u_max
+    np.testing.assert_allclose(
+        NativeGaussNewton(p).predict(x0, u),
+        formulation.predict_positions(x0, u[:, None], p),
+        atol=1e-12,
+    )
+
+
+def test_native_solver_refuses_several_moves():
+    with pytest.raises(ValueError, match="N_c must be 1, got 2"):
+        NativeGaussNewton(presets.get("safe").centralized)
+
+
+def test_a_failed_build_raises_with_the_compilers_message(tmp_path, monkeypatch):
+    monkeypatch.setenv("MJDMPC_CACHE", str(tmp_path))
+    with pytest.raises(native.CompilerError, match="failed on broken") as e:
+        native.load("broken", "int f(void) { return undeclared; }\n")
+    assert "undeclared" in str(e.value)
+
+
+def test_no_compiler_is_a_clear_error(monkeypatch):
+    native.compiler.cache_clear()
+    monkeypatch.setattr(native.shutil, "which", lambda name: None)
+    try:
+        with pytest.raises(native.CompilerError, match="no C compiler found"):
+            native.compiler()
+    finally:
+        native.compiler.cache_clear()
+
+
+def test_the_cache_builds_once(tmp_path, monkeypatch):
+    monkeypatch.setenv("MJDMPC_CACHE", str(tmp_path))
+    src = "int mjd_answer(void) { return 42; }\n"
+    assert native.load("answer", src).mjd_answer() == 42
+    built = sorted(tmp_path.iterdir())
+    assert len(built) == 1 and built[0].suffix == ".so"
+    mtime = built[0].stat().st_mtime_ns
+    assert native.load("answer", src).mjd_answer() == 42
+    assert sorted(tmp_path.iterdir()) == built and built[0].stat().st_mtime_ns == mtime
