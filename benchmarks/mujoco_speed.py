@@ -61,13 +61,13 @@ def main() -> None:
     )
     print(
         f"split: MPC {mpc / wall:.0%}, physics {physics[0] / wall:.0%}, loops and the rest of "
-        f"the plant {(plant - physics[0]) / wall:.0%}, recording and metrics "
-        f"{(wall - mpc - plant) / wall:.0%}"
+        f"the plant {(plant - physics[0]) / wall:.0%}, set-up (scene, solvers), recording and "
+        f"metrics {(wall - mpc - plant) / wall:.0%}"
     )
     st = s["step_time_s"]
     print(
         f"MPC step: median {st['median'] * 1e3:.1f} ms, mean {st['mean'] * 1e3:.1f} ms, max "
-        f"{st['max'] * 1e3:.0f} ms; reached {s['reached']}, flight {s['flight_time_s']} s, "
+        f"{st['max'] * 1e3:.0f} ms; reached {s['reached']}, flight {s['flight_time_s']:.2f} s, "
         f"min separation {s['min_separation_m']:.3f} m"
     )
 

@@ -149,14 +149,17 @@ class DistributedAgent:
         """(6,) the state measured at the start of the step."""
         return self._state
 
-    def begin_step(self, state: np.ndarray) -> PredictionMessage:
-        """Takes the agent's own measured (6,) state; returns its iteration-0 message."""
+    def begin_step(
+        self, state: np.ndarray, positions: np.ndarray | None = None
+    ) -> PredictionMessage:
+        """Takes the agent's own measured (6,) state; returns its iteration-0 message (with
+        the (H, 3) ``positions`` a team predicted for it in one batch, if given)."""
         self._state = np.asarray(state, dtype=float)
         self._moves = np.tile(self.u_prev, (self.params.N_c, 1))
         self.compute_time_s = 0.0
         self.failures = 0
         self.fell_back = False
-        return self.message()
+        return self.message(positions)
 
     def request(self, inbox: list[PredictionMessage]) -> AgentRequest:
         """The agent's problem given the latest messages of (at least) the neighbours within
@@ -255,6 +258,8 @@ class DistributedMPC:
         self.native = native_gn.team_solver(params, solver)
         per_agent = Solver.IPOPT if self.native is not None else solver
         self.problems = ProblemCache(params, limits, n, solver_options, per_agent)
+        if self.native is not None and n - 1 <= SLOT_CAP:
+            self.problems.get(n - 1)  # the reference for unconverged solves, built up front
         self.agents = [
             DistributedAgent(i, goals[i], params, limits, n, self.problems) for i in range(n)
         ]
@@ -303,11 +308,17 @@ class DistributedMPC:
         positions = self.native.predict(states, np.array([a.moves[0] for a in self.agents]))
         return [a.message(positions[a.index]) for a in self.agents]
 
+    def _begin(self, state: np.ndarray) -> list[PredictionMessage]:
+        if self.native is None:
+            return [a.begin_step(state[a.index]) for a in self.agents]
+        positions = self.native.predict(state, np.array([a.u_prev for a in self.agents]))
+        return [a.begin_step(state[a.index], positions[a.index]) for a in self.agents]
+
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
         t0 = time.perf_counter()
         p = self.params
-        inbox = [a.begin_step(state[a.index]) for a in self.agents]
+        inbox = self._begin(np.asarray(state, dtype=float))
         k = np.full(len(self.agents), p.K_i)
         iteration = 0
         while np.max(k) > p.eps and iteration < p.P_max:

@@ -12,8 +12,10 @@
    The Gauss-Newton quantities f = ||r||^2, g = J^T r and H = J^T J are accumulated directly;
    the iteration (free set, projected Newton step, Armijo backtracking on the projection arc,
    Cauchy fallback, stopping tests) is line for line the one of BoxGaussNewton.solve, with the
-   same constants, passed in from Python. Agents are independent: they are solved in parallel
-   with OpenMP when more than one thread is asked for. */
+   same constants, passed in from Python. Where it stops unconverged, the Python path hands
+   over to IPOPT; here a finishing stage (semismooth Gauss-Newton, see finish()) runs first
+   and IPOPT is left only what that stage cannot finish. Agents are independent: they are
+   solved in parallel with OpenMP when more than one thread is asked for. */
 
 #include <math.h>
 #include <stdlib.h>
@@ -26,7 +28,7 @@ typedef struct {
   int n_p, n_d, horizon;
   double sqrt_w[3], sqrt_wu, sqrt_wij, d_eff, distance_eps;
   double tol, ftol, armijo, regularisation, newton_min_step, cauchy_min_step;
-  int max_iter, max_cauchy_steps;
+  int max_iter, max_cauchy_steps, finish_max_iter;
 } mjd_settings;
 
 typedef struct {
@@ -51,8 +53,11 @@ static double now_s(void) {
   return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
-/* f = ||r(u)||^2 from the predicted positions; with g and h non-NULL also J^T r and J^T J. */
-static double assemble(mjd_work *wk, const double *u, double *g, double *h) {
+/* f = ||r(u)||^2 from the predicted positions; with g and h non-NULL also J^T r and J^T J.
+   With hinge non-NULL, every collision term k of every neighbour (active or not) is written
+   there as 7 numbers, its pre-hinge residual a = sqrt(w_ij) (D_eff - d) and gradient b = da/du,
+   and g, h get the smooth terms only (tracking and smoothness); f is always the whole cost. */
+static double assemble(mjd_work *wk, const double *u, double *g, double *h, double *hinge) {
   const mjd_settings *s = wk->s;
   const mjd_agent *a = wk->a;
   const int rows = 3 * s->horizon;
@@ -87,16 +92,20 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h) {
       const double *o = a->others + 3 * (j * s->n_d + k);
       const double dx = pos[3 * k] - o[0], dy = pos[3 * k + 1] - o[1], dz = pos[3 * k + 2] - o[2];
       const double d = sqrt(dx * dx + dy * dy + dz * dz + s->distance_eps);
-      const double hinge = s->d_eff - d;
-      if (hinge <= 0.0) continue; /* the term and its Jacobian are zero */
-      const double r = s->sqrt_wij * hinge;
-      f += r * r;
-      if (!g) continue;
+      const double r = s->sqrt_wij * (s->d_eff - d);
+      if (r > 0.0) f += r * r;
+      if (!g || (r <= 0.0 && !hinge)) continue; /* the term and its Jacobian are zero */
       const double cx = -s->sqrt_wij * dx / d, cy = -s->sqrt_wij * dy / d,
                    cz = -s->sqrt_wij * dz / d;
       for (int i = 0; i < NU; i++)
         jrow[i] = cx * dp[i * rows + 3 * k] + cy * dp[i * rows + 3 * k + 1] +
                   cz * dp[i * rows + 3 * k + 2];
+      if (hinge) {
+        double *t = hinge + 7 * (j * s->n_d + k);
+        t[0] = r;
+        memcpy(t + 1, jrow, sizeof jrow);
+        continue;
+      }
       for (int i = 0; i < NU; i++) {
         g[i] += jrow[i] * r;
         for (int jj = 0; jj < NU; jj++) h[i * NU + jj] += jrow[i] * jrow[jj];
@@ -106,7 +115,7 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h) {
   return f;
 }
 
-static double evaluate(mjd_work *wk, const double *u, double *g, double *h) {
+static double evaluate(mjd_work *wk, const double *u, double *g, double *h, double *hinge) {
   wk->arg[0] = wk->a->x0;
   wk->arg[1] = u;
   wk->res[0] = wk->pos;
@@ -116,7 +125,7 @@ static double evaluate(mjd_work *wk, const double *u, double *g, double *h) {
   } else {
     mjd_pred(wk->arg, wk->res, wk->iw, wk->w, 0);
   }
-  return assemble(wk, u, g, h);
+  return assemble(wk, u, g, h, hinge);
 }
 
 static void clip(const double *x, const double *lb, const double *ub, double *out) {
@@ -132,11 +141,11 @@ static int line_search(mjd_work *wk, const double *x, double f, const double *g,
   for (double step = 1.0; step >= min_step; step *= 0.5) {
     for (int i = 0; i < NU; i++) trial[i] = x[i] + step * dir[i];
     clip(trial, wk->a->lb, wk->a->ub, xn);
-    const double ft = evaluate(wk, xn, NULL, NULL);
+    const double ft = evaluate(wk, xn, NULL, NULL, NULL);
     double slope = 0.0;
     for (int i = 0; i < NU; i++) slope += g[i] * (xn[i] - x[i]);
     if (ft < f && ft <= f + 2.0 * s->armijo * slope) {
-      *fn = evaluate(wk, xn, gn, hn);
+      *fn = evaluate(wk, xn, gn, hn, NULL);
       return 1;
     }
   }
@@ -177,6 +186,130 @@ static int newton_step(const double *h, const double *g, const int *free_, doubl
   return 1;
 }
 
+/* The Gauss-Newton model of the finishing stage at x + delta: the smooth terms' quadratic
+   f_s + 2 g_s.delta + delta' h_s delta plus every collision term as max(0, a + b.delta)^2. */
+static double model(const double *fs_gs_hs, const double *hinge, int nt, const double *delta) {
+  const double *gs = fs_gs_hs + 1, *hs = fs_gs_hs + 1 + NU;
+  double m = fs_gs_hs[0];
+  for (int i = 0; i < NU; i++) {
+    m += 2.0 * gs[i] * delta[i];
+    for (int k = 0; k < NU; k++) m += delta[i] * hs[i * NU + k] * delta[k];
+  }
+  for (int j = 0; j < nt; j++) {
+    double v = hinge[7 * j];
+    for (int i = 0; i < NU; i++) v += hinge[7 * j + 1 + i] * delta[i];
+    if (v > 0.0) m += v * v;
+  }
+  return m;
+}
+
+/* The finishing stage (C only): where Gauss-Newton stopped unconverged, a collision term was
+   about to switch on, which its model cannot see (the term and its Jacobian are zero). This
+   stage keeps every collision term in the model as max(0, a + b delta)^2, so the model is a
+   convex piecewise quadratic; its minimiser over the free variables is found by semismooth
+   Newton steps with backtracking on the model, and the true cost is then searched along the
+   projection arc as before. The cost is C^1, so it stops on the projected gradient, or where
+   the model promises less than FTOL of the cost (rounding). 1 when converged. */
+static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
+  const mjd_settings *s = wk->s;
+  const double *lb = wk->a->lb, *ub = wk->a->ub;
+  const int nt = wk->a->n_others * s->n_d;
+  double quad[1 + NU + NU * NU], g[NU], h[NU * NU], gm[NU], delta[NU], dn[NU], xn[NU];
+  double trial[NU];
+  double *gs = quad + 1, *hs = quad + 1 + NU;
+  int free_[NU], ok = 0;
+  double *hinge = malloc((size_t)(7 * nt + 1) * sizeof(double));
+  if (!hinge) return 0;
+  double f = evaluate(wk, x, gs, hs, hinge);
+  for (int it = 0; it < s->finish_max_iter; it++) {
+    (*iterations)++;
+    quad[0] = f;
+    memcpy(g, gs, NU * sizeof(double));
+    for (int j = 0; j < nt; j++) {
+      const double a = hinge[7 * j];
+      if (a > 0.0) {
+        quad[0] -= a * a;
+        for (int i = 0; i < NU; i++) g[i] += a * hinge[7 * j + 1 + i];
+      }
+    }
+    double proj = 0.0;
+    for (int i = 0; i < NU; i++) {
+      double t = x[i] - g[i];
+      t = t < lb[i] ? lb[i] : (t > ub[i] ? ub[i] : t);
+      proj = fmax(proj, fabs(x[i] - t));
+      free_[i] = !((x[i] <= lb[i] && g[i] > 0) || (x[i] >= ub[i] && g[i] < 0));
+    }
+    if (proj <= s->tol * fmax(1.0, f)) {
+      ok = 1;
+      break;
+    }
+    /* Minimise the model over the free variables: semismooth Newton with backtracking. */
+    memset(delta, 0, sizeof delta);
+    double m = f;
+    for (int round = 0; round < 20; round++) {
+      memcpy(h, hs, sizeof h);
+      for (int i = 0; i < NU; i++) gm[i] = gs[i];
+      for (int i = 0; i < NU; i++)
+        for (int k = 0; k < NU; k++) gm[i] += hs[i * NU + k] * delta[k];
+      for (int j = 0; j < nt; j++) {
+        const double *t = hinge + 7 * j;
+        double v = t[0];
+        for (int i = 0; i < NU; i++) v += t[1 + i] * delta[i];
+        if (v <= 0.0) continue;
+        for (int i = 0; i < NU; i++) {
+          gm[i] += v * t[1 + i];
+          for (int k = 0; k < NU; k++) h[i * NU + k] += t[1 + i] * t[1 + k];
+        }
+      }
+      double diag = 0.0, slope = 0.0;
+      for (int i = 0; i < NU; i++) diag = fmax(diag, h[i * NU + i]);
+      for (int i = 0; i < NU; i++) h[i * NU + i] += s->regularisation * fmax(1.0, diag);
+      if (!newton_step(h, gm, free_, dn)) break;
+      for (int i = 0; i < NU; i++) slope += 2.0 * gm[i] * dn[i];
+      if (-slope <= s->ftol * fmax(1.0, f)) break; /* the model is minimised */
+      int moved = 0;
+      for (double step = 1.0; step >= s->cauchy_min_step; step *= 0.5) {
+        for (int i = 0; i < NU; i++) trial[i] = delta[i] + step * dn[i];
+        const double mt = model(quad, hinge, nt, trial);
+        if (mt <= m + s->armijo * step * slope) {
+          memcpy(delta, trial, sizeof trial);
+          m = mt;
+          moved = 1;
+          break;
+        }
+      }
+      if (!moved) break;
+    }
+    double promised = 0.0;
+    for (int i = 0; i < NU; i++) promised -= g[i] * delta[i];
+    if (promised <= s->ftol * fmax(1.0, f)) { /* nothing left to gain: rounding */
+      ok = 1;
+      break;
+    }
+    int found = 0;
+    for (double step = 1.0; step >= s->cauchy_min_step && !found; step *= 0.5) {
+      for (int i = 0; i < NU; i++) trial[i] = x[i] + step * delta[i];
+      clip(trial, lb, ub, xn);
+      const double ft = evaluate(wk, xn, NULL, NULL, NULL);
+      double slope = 0.0;
+      for (int i = 0; i < NU; i++) slope += g[i] * (xn[i] - x[i]);
+      found = ft < f && ft <= f + 2.0 * s->armijo * slope;
+    }
+    if (!found) break; /* no descent: left to the reference solver */
+    double moved = 0.0;
+    for (int i = 0; i < NU; i++) moved = fmax(moved, fabs(xn[i] - x[i]));
+    memcpy(x, xn, sizeof xn);
+    f = evaluate(wk, x, gs, hs, hinge);
+    if (moved <= s->tol) {
+      ok = 1;
+      break;
+    }
+  }
+  *cost = f;
+  free(hinge);
+  return ok;
+}
+
 static void solve_one(mjd_work *wk, const double *guess, double *x, int *success,
                       int *iterations, double *cost) {
   const mjd_settings *s = wk->s;
@@ -184,7 +317,7 @@ static void solve_one(mjd_work *wk, const double *guess, double *x, int *success
   double g[NU], h[NU * NU], xn[NU], gn[NU], hn[NU * NU], dir[NU], fn;
   int free_[NU], it = 0, cauchy_steps = 0, ok = 0;
   clip(guess, lb, ub, x);
-  double f = evaluate(wk, x, g, h);
+  double f = evaluate(wk, x, g, h, NULL);
   while (it < s->max_iter) {
     it++;
     double proj = 0.0, diag = 0.0;
@@ -234,9 +367,10 @@ static void solve_one(mjd_work *wk, const double *guess, double *x, int *success
       break;
     }
   }
-  *success = ok;
   *iterations = it;
   *cost = f;
+  if (!ok && s->finish_max_iter > 0) ok = finish(wk, x, iterations, cost);
+  *success = ok;
 }
 
 static int work_init(mjd_work *wk, const mjd_settings *s) {

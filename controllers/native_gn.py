@@ -4,8 +4,12 @@ The same algorithm as :class:`controllers.gauss_newton.BoxGaussNewton` (``gauss_
 says how it is split): CasADi generates the C of the prediction (positions over the horizon
 and their Jacobian with respect to the held move, from ``controllers.formulation.predict``,
 the one definition of the model), and the least-squares assembly and the iteration are
-written in C. One library per (T_c, horizon), built once and cached (``controllers.native``);
-the weights, D and the neighbours are arguments, so any number of neighbours fits.
+written in C. Where Gauss-Newton stops unconverged (a collision term about to switch on), a
+finishing stage in C (semismooth Gauss-Newton) takes over before IPOPT would: in the safe
+preset's paper-5 run it finished 60 of the 66 such solves, 58 of them at the point IPOPT
+reaches from there (1e-6). One library per (T_c, horizon), built once and cached
+(``controllers.native``); the weights, D and the neighbours are arguments, so any number of
+neighbours fits.
 
 Why: in Python every Gauss-Newton iteration of a 6-variable problem costs ~150 us of CasADi
 call overhead and small numpy operations; in C it costs a few microseconds, and the
@@ -28,6 +32,9 @@ from controllers import formulation, gauss_newton, kinematics, native
 from controllers.parameters import MPCParameters
 from controllers.solver import Solver
 
+FINISH_MAX_ITER = 30
+"""Iterations of the C-only finishing stage (semismooth Gauss-Newton, ``gauss_newton.c``)
+where Gauss-Newton stops unconverged; 0 leaves those solves to IPOPT, as the Python path."""
 PARALLEL_MIN_AGENTS = 8
 """Below this many agents one thread solves them all (starting threads costs more)."""
 
@@ -52,6 +59,7 @@ class _Settings(ctypes.Structure):
         ("cauchy_min_step", ctypes.c_double),
         ("max_iter", ctypes.c_int),
         ("max_cauchy_steps", ctypes.c_int),
+        ("finish_max_iter", ctypes.c_int),
     ]
 
 
@@ -108,13 +116,20 @@ class NativeGaussNewton:
     Args:
         params: the agents' MPC parameters (N_c must be 1).
         threads: worker threads (default: the cores this process may use).
+        finish_max_iter: iterations of the finishing stage (default FINISH_MAX_ITER; 0: none,
+            exactly the Python solver's algorithm).
 
     Raises:
         ValueError: N_c > 1.
         controllers.native.CompilerError: no C compiler, or the build failed.
     """
 
-    def __init__(self, params: MPCParameters, threads: int | None = None):
+    def __init__(
+        self,
+        params: MPCParameters,
+        threads: int | None = None,
+        finish_max_iter: int | None = None,
+    ):
         if params.N_c != 1:
             raise ValueError(
                 f"the Gauss-Newton solver takes box bounds only: N_c must be 1, got {params.N_c!r}"
@@ -140,6 +155,7 @@ class NativeGaussNewton:
             g.CAUCHY_MIN_STEP,
             g.MAX_ITER,
             g.MAX_CAUCHY_STEPS,
+            FINISH_MAX_ITER if finish_max_iter is None else finish_max_iter,
         )
 
     def solve(

@@ -26,13 +26,15 @@ def batch(params, n_neighbours, count, seed):
 @pytest.mark.parametrize("preset", sorted(presets.PRESETS))
 @pytest.mark.parametrize("n_neighbours", [0, 4])
 def test_native_solver_takes_the_python_solvers_iterates(preset, n_neighbours):
-    """Same algorithm, same constants: the same points to rounding (1e-8) and the same verdict
-    (converged or handed over) on random problems; the cost it reports is the CasADi
-    formulation's ||r||^2 at its point (the C assembly of eq. 18 checked independently)."""
+    """Without its finishing stage it is the same algorithm with the same constants: the same
+    points to rounding (1e-8) and the same verdict (converged or handed over) on random
+    problems; the cost it reports is the CasADi formulation's ||r||^2 at its point (the C
+    assembly of eq. 18 checked independently)."""
     p = presets.get(preset).mpc
     python = AgentProblem(p, LIMITS, n_neighbours, solver=Solver.GAUSS_NEWTON)
     x0, goal, u_prev, lb, ub, others = batch(p, n_neighbours, 100, seed=12)
-    sol = NativeGaussNewton(p).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    solver = NativeGaussNewton(p, finish_max_iter=0)
+    sol = solver.solve(x0, goal, u_prev, lb, ub, u_prev, others)
     same_verdict = 0
     for i in range(len(x0)):
         pv = python._parameter_vector(x0[i], goal[i], u_prev[i], others[i])
@@ -59,6 +61,29 @@ def test_native_solver_agrees_with_ipopt_and_stops_at_local_minima():
         if sol.success[i]:
             assert_local_minimum(ref, x0[i], goal[i], u_prev[i], others[i], sol.x[i], rng)
     assert agree >= 85
+
+
+@pytest.mark.parametrize("preset", sorted(presets.PRESETS))
+def test_the_finishing_stage_reaches_ipopts_point_where_gauss_newton_stops_short(preset):
+    """Of 1000 random problems with four neighbours, those where Gauss-Newton stops
+    unconverged (a collision term about to switch on): the finishing stage converges on at
+    least 80 % of them, each time to the point IPOPT reaches from the same iterate (1e-5) and
+    a local minimum; where Gauss-Newton converged it changes nothing."""
+    p = presets.get(preset).mpc
+    x0, goal, u_prev, lb, ub, others = batch(p, 4, 1000, seed=21)
+    plain = NativeGaussNewton(p, finish_max_iter=0).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    full = NativeGaussNewton(p).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    assert np.array_equal(full.x[plain.success], plain.x[plain.success])
+    ref = AgentProblem(p, LIMITS, 4, solver=Solver.IPOPT)
+    short = np.flatnonzero(~plain.success)
+    assert len(short) >= 3  # the case exists in this sample
+    finished = [i for i in short if full.success[i]]
+    assert len(finished) >= 0.8 * len(short)
+    rng = np.random.default_rng(1)
+    for i in finished:
+        b = ref.refine(x0[i], goal[i], u_prev[i], others[i], plain.x[i])
+        np.testing.assert_allclose(full.x[i], b.moves[0], atol=1e-5)
+        assert_local_minimum(ref, x0[i], goal[i], u_prev[i], others[i], full.x[i], rng)
 
 
 def test_a_batch_of_mixed_neighbour_counts_equals_each_problem_alone():
