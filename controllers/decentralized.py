@@ -70,4 +70,5 @@ class DecentralizedMPC:
             iterations=None,
             failures=int(fallback.sum()),
             fallback=fallback,
+            agent_solve_median_s=float(np.median(times)),
         )

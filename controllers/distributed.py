@@ -133,6 +133,7 @@ class DistributedAgent:
         self.problems = problems or ProblemCache(params, limits, n_agents)
         self.u_prev = np.zeros(6)
         self._state = np.zeros(6)
+        self._shift = np.zeros(3)
         self._moves = np.zeros((params.N_c, 6))
         self._warm: np.ndarray | None = None
         self.compute_time_s = 0.0
@@ -149,12 +150,23 @@ class DistributedAgent:
         """(6,) the state measured at the start of the step."""
         return self._state
 
+    @property
+    def warm(self) -> np.ndarray | None:
+        """(N_c, 6) the initial guess of the next solve (the last solution), or None."""
+        return self._warm
+
+    @property
+    def shift(self) -> np.ndarray:
+        """(3,) how far the agent sees its neighbours shifted this step (right-hand rule)."""
+        return self._shift
+
     def begin_step(
         self, state: np.ndarray, positions: np.ndarray | None = None
     ) -> PredictionMessage:
         """Takes the agent's own measured (6,) state; returns its iteration-0 message (with
         the (H, 3) ``positions`` a team predicted for it in one batch, if given)."""
         self._state = np.asarray(state, dtype=float)
+        self._shift = self.params.right_hand * formulation.left_unit(self._state[:3], self.goal)
         self._moves = np.tile(self.u_prev, (self.params.N_c, 1))
         self.compute_time_s = 0.0
         self.failures = 0
@@ -166,7 +178,7 @@ class DistributedAgent:
         the pruning radius. In a team of up to SLOT_CAP + 1 agents each team-mate has its
         own slot, in sender order (unused slots inactive)."""
         p = self.params
-        shift = p.right_hand * formulation.left_unit(self._state[:3], self.goal)
+        shift = self._shift
         others = [m for m in inbox if m.sender != self.index]
         rows, active = None, None
         if self.n_agents - 1 <= SLOT_CAP:
@@ -265,34 +277,32 @@ class DistributedMPC:
         ]
         self.radius = neighbours.pruning_radius(params, limits)
 
-    def _solve_all(self, requests: list[AgentRequest]) -> list[AgentSolution]:
+    def _solve_all(
+        self, inbox: list[PredictionMessage], near: list[np.ndarray]
+    ) -> list[AgentSolution]:
+        """Every agent's problem of this iteration, from the messages of the last one."""
+        agents = self.agents
         if self.native is None:
-            return [a.solve(r) for a, r in zip(self.agents, requests, strict=True)]
-        rows = [
-            r.neighbours if r.active is None or r.neighbours is None else r.neighbours[r.active > 0]
-            for r in requests
-        ]
-        u_prev = np.array([r.u_prev for r in requests])
-        bounds = [formulation.move_bounds(u, self.params, self.limits) for u in u_prev]
-        lb, ub = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
-        guess = np.array([r.u_prev if r.warm is None else r.warm[0] for r in requests])
-        batch = self.native.solve(
-            np.array([r.state for r in requests]),
-            np.array([r.goal for r in requests]),
-            u_prev,
-            lb,
-            ub,
-            guess,
-            rows,
-        )
+            return [a.solve(a.request([inbox[j] for j in near[a.index]])) for a in agents]
+        nd = self.params.N_D
+        shared = np.array([m.positions[:nd] for m in inbox])  # inbox[j] is agent j's message
+        rows = [shared[near[a.index]] + a.shift if len(near[a.index]) else None for a in agents]
+        u_prev = np.array([a.u_prev for a in agents])
+        lb, ub = formulation.move_bounds(u_prev, self.params, self.limits)
+        guess = np.array([a.u_prev if a.warm is None else a.warm[0] for a in agents])
+        states = np.array([a.state for a in agents])
+        goals = np.array([a.goal for a in agents])
+        batch = self.native.solve(states, goals, u_prev, lb, ub, guess, rows)
         out = []
-        for i, r in enumerate(requests):
+        for a in agents:
+            i = a.index
             if batch.success[i]:
                 outcome = SolveOutcome(
                     batch.x[i], True, "converged", int(batch.iterations[i]), batch.time_s[i]
                 )
                 out.append(AgentSolution(batch.x[i][None], outcome))
                 continue
+            r = a.request([inbox[j] for j in near[i]])  # the reference finishes it
             k = 0 if r.neighbours is None else len(r.neighbours)
             out.append(
                 self.problems.get(k).refine(
@@ -321,12 +331,13 @@ class DistributedMPC:
         inbox = self._begin(np.asarray(state, dtype=float))
         k = np.full(len(self.agents), p.K_i)
         iteration = 0
+        solve_times = []
         while np.max(k) > p.eps and iteration < p.P_max:
             near = neighbours.neighbours_within(
                 np.array([m.positions[0] for m in inbox]), self.radius
             )
-            requests = [a.request([inbox[j] for j in near[a.index]]) for a in self.agents]
-            solutions = self._solve_all(requests)
+            solutions = self._solve_all(inbox, near)
+            solve_times += [s.outcome.time_s for s in solutions]
             k = np.array([a.conclude(s) for a, s in zip(self.agents, solutions, strict=True)])
             inbox = self._messages()
             iteration += 1
@@ -340,4 +351,5 @@ class DistributedMPC:
             iterations=iteration,
             failures=sum(a.failures for a in self.agents),
             fallback=np.array([a.fell_back for a in self.agents]),
+            agent_solve_median_s=float(np.median(solve_times)) if solve_times else None,
         )

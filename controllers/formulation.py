@@ -103,16 +103,18 @@ def collision_residual(
 def move_bounds(
     u_prev: np.ndarray, params: MPCParameters, limits: VehicleLimits
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Box bounds on the N_c moves of one agent, as flat (6 N_c,) arrays.
+    """Box bounds on the N_c moves of one agent, as flat (6 N_c,) arrays (or (n, 6 N_c) for
+    (n, 6) previous inputs).
 
     The first move is bounded by both |u| <= u_max and |u_0 - u_prev| <= du_max; later moves by
     |u| <= u_max (their rate bound is the linear constraint of :func:`rate_constraints`).
     """
-    u_max = limits.u_max
+    u_prev = np.asarray(u_prev, dtype=float)
+    u_max = np.broadcast_to(limits.u_max, u_prev.shape)
     du = limits.du_max(params.T_c)
     lb = [np.maximum(-u_max, u_prev - du)] + [-u_max] * (params.N_c - 1)
     ub = [np.minimum(u_max, u_prev + du)] + [u_max] * (params.N_c - 1)
-    return np.concatenate(lb), np.concatenate(ub)
+    return np.concatenate(lb, axis=-1), np.concatenate(ub, axis=-1)
 
 
 def rate_constraints(moves: list[Any]) -> list[Any]:

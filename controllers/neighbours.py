@@ -16,7 +16,6 @@ cells of side R finds the candidates in O(n) instead of comparing all pairs.
 from __future__ import annotations
 
 import math
-from collections import defaultdict
 
 import numpy as np
 
@@ -32,24 +31,27 @@ def pruning_radius(params: MPCParameters, limits: VehicleLimits) -> float:
 def neighbours_within(points: np.ndarray, radius: float) -> list[np.ndarray]:
     """For each of the (n, 3) points, the sorted indices of the others within ``radius``.
 
-    Uses a uniform grid of cells of side ``radius``: only the 27 cells around a point are
-    searched.
+    Uses a uniform grid of cells of side ``radius``: a point's candidates are the points of
+    the 27 cells around its own, and the distances are computed one cell at a time.
     """
     points = np.asarray(points, dtype=float)
+    n = len(points)
+    out: list[np.ndarray] = [np.zeros(0, dtype=int)] * n
+    if n == 0:
+        return out
     cells = np.floor(points / radius).astype(np.int64)
-    grid: dict[tuple[int, int, int], list[int]] = defaultdict(list)
-    for i, c in enumerate(map(tuple, cells)):
-        grid[c].append(i)
+    occupied, cell_of = np.unique(cells, axis=0, return_inverse=True)
+    cell_of = cell_of.ravel()
+    order = np.argsort(cell_of, kind="stable")
+    members = np.split(order, np.cumsum(np.bincount(cell_of, minlength=len(occupied)))[:-1])
+    index = {tuple(c): k for k, c in enumerate(occupied.tolist())}
     offsets = [(a, b, c) for a in (-1, 0, 1) for b in (-1, 0, 1) for c in (-1, 0, 1)]
-    out = []
-    for i, (cx, cy, cz) in enumerate(cells):
-        candidates = [
-            j for dx, dy, dz in offsets for j in grid.get((cx + dx, cy + dy, cz + dz), ()) if j != i
-        ]
-        if not candidates:
-            out.append(np.zeros(0, dtype=int))
-            continue
-        cand = np.array(sorted(candidates))
-        close = np.linalg.norm(points[cand] - points[i], axis=1) <= radius
-        out.append(cand[close])
+    for k, (cx, cy, cz) in enumerate(occupied.tolist()):
+        around = [index.get((cx + dx, cy + dy, cz + dz)) for dx, dy, dz in offsets]
+        cand = np.sort(np.concatenate([members[j] for j in around if j is not None]))
+        own = members[k]
+        d2 = ((points[own, None, :] - points[None, cand, :]) ** 2).sum(axis=-1)
+        close = (d2 <= radius * radius) & (own[:, None] != cand[None, :])
+        for row, i in enumerate(own):
+            out[i] = cand[close[row]]
     return out

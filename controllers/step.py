@@ -23,6 +23,8 @@ class ControllerStep:
         fallback: (n,) True where the applied input is the safe fallback.
         relaxed: solves whose hard collision constraints were infeasible and were replaced by
             their elastic (least-violation) version (centralized MPC only).
+        agent_solve_median_s: the median wall time of one agent's solve in the step [s]
+            (distributed and decentralized MPC; None for the centralized).
     """
 
     u: np.ndarray
@@ -33,3 +35,4 @@ class ControllerStep:
     failures: int
     fallback: np.ndarray
     relaxed: int = 0
+    agent_solve_median_s: float | None = None

@@ -48,7 +48,6 @@ class BenchSettings:
 def _row(run_summary: dict, n: int, family: str, controller: str) -> dict:
     arrivals = run_summary["arrival_times_s"]
     st = run_summary["step_time_s"]
-    iters = run_summary["iterations_mean"] or 1.0
     return {
         "family": family,
         "n": n,
@@ -57,11 +56,7 @@ def _row(run_summary: dict, n: int, family: str, controller: str) -> dict:
         "steps": run_summary["steps"],
         "step_time_s": st,
         "agent_time_max_median_s": run_summary["agent_time_max_s"]["median"],
-        "agent_solve_estimate_s": None
-        if st["median"] is None
-        else st["median"] / (n * iters)
-        if controller == "distributed"
-        else None,
+        "agent_solve_median_s": run_summary["agent_solve_median_s"],
         "iterations_mean": run_summary["iterations_mean"],
         "reached_share": sum(a is not None for a in arrivals) / n,
         "min_separation_m": run_summary["min_separation_m"],
@@ -140,13 +135,13 @@ def format_report(rows: list[dict]) -> str:
         theirs = " / ".join(f"{v * 1e3:.0f}" for v in paper.TABLE_II[r["controller"]][r["n"]])
         out.append(f"  n = {r['n']} {r['controller']:12} {mine} | {theirs}")
     out.append(
-        "\nswap-N [ms]: median step | largest agent's median | per agent solve (est.)"
-        " | reached | min sep [m] | flight [s] | peak RSS [MiB]"
+        "\nswap-N [ms]: median step | largest agent's median"
+        " | agent solve (median) | reached | min sep [m] | flight [s] | peak RSS [MiB]"
     )
     for r in (r for r in rows if r["family"] == "swap"):
         out.append(
             f"  n = {r['n']:4} {r['controller']:12} {_ms(r['step_time_s']['median']):>9} | "
-            f"{_ms(r['agent_time_max_median_s']):>8} | {_ms(r['agent_solve_estimate_s']):>6} | "
+            f"{_ms(r['agent_time_max_median_s']):>8} | {_ms(r['agent_solve_median_s']):>6} | "
             f"{r['reached_share']:4.0%} | {r['min_separation_m']:5.2f} | "
             f"{'-' if r['flight_time_s'] is None else format(r['flight_time_s'], '.1f'):>5} | "
             f"{r['peak_rss_mib']:.0f}  ({r['outcome']})"

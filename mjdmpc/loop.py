@@ -94,12 +94,21 @@ class Run:
             "duration_s": float(a["t"][-1]),
             "step_time_s": metrics.time_stats(a["step_time_s"]),
             "agent_time_max_s": metrics.time_stats(a["agent_time_max_s"]),
+            "agent_solve_median_s": _agent_solve_median(a.get("agent_solve_median_s")),
             "iterations_mean": float(iters.mean()) if len(iters) and iters[0] >= 0 else None,
             "iterations_max": int(iters.max()) if len(iters) and iters[0] >= 0 else None,
             "params": _params_dict(self.params),
             "limits": _params_dict(self.limits),
             "plant_summary": self.plant_summary,
         }
+
+
+def _agent_solve_median(per_step: np.ndarray | None) -> float | None:
+    """Median over the steps of each step's median agent solve [s] (None where not solved
+    per agent, as in the centralized MPC)."""
+    if per_step is None or not len(per_step) or np.all(np.isnan(per_step)):
+        return None
+    return float(np.nanmedian(per_step))
 
 
 class RunFailed(RuntimeError):

@@ -19,7 +19,8 @@ class Recorder:
 
     Arrays after :meth:`arrays` (K control steps, n UAVs, N_p prediction steps, M fine samples):
     ``t`` (K+1,), ``states`` (K+1, n, 6), ``inputs`` (K, n, 6), ``predictions``
-    (K, n, H, 3), ``step_time_s`` (K,), ``agent_time_max_s`` (K,), ``iterations`` (K,)
+    (K, n, H, 3), ``step_time_s`` (K,), ``agent_time_max_s`` (K,), ``agent_solve_median_s``
+    (K,) (NaN for the centralized MPC), ``iterations`` (K,)
     (-1 where the controller does not iterate), ``failures`` (K,), ``relaxed`` (K,),
     ``fallback`` (K, n),
     ``fine_t`` (M,), ``fine_positions`` (M, n, 3), ``goals`` (n, 3), and ``info_<key>`` for each
@@ -73,6 +74,9 @@ class Recorder:
             "predictions": (np.array([x.predictions for x in s]) if s else np.zeros((0, n, 0, 3))),
             "step_time_s": np.array([x.solve_time_s for x in s]),
             "agent_time_max_s": np.array([x.agent_time_max_s for x in s]),
+            "agent_solve_median_s": np.array(
+                [np.nan if x.agent_solve_median_s is None else x.agent_solve_median_s for x in s]
+            ),
             "iterations": np.array(
                 [-1 if x.iterations is None else x.iterations for x in s], dtype=int
             ),
