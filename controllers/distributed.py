@@ -276,6 +276,7 @@ class DistributedMPC:
             DistributedAgent(i, goals[i], params, limits, n, self.problems) for i in range(n)
         ]
         self.radius = neighbours.pruning_radius(params, limits)
+        self.reach = neighbours.move_box_reach(params, limits)
 
     def _solve_all(
         self, inbox: list[PredictionMessage], near: list[np.ndarray]
@@ -303,10 +304,15 @@ class DistributedMPC:
                 out.append(AgentSolution(batch.x[i][None], outcome))
                 continue
             r = a.request([inbox[j] for j in near[i]])  # the reference finishes it
-            k = 0 if r.neighbours is None else len(r.neighbours)
+            rows = r.neighbours
+            if r.active is None and rows is not None:  # a large team: only who it can reach
+                path = self.native.predict(r.state[None], batch.x[i][None])[0]
+                rows = rows[neighbours.reachable(path, rows, self.params.D_eff + self.reach)]
+                rows = rows if len(rows) else None
+            k = 0 if rows is None else len(rows)
             out.append(
                 self.problems.get(k).refine(
-                    r.state, r.goal, r.u_prev, r.neighbours, batch.x[i], r.active, batch.time_s[i]
+                    r.state, r.goal, r.u_prev, rows, batch.x[i], r.active, batch.time_s[i]
                 )
             )
         return out

@@ -11,6 +11,13 @@ whose predicted first positions are farther apart than
 cannot come within D_eff (seen through the right-hand shift) at any step of the look-ahead:
 their collision terms are exactly zero and leaving them out changes nothing. A uniform grid of
 cells of side R finds the candidates in O(n) instead of comparing all pairs.
+
+Within one solve the move is also confined to its box (|u - u_prev| <= du_max): two moves of
+the box differ by at most 2 du_max per component, so over t = H T_c the predicted path can
+move by at most about 2 sqrt(3) (dv t + sqrt(3) v_max domega t^2) (velocity, then attitude
+turning the velocity). :func:`move_box_reach` is twice that; a neighbour farther than D_eff
+plus it from the path at every step of the look-ahead cannot enter the solve's collision term
+(used to keep the reference problem small in large teams).
 """
 
 from __future__ import annotations
@@ -26,6 +33,27 @@ def pruning_radius(params: MPCParameters, limits: VehicleLimits) -> float:
     """R [m] between two agents' first predicted positions beyond which neither matters."""
     reach = 2.0 * math.sqrt(3.0) * limits.v_max * params.T_c * (params.N_D + 1)
     return params.D_eff + params.right_hand + reach
+
+
+REACH_SAFETY = 2.0
+"""Factor on the estimated path movement within the move box (tests check the estimate)."""
+
+
+def move_box_reach(params: MPCParameters, limits: VehicleLimits) -> float:
+    """How far [m] any move of the box can move the predicted path (REACH_SAFETY times the
+    estimate above)."""
+    du = limits.du_max(params.T_c)
+    t = params.horizon * params.T_c
+    dv, dw = float(du[0]), float(du[3])
+    estimate = 2.0 * math.sqrt(3.0) * (dv * t + math.sqrt(3.0) * limits.v_max * dw * t * t)
+    return REACH_SAFETY * estimate
+
+
+def reachable(path: np.ndarray, others: np.ndarray, distance: float) -> np.ndarray:
+    """(k,) True for the neighbours that come within ``distance`` of the (>= N_D, 3) path at
+    some step; ``others`` is (k, N_D, 3)."""
+    nd = others.shape[1]
+    return (np.linalg.norm(others - path[None, :nd], axis=-1) < distance).any(axis=1)
 
 
 def neighbours_within(points: np.ndarray, radius: float) -> list[np.ndarray]:

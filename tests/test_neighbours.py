@@ -73,3 +73,25 @@ def test_large_teams_get_only_the_slots_they_need():
     close = [PredictionMessage(j, np.full((agent.params.horizon, 3), 1.0 * j)) for j in (1, 2)]
     agent.iterate(close)
     assert set(ctrl.problems._built) == {SLOT_CAP}
+
+
+@pytest.mark.parametrize("preset", sorted(presets.PRESETS))
+def test_move_box_reach_bounds_how_far_a_move_of_the_box_moves_the_path(preset):
+    """Random states (attitudes up to 0.3 rad), random pairs of moves in the same box: the
+    predicted paths never differ by more than the estimate (the reach without its safety
+    factor)."""
+    from controllers import formulation
+
+    p, lim = presets.get(preset).mpc, presets.get(preset).limits
+    estimate = neighbours.move_box_reach(p, lim) / neighbours.REACH_SAFETY
+    rng = np.random.default_rng(8)
+    worst = 0.0
+    for _ in range(200):
+        x0 = np.r_[rng.uniform(-5, 5, 3), rng.uniform(-0.3, 0.3, 3)]
+        u_prev = rng.uniform(-1, 1, 6) * lim.u_max
+        lb, ub = formulation.move_bounds(u_prev, p, lim)
+        corners = rng.integers(0, 2, (2, 6))  # the extreme moves: opposite corners mostly
+        moves = np.where(corners, ub, lb)[:, None, :]
+        a, b = formulation.predict_positions(np.array([x0, x0]), moves, p)
+        worst = max(worst, float(np.linalg.norm(a - b, axis=-1).max()))
+    assert 0.3 * estimate < worst <= estimate
