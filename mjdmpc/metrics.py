@@ -67,12 +67,22 @@ def min_separation(fine_t: np.ndarray, fine_positions: np.ndarray) -> Separation
     """The smallest pairwise distance at the plant's resolution (inf for one UAV)."""
     n = fine_positions.shape[1]
     best = Separation(float("inf"), (-1, -1), float("nan"))
-    for i, j in itertools.combinations(range(n), 2):
-        d = np.linalg.norm(fine_positions[:, i] - fine_positions[:, j], axis=-1)
-        k = int(np.argmin(d))
-        if d[k] < best.distance_m:
-            best = Separation(float(d[k]), (i, j), float(fine_t[k]))
+    for i in range(n - 1):  # one UAV against all later ones at a time: memory O(M n)
+        d = np.linalg.norm(fine_positions[:, i + 1 :] - fine_positions[:, i : i + 1], axis=-1)
+        k, j = np.unravel_index(int(np.argmin(d)), d.shape)
+        if d[k, j] < best.distance_m:
+            best = Separation(float(d[k, j]), (i, i + 1 + int(j)), float(fine_t[k]))
     return best
+
+
+def closest_distance(fine_positions: np.ndarray) -> np.ndarray:
+    """(M,) the smallest pairwise distance at each sample (inf for one UAV)."""
+    n = fine_positions.shape[1]
+    out = np.full(len(fine_positions), np.inf)
+    for i in range(n - 1):
+        d = np.linalg.norm(fine_positions[:, i + 1 :] - fine_positions[:, i : i + 1], axis=-1)
+        np.minimum(out, d.min(axis=1), out=out)
+    return out
 
 
 def pairwise_distances(fine_positions: np.ndarray) -> tuple[list[tuple[int, int]], np.ndarray]:

@@ -13,6 +13,9 @@ import numpy as np  # noqa: E402
 
 from mjdmpc import metrics  # noqa: E402
 
+MAX_LABELLED = 10
+"""Up to this many UAVs the plots label each (and draw every pair's distance)."""
+
 
 def trajectories(
     arrays: dict[str, np.ndarray],
@@ -48,16 +51,24 @@ def trajectories(
     ax.set_ylabel("y [m]")
     ax.set_zlabel("z [m]")
     ax.set_title(title)
-    ax.legend(fontsize=7, loc="upper left")
+    if pos.shape[1] <= MAX_LABELLED:
+        ax.legend(fontsize=7, loc="upper left")
     return _save(fig, path)
 
 
 def distances(arrays: dict[str, np.ndarray], D: float, path: str | Path, title: str = "") -> Path:
-    """Pairwise distances over time with the D line, like the paper's Figs. 8-18."""
-    pairs, d = metrics.pairwise_distances(arrays["fine_positions"])
+    """Pairwise distances over time with the D line, like the paper's Figs. 8-18 (for more
+    than MAX_LABELLED UAVs, the closest pair's distance at each instant instead)."""
+    pos = arrays["fine_positions"]
     fig, ax = plt.subplots(figsize=(6, 3.5))
-    for k, (i, j) in enumerate(pairs):
-        ax.plot(arrays["fine_t"], d[:, k], label=f"{i + 1}-{j + 1}")
+    if pos.shape[1] <= MAX_LABELLED:
+        pairs, d = metrics.pairwise_distances(pos)
+        for k, (i, j) in enumerate(pairs):
+            ax.plot(arrays["fine_t"], d[:, k], label=f"{i + 1}-{j + 1}")
+    else:
+        n_pairs = pos.shape[1] * (pos.shape[1] - 1) // 2
+        closest = metrics.closest_distance(pos)
+        ax.plot(arrays["fine_t"], closest, label=f"closest of {n_pairs} pairs")
     ax.axhline(D, color="k", linestyle="--", label=f"D = {D:g} m")
     ax.set_xlabel("t [s]")
     ax.set_ylabel("distance [m]")

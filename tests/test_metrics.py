@@ -70,3 +70,26 @@ def test_time_stats():
         "std": pytest.approx(np.std([1, 2, 4])),
     }
     assert metrics.time_stats(np.array([]))["median"] is None
+
+
+def test_min_separation_and_closest_distance_match_every_pair_by_brute_force():
+    rng = np.random.default_rng(0)
+    t = np.arange(200.0)
+    pos = rng.normal(size=(200, 12, 3)) * 5
+    pairs, d = metrics.pairwise_distances(pos)
+    k, p = np.unravel_index(np.argmin(d), d.shape)
+    sep = metrics.min_separation(t, pos)
+    assert sep.distance_m == d[k, p] and sep.pair == pairs[p] and sep.time_s == t[k]
+    np.testing.assert_array_equal(metrics.closest_distance(pos), d.min(axis=1))
+
+
+def test_plots_of_a_large_team_draw_the_closest_pair_not_every_pair(tmp_path):
+    """500 UAVs: 124 750 pairs would be as many lines (and legend entries)."""
+    from mjdmpc import plots
+
+    rng = np.random.default_rng(1)
+    t = np.linspace(0, 10, 50)
+    arrays = {"fine_t": t, "fine_positions": rng.normal(size=(50, 500, 3)) * 30}
+    arrays["goals"] = arrays["fine_positions"][-1]
+    assert plots.distances(arrays, 2.0, tmp_path / "d.png").stat().st_size > 0
+    assert plots.trajectories(arrays, tmp_path / "t.png").stat().st_size > 0
