@@ -11,10 +11,10 @@ import time
 
 import numpy as np
 
-from controllers import formulation
-from controllers.agent_problem import AgentProblem
+from controllers import formulation, native_gn
+from controllers.agent_problem import AgentProblem, AgentSolution
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import Solver
+from controllers.solver import SolveOutcome, Solver
 from controllers.step import ControllerStep
 
 
@@ -24,7 +24,7 @@ class DecentralizedMPC:
     Args:
         goals: (n, 3) destinations, ENU [m].
         solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
-        solver: the agents' solver (default: Gauss-Newton where N_c = 1, else IPOPT).
+        solver: the agents' solver (default AUTO, see :class:`controllers.solver.Solver`).
     """
 
     def __init__(
@@ -37,8 +37,13 @@ class DecentralizedMPC:
     ):
         self.goals = np.asarray(goals, dtype=float)
         self.params, self.limits = params, limits
+        self.native = native_gn.team_solver(params, solver)
         self.problem = AgentProblem(
-            params, limits, n_neighbours=0, solver_options=solver_options, solver=solver
+            params,
+            limits,
+            n_neighbours=0,
+            solver_options=solver_options,
+            solver=Solver.IPOPT if self.native is not None else solver,
         )
         n = len(self.goals)
         self.u_prev = np.zeros((n, 6))
@@ -51,8 +56,25 @@ class DecentralizedMPC:
         moves = np.empty((n, self.params.N_c, 6))
         times = np.zeros(n)
         fallback = np.zeros(n, dtype=bool)
+        batch = None
+        if self.native is not None:  # all agents in one call; IPOPT finishes the unconverged
+            lb, ub = formulation.move_bounds(self.u_prev, self.params, self.limits)
+            warm = zip(self.u_prev, self._warm, strict=True)
+            guess = np.array([u if w is None else w[0] for u, w in warm])
+            batch = self.native.solve(state, self.goals, self.u_prev, lb, ub, guess, [None] * n)
         for i in range(n):
-            sol = self.problem.solve(state[i], self.goals[i], self.u_prev[i], None, self._warm[i])
+            if batch is not None and batch.success[i]:
+                it = int(batch.iterations[i])
+                out = SolveOutcome(batch.x[i], True, "converged", it, batch.time_s[i])
+                sol = AgentSolution(batch.x[i][None], out)
+            elif batch is not None:
+                sol = self.problem.refine(
+                    state[i], self.goals[i], self.u_prev[i], None, batch.x[i], None, batch.time_s[i]
+                )
+            else:
+                sol = self.problem.solve(
+                    state[i], self.goals[i], self.u_prev[i], None, self._warm[i]
+                )
             times[i] = sol.outcome.time_s
             if sol.outcome.success:
                 moves[i] = sol.moves
