@@ -12,6 +12,8 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bridge import BridgeError
+from controllers.native import CompilerError
+from controllers.solver import Solver
 from mjdmpc import (
     bench,
     families,
@@ -162,6 +164,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         args.t_max,
         _disturbances(args),
         args.seed,
+        Solver(args.solver),
     )
     req.parameters()  # overrides checked before any work
     out = _writable_dir(args.out)
@@ -347,6 +350,14 @@ def build_parser() -> argparse.ArgumentParser:
         help="what the MPC flies (default: kinematic); mavlink:URL flies the vehicles behind "
         "a MAVLink link, e.g. `mjdmpc sitl` or a PX4/ArduPilot SITL",
     )
+    run.add_argument(
+        "--solver",
+        choices=[s.value for s in Solver],
+        default=Solver.AUTO.value,
+        help="the agents' solver (distributed, decentralized): native (compiled Gauss-Newton, "
+        "batched), gauss-newton (the same in Python), ipopt (the reference); auto: native "
+        "where a C compiler works (default: auto; the centralized MPC uses IPOPT)",
+    )
     _add_output_arguments(run, "runs", "also write the JSON summary here")
     _add_plant_arguments(run)
     mavlink_stream.add_arguments(run)
@@ -427,7 +438,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, ValueError, BridgeError, RenderSetupError) as e:
+    except (CliError, ValueError, BridgeError, RenderSetupError, CompilerError) as e:
         print(f"mjdmpc {args.command}: error: {e}", file=sys.stderr)
         return 2
 

@@ -15,6 +15,7 @@ from controllers.centralized import CentralizedMPC
 from controllers.decentralized import DecentralizedMPC
 from controllers.distributed import DistributedMPC
 from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solver import Solver
 from mjdmpc import loop, presets, recorder
 from mjdmpc.plant import KinematicPlant, Plant
 from mjdmpc.plant_mujoco import Disturbances
@@ -53,6 +54,9 @@ class RunRequest:
     """MuJoCo plant only: wind, gusts, mass mismatch, motor lag (None: still air)."""
     seed: int = 0
     """Seed of the plant's randomness (gusts)."""
+    solver: Solver = Solver.AUTO
+    """The agents' solver (distributed and decentralized MPC); the centralized MPC solves
+    with IPOPT."""
 
     def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
         p = presets.get(self.preset)
@@ -107,7 +111,17 @@ def execute(
     any work; errors during the run end it and are kept in the run (``Run.error``).
     """
     params, limits = request.parameters()
-    controller = CONTROLLERS[request.controller](request.scenario.goals, params, limits)
+    kind = request.controller
+    if kind is ControllerKind.CENTRALIZED:
+        if request.solver not in (Solver.AUTO, Solver.IPOPT):
+            raise ValueError(
+                f"--solver {request.solver.value}: the centralized MPC solves with IPOPT only"
+            )
+        controller = CentralizedMPC(request.scenario.goals, params, limits)
+    else:
+        controller = CONTROLLERS[kind](
+            request.scenario.goals, params, limits, solver=request.solver
+        )
     plant = make_plant(request, params)
     total = int(round(request.t_max / params.T_c))
     desc = f"{request.scenario.name} {request.controller.value} ({request.preset})"

@@ -38,6 +38,7 @@ def test_scenarios_lists_builtins_and_presets(capsys):
         (["run", "paper-2", "--t-max", "abc"], "--t-max: expected a number, got 'abc'"),
         (["run", "paper-2", "--bogus"], "unrecognized arguments: --bogus"),
         (["bench", "--max-n", "0"], "--max-n: expected an integer >= 1, got '0'"),
+        (["run", "paper-2", "--solver", "magic"], "--solver: invalid choice: 'magic'"),
     ],
 )
 def test_bad_flags_exit_2_naming_the_flag(argv, message, capsys):
@@ -166,3 +167,16 @@ def test_paper_tables_print_the_measured_beside_the_papers(tmp_path):
     assert "420 / 6800 / 12420 / 3530" in text  # Table II's centralized 2-UAV row, in ms
     assert (tmp_path / "compute-time-paper.png").exists()
     assert (tmp_path / "paper-2-distributed-paper-kinematic-trajectories.png").exists()
+
+
+@pytest.mark.parametrize("solver", ["ipopt", "gauss-newton", "native"])
+def test_run_takes_the_agents_solver(solver, tmp_path):
+    argv = ["run", "paper-2", "--solver", solver, "--t-max", "1", "--quiet"]
+    assert main(argv + ["--out", str(tmp_path), "--json", str(tmp_path / "s.json")]) == 0
+    assert json.loads((tmp_path / "s.json").read_text())["steps"] == 5
+
+
+def test_the_centralized_mpc_refuses_a_solver_other_than_ipopt(tmp_path, capsys):
+    argv = ["run", "paper-2", "--controller", "centralized", "--solver", "native"]
+    assert main(argv + ["--t-max", "1", "--quiet", "--out", str(tmp_path)]) == 2
+    assert "--solver native: the centralized MPC solves with IPOPT only" in capsys.readouterr().err

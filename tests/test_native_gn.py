@@ -149,3 +149,27 @@ def test_the_cache_builds_once(tmp_path, monkeypatch):
     mtime = built[0].stat().st_mtime_ns
     assert native.load("answer", src).mjd_answer() == 42
     assert sorted(tmp_path.iterdir()) == built and built[0].stat().st_mtime_ns == mtime
+
+
+@pytest.mark.parametrize("cls", ["distributed", "decentralized"])
+def test_teams_take_the_same_inputs_from_the_compiled_and_the_python_solver(cls):
+    """Ten closed-loop steps of paper-5 (safe preset), batched C against per-agent Python."""
+    from controllers.decentralized import DecentralizedMPC
+    from controllers.distributed import DistributedMPC
+    from mjdmpc.plant import KinematicPlant
+    from mjdmpc.scenario import paper_scenario
+
+    ctrl_cls = DistributedMPC if cls == "distributed" else DecentralizedMPC
+    s = paper_scenario(5)
+    p = presets.get("safe")
+    inputs = []
+    for solver in (Solver.GAUSS_NEWTON, Solver.NATIVE):
+        ctrl = ctrl_cls(s.goals, p.mpc, p.limits, solver=solver)
+        plant = KinematicPlant(s.initial_state(), p.mpc.T_c)
+        state, us = plant.reset(), []
+        for _ in range(10):
+            step = ctrl.step(state)
+            us.append(step.u)
+            state = plant.step(step.u).state
+        inputs.append(np.array(us))
+    np.testing.assert_allclose(inputs[0], inputs[1], atol=1e-8)
