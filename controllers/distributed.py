@@ -302,20 +302,24 @@ class DistributedMPC:
                     batch.x[i], True, "converged", int(batch.iterations[i]), batch.time_s[i]
                 )
                 out.append(AgentSolution(batch.x[i][None], outcome))
-                continue
-            r = a.request([inbox[j] for j in near[i]])  # the reference finishes it
-            rows = r.neighbours
-            if r.active is None and rows is not None:  # a large team: only who it can reach
-                path = self.native.predict(r.state[None], batch.x[i][None])[0]
-                rows = rows[neighbours.reachable(path, rows, self.params.D_eff + self.reach)]
-                rows = rows if len(rows) else None
-            k = 0 if rows is None else len(rows)
-            out.append(
-                self.problems.get(k).refine(
-                    r.state, r.goal, r.u_prev, rows, batch.x[i], r.active, batch.time_s[i]
-                )
-            )
+            else:
+                request = a.request([inbox[j] for j in near[i]])
+                out.append(self._finish(request, batch.x[i], batch.time_s[i]))
         return out
+
+    def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:
+        """IPOPT finishes a compiled solve that did not converge, from its last iterate. In a
+        large team (no fixed slots) its problem gets only the neighbours the move box can
+        reach from there (``neighbours.move_box_reach``), so it stays small."""
+        rows = r.neighbours
+        if r.active is None and rows is not None:
+            path = self.native.predict(r.state[None], start[None])[0]
+            rows = rows[neighbours.reachable(path, rows, self.params.D_eff + self.reach)]
+            rows = rows if len(rows) else None
+        k = 0 if rows is None else len(rows)
+        return self.problems.get(k).refine(
+            r.state, r.goal, r.u_prev, rows, start, r.active, spent_s
+        )
 
     def _messages(self) -> list[PredictionMessage]:
         if self.native is None:
