@@ -105,6 +105,10 @@ def _ms(x: float | None) -> str:
     return "-" if x is None else f"{x * 1e3:.2f}"
 
 
+def _us(x: float | None) -> str:
+    return "-" if x is None else f"{x * 1e6:.1f}"
+
+
 def _line(r: dict) -> str:
     st = r["step_time_s"]
     return (
@@ -136,12 +140,12 @@ def format_report(rows: list[dict]) -> str:
         out.append(f"  n = {r['n']} {r['controller']:12} {mine} | {theirs}")
     out.append(
         "\nswap-N [ms]: median step | largest agent's median"
-        " | agent solve (median) | reached | min sep [m] | flight [s] | peak RSS [MiB]"
+        " | agent solve [us] | reached | min sep [m] | flight [s] | peak RSS [MiB]"
     )
     for r in (r for r in rows if r["family"] == "swap"):
         out.append(
             f"  n = {r['n']:4} {r['controller']:12} {_ms(r['step_time_s']['median']):>9} | "
-            f"{_ms(r['agent_time_max_median_s']):>8} | {_ms(r['agent_solve_median_s']):>6} | "
+            f"{_ms(r['agent_time_max_median_s']):>8} | {_us(r['agent_solve_median_s']):>6} | "
             f"{r['reached_share']:4.0%} | {r['min_separation_m']:5.2f} | "
             f"{'-' if r['flight_time_s'] is None else format(r['flight_time_s'], '.1f'):>5} | "
             f"{r['peak_rss_mib']:.0f}  ({r['outcome']})"
