@@ -53,8 +53,16 @@ def load(name: str, source: str) -> ctypes.CDLL:
     """The shared library built from the C ``source`` (compiled once, then cached).
 
     Raises:
-        CompilerError: no compiler, or the build failed.
+        CompilerError: no compiler, the build failed, the cache cannot be written, or the
+            library does not load.
     """
+    try:
+        return _load(name, source)
+    except OSError as e:
+        raise CompilerError(f"{name}: {e} (cache: {cache_dir()}, set $MJDMPC_CACHE)") from e
+
+
+def _load(name: str, source: str) -> ctypes.CDLL:
     cc, version = compiler()
     key = hashlib.sha256("\0".join((source, cc, version, *CC_FLAGS)).encode()).hexdigest()[:20]
     directory = cache_dir()

@@ -173,3 +173,29 @@ def test_teams_take_the_same_inputs_from_the_compiled_and_the_python_solver(cls)
             state = plant.step(step.u).state
         inputs.append(np.array(us))
     np.testing.assert_allclose(inputs[0], inputs[1], atol=1e-8)
+
+
+def test_an_unwritable_cache_is_a_compiler_error_naming_it(tmp_path, monkeypatch):
+    blocker = tmp_path / "not-a-directory"
+    blocker.write_text("")
+    monkeypatch.setenv("MJDMPC_CACHE", str(blocker / "cache"))
+    with pytest.raises(native.CompilerError, match="set \\$MJDMPC_CACHE"):
+        native.load("answer", "int mjd_answer(void) { return 42; }\n")
+
+
+def test_without_a_compiler_auto_falls_back_to_python_with_a_warning(monkeypatch):
+    from controllers import native_gn
+    from controllers.distributed import DistributedMPC
+
+    def no_compiler(*args):
+        raise native.CompilerError("no C compiler found (test)")
+
+    monkeypatch.setattr(native_gn, "_library", no_compiler)
+    goals = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0]])
+    with pytest.warns(UserWarning, match="compiled solver is unavailable"):
+        ctrl = DistributedMPC(goals)
+    assert ctrl.native is None
+    with pytest.raises(native.CompilerError):
+        DistributedMPC(goals, solver=Solver.NATIVE)
+    step = ctrl.step(np.zeros((2, 6)))
+    assert step.failures == 0 and np.all(np.isfinite(step.u))
