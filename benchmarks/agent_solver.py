@@ -11,7 +11,6 @@ solver on one thread and on all cores. Medians of repeated runs, all in this one
 from __future__ import annotations
 
 import argparse
-import os
 import sys
 import time
 from pathlib import Path
@@ -22,7 +21,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from controllers import formulation  # noqa: E402
 from controllers.agent_problem import AgentProblem  # noqa: E402
-from controllers.native_gn import NativeGaussNewton  # noqa: E402
+from controllers.native_gn import NativeGaussNewton, available_cores  # noqa: E402
 from controllers.solver import Solver  # noqa: E402
 from mjdmpc import presets  # noqa: E402
 from tests.test_gauss_newton import random_case  # noqa: E402
@@ -70,7 +69,7 @@ def main() -> None:
     for name, value in times.items():
         print(f"  {name:36} {value * 1e3:8.3f} ms   ({base / value:6.0f}x IPOPT)")
 
-    cores = len(os.sched_getaffinity(0))
+    cores = available_cores()
     print(f"a team's batch (compiled), median of 20 calls; this machine has {cores} cores:")
     for n in (100, 500):
         idx = rng.integers(0, len(cases), n)

@@ -18,8 +18,11 @@ import subprocess
 import tempfile
 from pathlib import Path
 
-CC_FLAGS = ("-O2", "-fPIC", "-shared", "-fopenmp", "-std=c99")
-"""Flags for every build; ``$CC`` chooses the compiler (default: cc, then gcc)."""
+CC_FLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
+"""Flags for every build; ``$CC`` chooses the compiler (default: cc, then gcc, then clang)."""
+OPENMP_FLAG = "-fopenmp"
+"""Tried first; a compiler without OpenMP (Apple's clang) builds without it, serially (the
+pragmas are then ignored)."""
 COMPILE_TIMEOUT_S = 300.0
 
 
@@ -64,7 +67,8 @@ def load(name: str, source: str) -> ctypes.CDLL:
 
 def _load(name: str, source: str) -> ctypes.CDLL:
     cc, version = compiler()
-    key = hashlib.sha256("\0".join((source, cc, version, *CC_FLAGS)).encode()).hexdigest()[:20]
+    flags = (*CC_FLAGS, OPENMP_FLAG)
+    key = hashlib.sha256("\0".join((source, cc, version, *flags)).encode()).hexdigest()[:20]
     directory = cache_dir()
     target = directory / f"{name}-{key}.so"
     if not target.exists():
@@ -73,16 +77,22 @@ def _load(name: str, source: str) -> ctypes.CDLL:
             src = Path(tmp) / f"{name}.c"
             src.write_text(source)
             out = Path(tmp) / f"{name}.so"
-            try:
-                run = subprocess.run(
-                    [cc, *CC_FLAGS, str(src), "-o", str(out), "-lm"],
-                    capture_output=True,
-                    text=True,
-                    timeout=COMPILE_TIMEOUT_S,
-                )
-            except subprocess.TimeoutExpired as e:
-                raise CompilerError(f"{cc} took over {COMPILE_TIMEOUT_S:.0f} s on {name}") from e
+            run = _compile(cc, [OPENMP_FLAG], src, out, name)
+            if run.returncode != 0:
+                run = _compile(cc, [], src, out, name)
             if run.returncode != 0:
                 raise CompilerError(f"{cc} failed on {name} ({run.returncode}):\n{run.stderr}")
             os.replace(out, target)
     return ctypes.CDLL(str(target))
+
+
+def _compile(cc: str, extra: list[str], src: Path, out: Path, name: str):
+    try:
+        return subprocess.run(
+            [cc, *CC_FLAGS, *extra, str(src), "-o", str(out), "-lm"],
+            capture_output=True,
+            text=True,
+            timeout=COMPILE_TIMEOUT_S,
+        )
+    except subprocess.TimeoutExpired as e:
+        raise CompilerError(f"{cc} took over {COMPILE_TIMEOUT_S:.0f} s on {name}") from e

@@ -92,7 +92,8 @@ def _library(T_c: float, horizon: int) -> ctypes.CDLL:
     gen = ca.CodeGenerator("mjd_pred", {"with_header": False})
     gen.add(ca.Function("mjd_pred", [x0, u], [pos]))
     gen.add(ca.Function("mjd_pred_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]))
-    lib = native.load(f"mjdmpc_gn_h{horizon}", gen.dump() + "\n" + _SOURCE.read_text())
+    source = "#define _POSIX_C_SOURCE 199309L /* clock_gettime */\n" + gen.dump() + "\n"
+    lib = native.load(f"mjdmpc_gn_h{horizon}", source + _SOURCE.read_text())
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
     lib.mjd_solve.argtypes = [ctypes.c_int, ctypes.POINTER(_Settings)] + [dp] * 6 + [ip, dp]
     lib.mjd_solve.argtypes += [dp, ip, ip, dp, dp, ctypes.c_int]
@@ -108,6 +109,12 @@ def _ptr(a: np.ndarray, kind=ctypes.c_double):
 
 def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape))
+
+
+def available_cores() -> int:
+    """The cores this process may run on."""
+    affinity = getattr(os, "sched_getaffinity", None)  # Linux
+    return len(affinity(0)) if affinity else os.cpu_count() or 1
 
 
 class NativeGaussNewton:
@@ -135,7 +142,7 @@ class NativeGaussNewton:
                 f"the Gauss-Newton solver takes box bounds only: N_c must be 1, got {params.N_c!r}"
             )
         self.params = params
-        self.threads = threads or len(os.sched_getaffinity(0))
+        self.threads = threads or available_cores()
         self._lib = _library(params.T_c, params.horizon)
         g = gauss_newton
         self._settings = _Settings(

@@ -199,3 +199,22 @@ def test_without_a_compiler_auto_falls_back_to_python_with_a_warning(monkeypatch
         DistributedMPC(goals, solver=Solver.NATIVE)
     step = ctrl.step(np.zeros((2, 6)))
     assert step.failures == 0 and np.all(np.isfinite(step.u))
+
+
+def test_a_compiler_without_openmp_builds_the_solver_serially(tmp_path, monkeypatch):
+    """As Apple's clang would: the OpenMP flag is refused, the build is retried without it
+    and the solver gives the same answer on one thread."""
+    from controllers import native_gn
+
+    monkeypatch.setenv("MJDMPC_CACHE", str(tmp_path))
+    monkeypatch.setattr(native, "OPENMP_FLAG", "-fno-such-flag-here")
+    native_gn._library.cache_clear()
+    p = presets.get("paper").mpc
+    try:
+        serial = NativeGaussNewton(p, threads=2)
+        x0, goal, u_prev, lb, ub, others = batch(p, 4, 20, seed=3)
+        a = serial.solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    finally:
+        native_gn._library.cache_clear()
+    b = NativeGaussNewton(p, threads=1).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    assert np.array_equal(a.x, b.x)
