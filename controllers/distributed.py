@@ -310,9 +310,11 @@ class DistributedMPC:
     def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:
         """IPOPT finishes a compiled solve that did not converge, from its last iterate. In a
         large team (no fixed slots) its problem gets only the neighbours the move box can
-        reach from there (``neighbours.move_box_reach``), so it stays small."""
+        reach from there (``neighbours.move_box_reach``, for an agent within
+        ``REACH_MAX_TILT`` of level), so it stays small."""
         rows = r.neighbours
-        if r.active is None and rows is not None:
+        level = np.all(np.abs(r.state[3:5]) <= neighbours.REACH_MAX_TILT)
+        if r.active is None and rows is not None and level:
             path = self.native.predict(r.state[None], start[None])[0]
             rows = rows[neighbours.reachable(path, rows, self.params.D_eff + self.reach)]
             rows = rows if len(rows) else None

@@ -15,9 +15,10 @@ cells of side R finds the candidates in O(n) instead of comparing all pairs.
 Within one solve the move is also confined to its box (|u - u_prev| <= du_max): two moves of
 the box differ by at most 2 du_max per component, so over t = H T_c the predicted path can
 move by at most about 2 sqrt(3) (dv t + sqrt(3) v_max domega t^2) (velocity, then attitude
-turning the velocity). :func:`move_box_reach` is twice that; a neighbour farther than D_eff
-plus it from the path at every step of the look-ahead cannot enter the solve's collision term
-(used to keep the reference problem small in large teams).
+turning the velocity; for |roll|, |pitch| <= REACH_MAX_TILT). :func:`move_box_reach` is twice
+that; a neighbour farther than D_eff plus it from the path at every step of the look-ahead
+cannot enter the solve's collision term (used to keep the reference problem small in large
+teams).
 """
 
 from __future__ import annotations
@@ -37,6 +38,10 @@ def pruning_radius(params: MPCParameters, limits: VehicleLimits) -> float:
 
 REACH_SAFETY = 2.0
 """Factor on the estimated path movement within the move box (tests check the estimate)."""
+REACH_MAX_TILT = 0.5
+"""|roll|, |pitch| [rad] up to which the estimate is used (and tested): the Euler-rate map
+T(phi, theta) amplifies the body rates as |theta| grows (1/cos theta), so beyond this an
+agent keeps every neighbour."""
 
 
 def move_box_reach(params: MPCParameters, limits: VehicleLimits) -> float:

@@ -77,9 +77,9 @@ def test_large_teams_get_only_the_slots_they_need():
 
 @pytest.mark.parametrize("preset", sorted(presets.PRESETS))
 def test_move_box_reach_bounds_how_far_a_move_of_the_box_moves_the_path(preset):
-    """Random states (attitudes up to 0.3 rad), random pairs of moves in the same box: the
-    predicted paths never differ by more than the estimate (the reach without its safety
-    factor)."""
+    """Random states (roll and pitch up to REACH_MAX_TILT, any yaw), random pairs of extreme
+    moves in the same box: the predicted paths never differ by more than the estimate (the
+    reach without its safety factor)."""
     from controllers import formulation
 
     p, lim = presets.get(preset).mpc, presets.get(preset).limits
@@ -87,7 +87,8 @@ def test_move_box_reach_bounds_how_far_a_move_of_the_box_moves_the_path(preset):
     rng = np.random.default_rng(8)
     worst = 0.0
     for _ in range(200):
-        x0 = np.r_[rng.uniform(-5, 5, 3), rng.uniform(-0.3, 0.3, 3)]
+        tilt = neighbours.REACH_MAX_TILT
+        x0 = np.r_[rng.uniform(-5, 5, 3), rng.uniform(-tilt, tilt, 2), rng.uniform(-3, 3)]
         u_prev = rng.uniform(-1, 1, 6) * lim.u_max
         lb, ub = formulation.move_bounds(u_prev, p, lim)
         corners = rng.integers(0, 2, (2, 6))  # the extreme moves: opposite corners mostly
