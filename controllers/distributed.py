@@ -276,7 +276,6 @@ class DistributedMPC:
             DistributedAgent(i, goals[i], params, limits, n, self.problems) for i in range(n)
         ]
         self.radius = neighbours.pruning_radius(params, limits)
-        self.reach = neighbours.move_box_reach(params, limits)
 
     def _solve_all(
         self, inbox: list[PredictionMessage], near: list[np.ndarray]
@@ -310,13 +309,12 @@ class DistributedMPC:
     def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:
         """IPOPT finishes a compiled solve that did not converge, from its last iterate. In a
         large team (no fixed slots) its problem gets only the neighbours the move box can
-        reach from there (``neighbours.move_box_reach``, for an agent within
-        ``REACH_MAX_TILT`` of level), so it stays small."""
+        reach from there (``neighbours.move_box_reach`` at its pitch), so it stays small."""
         rows = r.neighbours
-        level = np.all(np.abs(r.state[3:5]) <= neighbours.REACH_MAX_TILT)
-        if r.active is None and rows is not None and level:
+        reach = neighbours.move_box_reach(self.params, self.limits, r.state[4])
+        if r.active is None and rows is not None and np.isfinite(reach):
             path = self.native.predict(r.state[None], start[None])[0]
-            rows = rows[neighbours.reachable(path, rows, self.params.D_eff + self.reach)]
+            rows = rows[neighbours.reachable(path, rows, self.params.D_eff + reach)]
             rows = rows if len(rows) else None
         k = 0 if rows is None else len(rows)
         return self.problems.get(k).refine(

@@ -14,11 +14,13 @@ cells of side R finds the candidates in O(n) instead of comparing all pairs.
 
 Within one solve the move is also confined to its box (|u - u_prev| <= du_max): two moves of
 the box differ by at most 2 du_max per component, so over t = H T_c the predicted path can
-move by at most about 2 sqrt(3) (dv t + sqrt(3) v_max domega t^2) (velocity, then attitude
-turning the velocity; for |roll|, |pitch| <= REACH_MAX_TILT). :func:`move_box_reach` is twice
-that; a neighbour farther than D_eff plus it from the path at every step of the look-ahead
-cannot enter the solve's collision term (used to keep the reference problem small in large
-teams).
+move by at most about 2 sqrt(3) (dv t + F v_max domega t^2): the velocity, then the attitude
+turning it, where F = ||T(phi, theta)||_F = sqrt(2 + tan^2 theta + 1 / cos^2 theta) is the
+Euler-rate map's gain (sqrt(3) when level), taken at the largest pitch the horizon can reach.
+:func:`move_box_reach` is twice that; a neighbour farther than D_eff plus it from the path at
+every step of the look-ahead cannot enter the solve's collision term (used to keep the
+reference problem small in large teams). Near theta = +-90 deg F is unbounded and the reach
+is infinite: such an agent keeps every neighbour.
 """
 
 from __future__ import annotations
@@ -38,19 +40,28 @@ def pruning_radius(params: MPCParameters, limits: VehicleLimits) -> float:
 
 REACH_SAFETY = 2.0
 """Factor on the estimated path movement within the move box (tests check the estimate)."""
-REACH_MAX_TILT = 0.5
-"""|roll|, |pitch| [rad] up to which the estimate is used (and tested): the Euler-rate map
-T(phi, theta) amplifies the body rates as |theta| grows (1/cos theta), so beyond this an
-agent keeps every neighbour."""
+REACH_MAX_PITCH = 1.5
+"""Pitch [rad] beyond which the reach is infinite (T(phi, theta) is singular at pi/2)."""
 
 
-def move_box_reach(params: MPCParameters, limits: VehicleLimits) -> float:
-    """How far [m] any move of the box can move the predicted path (REACH_SAFETY times the
-    estimate above)."""
+def _euler_rate_gain(theta: float) -> float:
+    """||T(phi, theta)||_F, the same for every roll."""
+    return math.sqrt(2.0 + math.tan(theta) ** 2 + 1.0 / math.cos(theta) ** 2)
+
+
+def move_box_reach(params: MPCParameters, limits: VehicleLimits, theta: float = 0.0) -> float:
+    """How far [m] any move of the box can move the predicted path of an agent at pitch
+    ``theta`` (REACH_SAFETY times the estimate above; inf near theta = +-90 deg)."""
     du = limits.du_max(params.T_c)
     t = params.horizon * params.T_c
     dv, dw = float(du[0]), float(du[3])
-    estimate = 2.0 * math.sqrt(3.0) * (dv * t + math.sqrt(3.0) * limits.v_max * dw * t * t)
+    pitch = abs(theta)
+    for _ in range(2):  # the largest pitch reachable over the horizon, refined once
+        gain = _euler_rate_gain(min(pitch, REACH_MAX_PITCH))
+        pitch = abs(theta) + gain * limits.omega_max * t
+    if pitch >= REACH_MAX_PITCH:
+        return math.inf
+    estimate = 2.0 * math.sqrt(3.0) * (dv * t + _euler_rate_gain(pitch) * limits.v_max * dw * t * t)
     return REACH_SAFETY * estimate
 
 

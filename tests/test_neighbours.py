@@ -77,22 +77,25 @@ def test_large_teams_get_only_the_slots_they_need():
 
 @pytest.mark.parametrize("preset", sorted(presets.PRESETS))
 def test_move_box_reach_bounds_how_far_a_move_of_the_box_moves_the_path(preset):
-    """Random states (roll and pitch up to REACH_MAX_TILT, any yaw), random pairs of extreme
-    moves in the same box: the predicted paths never differ by more than the estimate (the
-    reach without its safety factor)."""
+    """Random states (roll and pitch up to 1.3 rad, any yaw), random pairs of extreme moves
+    in the same box: the predicted paths never differ by more than the estimate at that
+    pitch (the reach without its safety factor), which is infinite near +-90 deg."""
     from controllers import formulation
 
     p, lim = presets.get(preset).mpc, presets.get(preset).limits
-    estimate = neighbours.move_box_reach(p, lim) / neighbours.REACH_SAFETY
     rng = np.random.default_rng(8)
-    worst = 0.0
-    for _ in range(200):
-        tilt = neighbours.REACH_MAX_TILT
-        x0 = np.r_[rng.uniform(-5, 5, 3), rng.uniform(-tilt, tilt, 2), rng.uniform(-3, 3)]
+    worst, finite = 0.0, 0
+    for _ in range(600):
+        x0 = np.r_[rng.uniform(-5, 5, 3), rng.uniform(-1.3, 1.3, 2), rng.uniform(-3, 3)]
+        estimate = neighbours.move_box_reach(p, lim, x0[4]) / neighbours.REACH_SAFETY
+        if not np.isfinite(estimate):
+            continue
+        finite += 1
         u_prev = rng.uniform(-1, 1, 6) * lim.u_max
         lb, ub = formulation.move_bounds(u_prev, p, lim)
         corners = rng.integers(0, 2, (2, 6))  # the extreme moves: opposite corners mostly
         moves = np.where(corners, ub, lb)[:, None, :]
         a, b = formulation.predict_positions(np.array([x0, x0]), moves, p)
-        worst = max(worst, float(np.linalg.norm(a - b, axis=-1).max()))
-    assert 0.3 * estimate < worst <= estimate
+        worst = max(worst, float(np.linalg.norm(a - b, axis=-1).max()) / estimate)
+    assert finite > 300 and 0.3 < worst <= 1.0
+    assert neighbours.move_box_reach(p, lim, 1.45) == np.inf
