@@ -32,7 +32,7 @@ from controllers import formulation, gauss_newton, kinematics, native
 from controllers.parameters import MPCParameters
 from controllers.solver import Solver
 
-FINISH_MAX_ITER = 30
+FINISH_MAX_ITER = 100
 """Iterations of the C-only finishing stage (semismooth Gauss-Newton, ``gauss_newton.c``)
 where Gauss-Newton stops unconverged; 0 leaves those solves to IPOPT, as the Python path."""
 PARALLEL_MIN_AGENTS = 8
