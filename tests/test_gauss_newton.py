@@ -95,9 +95,9 @@ def test_gauss_newton_refuses_a_control_horizon_above_one():
 )
 def test_fast_and_reference_paths_fly_the_same_closed_loop(preset, n):
     """Python and compiled Gauss-Newton against IPOPT: the same flight time within one control
-    step and separation within 1 cm. (Not asserted for the safe preset's paper-3 and paper-5,
-    where the crossing is decided by who passes first and the solvers' 1e-8 differences grow:
-    10.32 vs 11.72 s on paper-3, separations 2.168 vs 2.156 m on paper-5; README.)"""
+    step and separation within 1 cm. (Not asserted for the safe preset's paper-3 and paper-5:
+    there the inputs agree to 1e-7 for 14-15 steps and then jump apart in one step, 10.32 vs
+    11.72 s on paper-3, separations 2.168 vs 2.156 m on paper-5; README.)"""
     from controllers.distributed import DistributedMPC
     from mjdmpc.loop import Run, run_closed_loop
     from mjdmpc.plant import KinematicPlant
