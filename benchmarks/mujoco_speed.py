@@ -35,6 +35,16 @@ def main() -> None:
         physics[0] += time.perf_counter() - t0
 
     mujoco.mj_step = timed_step
+    closed_loop = [0.0]
+    run_closed_loop = runner.loop.run_closed_loop
+
+    def timed_loop(*a, **k):
+        t0 = time.perf_counter()
+        out = run_closed_loop(*a, **k)
+        closed_loop[0] = time.perf_counter() - t0
+        return out
+
+    runner.loop.run_closed_loop = timed_loop
     req = RunRequest(
         scenario.paper_scenario(args.n),
         ControllerKind(args.controller),
@@ -46,6 +56,7 @@ def main() -> None:
     run = runner.execute(req, progress=False)
     wall = time.perf_counter() - t0
     mujoco.mj_step = mj_step
+    runner.loop.run_closed_loop = run_closed_loop
     s = run.summary()
     mpc = float(np.sum(run.recorder.arrays()["step_time_s"]))
     plant = s["plant_summary"]["wall_time_s"]
@@ -57,7 +68,8 @@ def main() -> None:
     )
     print(
         f"simulated {sim:.1f} s in {wall:.2f} s wall: {sim / wall:.1f}x real time "
-        f"(plant alone {sim / plant:.0f}x, MPC alone {sim / mpc:.1f}x)"
+        f"(set-up included; the closed loop alone {sim / closed_loop[0]:.1f}x, plant alone "
+        f"{sim / plant:.0f}x, MPC alone {sim / mpc:.1f}x)"
     )
     print(
         f"split: MPC {mpc / wall:.0%}, physics {physics[0] / wall:.0%}, loops and the rest of "
