@@ -153,3 +153,19 @@ def test_centralized_relaxes_infeasible_collision_constraints():
     assert step.relaxed == 1 and step.failures == 0
     np.testing.assert_allclose(step.u[0, 0], -0.25, atol=1e-4)
     np.testing.assert_allclose(step.u[1, 0], 0.25, atol=1e-4)
+
+
+def test_at_the_goal_the_papers_cost_keeps_a_body_rate_turning():
+    """The property behind the attitude drift at scale (README, swap-500): the cost (eq. 18)
+    penalises the change of the input, not the input, and with zero velocity at the goal
+    the body rates do not move the position, so the optimal move keeps the previous rates."""
+    from controllers.agent_problem import AgentProblem
+
+    p, lim = MPCParameters(), VehicleLimits()
+    goal = np.array([3.0, -2.0, 5.0])
+    u_prev = np.array([0.0, 0.0, 0.0, 0.02, -0.05, 0.03])
+    for solver in (Solver.IPOPT, Solver.GAUSS_NEWTON):
+        sol = AgentProblem(p, lim, 0, solver=solver).solve(
+            np.r_[goal, 0.1, -0.2, 0.3], goal, u_prev
+        )
+        np.testing.assert_allclose(sol.moves[0], u_prev, atol=1e-6)
