@@ -14,7 +14,7 @@ import numpy as np
 from controllers import formulation, native_gn
 from controllers.agent_problem import AgentProblem, AgentSolution
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import SolveOutcome, Solver
+from controllers.solver import Solver
 from controllers.step import ControllerStep
 
 
@@ -64,9 +64,7 @@ class DecentralizedMPC:
             batch = self.native.solve(state, self.goals, self.u_prev, lb, ub, guess, [None] * n)
         for i in range(n):
             if batch is not None and batch.success[i]:
-                it = int(batch.iterations[i])
-                out = SolveOutcome(batch.x[i], True, "converged", it, batch.time_s[i])
-                sol = AgentSolution(batch.x[i][None], out)
+                sol = AgentSolution(batch.x[i][None], batch.outcome(i))
             elif batch is not None:
                 sol = self.problem.refine(
                     state[i], self.goals[i], self.u_prev[i], None, batch.x[i], None, batch.time_s[i]

@@ -25,7 +25,7 @@ import numpy as np
 from controllers import formulation, native_gn, neighbours
 from controllers.agent_problem import AgentProblem, AgentSolution
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import SolveOutcome, Solver
+from controllers.solver import Solver
 from controllers.step import ControllerStep
 
 
@@ -276,6 +276,8 @@ class DistributedMPC:
             DistributedAgent(i, goals[i], params, limits, n, self.problems) for i in range(n)
         ]
         self.radius = neighbours.pruning_radius(params, limits)
+        self._goals = goals
+        self._team: tuple[np.ndarray, ...] = ()
 
     def _solve_all(
         self, inbox: list[PredictionMessage], near: list[np.ndarray]
@@ -287,20 +289,14 @@ class DistributedMPC:
         nd = self.params.N_D
         shared = np.array([m.positions[:nd] for m in inbox])  # inbox[j] is agent j's message
         rows = [shared[near[a.index]] + a.shift if len(near[a.index]) else None for a in agents]
-        u_prev = np.array([a.u_prev for a in agents])
-        lb, ub = formulation.move_bounds(u_prev, self.params, self.limits)
         guess = np.array([a.u_prev if a.warm is None else a.warm[0] for a in agents])
-        states = np.array([a.state for a in agents])
-        goals = np.array([a.goal for a in agents])
-        batch = self.native.solve(states, goals, u_prev, lb, ub, guess, rows)
+        states, u_prev, lb, ub = self._team
+        batch = self.native.solve(states, self._goals, u_prev, lb, ub, guess, rows)
         out = []
         for a in agents:
             i = a.index
             if batch.success[i]:
-                outcome = SolveOutcome(
-                    batch.x[i], True, "converged", int(batch.iterations[i]), batch.time_s[i]
-                )
-                out.append(AgentSolution(batch.x[i][None], outcome))
+                out.append(AgentSolution(batch.x[i][None], batch.outcome(i)))
             else:
                 request = a.request([inbox[j] for j in near[i]])
                 out.append(self._finish(request, batch.x[i], batch.time_s[i]))
@@ -324,14 +320,17 @@ class DistributedMPC:
     def _messages(self) -> list[PredictionMessage]:
         if self.native is None:
             return [a.message() for a in self.agents]
-        states = np.array([a.state for a in self.agents])
-        positions = self.native.predict(states, np.array([a.moves[0] for a in self.agents]))
+        moves = np.array([a.moves[0] for a in self.agents])
+        positions = self.native.predict(self._team[0], moves)
         return [a.message(positions[a.index]) for a in self.agents]
 
     def _begin(self, state: np.ndarray) -> list[PredictionMessage]:
         if self.native is None:
             return [a.begin_step(state[a.index]) for a in self.agents]
-        positions = self.native.predict(state, np.array([a.u_prev for a in self.agents]))
+        u_prev = np.array([a.u_prev for a in self.agents])
+        lb, ub = formulation.move_bounds(u_prev, self.params, self.limits)
+        self._team = (state, u_prev, lb, ub)  # what the batches of this step share
+        positions = self.native.predict(state, u_prev)
         return [a.begin_step(state[a.index], positions[a.index]) for a in self.agents]
 
     def step(self, state: np.ndarray) -> ControllerStep:

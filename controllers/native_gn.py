@@ -30,7 +30,7 @@ import numpy as np
 
 from controllers import formulation, gauss_newton, kinematics, native
 from controllers.parameters import MPCParameters
-from controllers.solver import Solver
+from controllers.solver import SolveOutcome, Solver
 
 FINISH_MAX_ITER = 100
 """Iterations of the C-only finishing stage (semismooth Gauss-Newton, ``gauss_newton.c``)
@@ -80,6 +80,13 @@ class BatchSolution:
     iterations: np.ndarray
     cost: np.ndarray
     time_s: np.ndarray
+
+    def outcome(self, i: int) -> SolveOutcome:
+        """Agent i's solve as the other solvers report theirs."""
+        status = "converged" if self.success[i] else "max iterations"
+        return SolveOutcome(
+            self.x[i], bool(self.success[i]), status, int(self.iterations[i]), self.time_s[i]
+        )
 
 
 @functools.lru_cache(maxsize=8)

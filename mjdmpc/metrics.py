@@ -63,12 +63,17 @@ def overshoot(fine_t: np.ndarray, dist: np.ndarray, r_goal: float = R_GOAL) -> f
     return worst
 
 
+def _to_later(fine_positions: np.ndarray):
+    """(i, (M, n - i - 1) distances of UAV i to UAVs i+1..n-1) for each i: all pairs, one UAV
+    at a time, so memory stays O(M n)."""
+    for i in range(fine_positions.shape[1] - 1):
+        yield i, np.linalg.norm(fine_positions[:, i + 1 :] - fine_positions[:, i : i + 1], axis=-1)
+
+
 def min_separation(fine_t: np.ndarray, fine_positions: np.ndarray) -> Separation:
     """The smallest pairwise distance at the plant's resolution (inf for one UAV)."""
-    n = fine_positions.shape[1]
     best = Separation(float("inf"), (-1, -1), float("nan"))
-    for i in range(n - 1):  # one UAV against all later ones at a time: memory O(M n)
-        d = np.linalg.norm(fine_positions[:, i + 1 :] - fine_positions[:, i : i + 1], axis=-1)
+    for i, d in _to_later(fine_positions):
         k, j = np.unravel_index(int(np.argmin(d)), d.shape)
         if d[k, j] < best.distance_m:
             best = Separation(float(d[k, j]), (i, i + 1 + int(j)), float(fine_t[k]))
@@ -77,10 +82,8 @@ def min_separation(fine_t: np.ndarray, fine_positions: np.ndarray) -> Separation
 
 def closest_distance(fine_positions: np.ndarray) -> np.ndarray:
     """(M,) the smallest pairwise distance at each sample (inf for one UAV)."""
-    n = fine_positions.shape[1]
     out = np.full(len(fine_positions), np.inf)
-    for i in range(n - 1):
-        d = np.linalg.norm(fine_positions[:, i + 1 :] - fine_positions[:, i : i + 1], axis=-1)
+    for _, d in _to_later(fine_positions):
         np.minimum(out, d.min(axis=1), out=out)
     return out
 
