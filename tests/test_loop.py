@@ -100,3 +100,28 @@ def test_the_loop_stops_once_every_uav_has_settled():
         DistributedMPC(s.goals), KinematicPlant(starts, 0.2), s.goals, t_max=30.0, hold_s=1.0
     )
     assert outcome is loop.Outcome.SETTLED and rec.n_steps == 5
+
+
+def test_the_median_agent_solve_is_recorded_per_step_and_summarised():
+    """Distributed: every step's median single-agent solve, positive and below the step's
+    wall time; the summary is their median. Centralized (no agent solves): NaN and None."""
+    from controllers.centralized import CentralizedMPC
+
+    run = make_run()
+    a, s = run.recorder.arrays(), run.summary()
+    per_step = a["agent_solve_median_s"]
+    assert per_step.shape == a["step_time_s"].shape
+    assert np.all(per_step > 0) and np.all(per_step < a["step_time_s"])
+    assert s["agent_solve_median_s"] == np.median(per_step)
+
+    sc = paper_scenario(2)
+    ctrl = CentralizedMPC(sc.goals)
+    rec, outcome, err = loop.run_closed_loop(
+        ctrl, KinematicPlant(sc.initial_state(), 0.2), sc.goals, t_max=1.0
+    )
+    summary = loop.Run(
+        sc.name, "centralized", "paper", "kinematic", ctrl.params, ctrl.limits, rec, outcome,
+        {}, err,
+    ).summary()  # fmt: skip
+    assert np.all(np.isnan(rec.arrays()["agent_solve_median_s"]))
+    assert summary["agent_solve_median_s"] is None

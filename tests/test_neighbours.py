@@ -99,3 +99,28 @@ def test_move_box_reach_bounds_how_far_a_move_of_the_box_moves_the_path(preset):
         worst = max(worst, float(np.linalg.norm(a - b, axis=-1).max()) / estimate)
     assert finite > 300 and 0.3 < worst <= 1.0
     assert neighbours.move_box_reach(p, lim, 1.45) == np.inf
+
+
+def test_the_ipopt_finish_of_a_large_team_keeps_only_the_neighbours_it_can_reach():
+    """A team of 20 (no fixed slots): an agent with 3 neighbours close and 30 far from its
+    path. The IPOPT finish builds a problem with the smallest slot count and reaches the same
+    point as IPOPT given every row (the far ones cannot enter the collision term)."""
+    from controllers import formulation
+    from controllers.distributed import AgentRequest
+
+    preset = presets.get("safe")
+    p, lim = preset.mpc, preset.limits
+    ctrl = DistributedMPC(np.zeros((20, 3)), p, lim)
+    rng = np.random.default_rng(6)
+    state = np.r_[0.0, 0.0, 5.0, 0.05, -0.1, 0.2]
+    u_prev = np.array([1.0, 0.5, 0.0, 0.01, 0.0, -0.01])
+    path = formulation.predict_positions(state[None], u_prev[None, None], p)[0, : p.N_D]
+    close = path[None] + rng.normal(0, 1.0, (3, 1, 3))
+    offsets = rng.normal(size=(30, 1, 3))
+    offsets *= rng.uniform(8, 30, (30, 1, 1)) / np.linalg.norm(offsets, axis=-1, keepdims=True)
+    rows = np.concatenate([close, path[None] + offsets])
+    request = AgentRequest(state, np.array([20.0, 0.0, 5.0]), u_prev, rows, None, None)
+    finished = ctrl._finish(request, u_prev, 0.0)
+    assert set(ctrl.problems._built) == {SLOT_CAP}
+    full = ctrl.problems.get(len(rows)).refine(state, request.goal, u_prev, rows, u_prev)
+    np.testing.assert_allclose(finished.moves, full.moves, atol=1e-6)
