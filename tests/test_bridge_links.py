@@ -146,7 +146,7 @@ def _phase_of(msg, system_id: int) -> int:
 
 
 @pytest.mark.parametrize("shared", [True, False], ids=["shared-link", "link-per-uav"])
-def test_streamer_sends_every_uav_at_rate(tmp_path, receiver, shared):
+def test_streamer_sends_every_uav_at_rate(tmp_path, receiver, shared, realtime):
     conn, port = receiver
     identities = [MavIdentity(1), MavIdentity(2)]
     url = f"udpout:127.0.0.1:{port}"
@@ -220,7 +220,7 @@ def test_streamer_sends_every_uav_at_rate(tmp_path, receiver, shared):
         assert sum(logged.values()) == link_stats[key].total_sent == link_stats[key].tlog_records
 
 
-def test_streamer_withholds_stale_setpoints_and_update_never_blocks(receiver):
+def test_streamer_withholds_stale_setpoints_and_update_never_blocks(receiver, realtime):
     conn, port = receiver
     settings = StreamerSettings(rate_hz=50.0, stale_after_s=0.15)
     with MavLink(f"udpout:127.0.0.1:{port}", MavIdentity(3)) as link:

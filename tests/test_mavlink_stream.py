@@ -101,7 +101,7 @@ def _match(arrays, i, msg, mode):
     return hits[-1]
 
 
-def test_realtime_run_streams_every_command_at_rate(tmp_path):
+def test_realtime_run_streams_every_command_at_rate(tmp_path, realtime):
     tlog = tmp_path / "run.tlog"
     settings = StreamSettings(rate_hz=RATE_HZ, realtime=True, tlog_path=tlog)
     with Receiver() as rx:
@@ -161,7 +161,7 @@ def test_link_per_uav_and_other_modes(tmp_path, mode):
         assert (tmp_path / f"run-sys{system_id}.tlog").stat().st_size > 0
 
 
-def test_an_absent_consumer_does_not_slow_the_run():
+def test_an_absent_consumer_does_not_slow_the_run(realtime):
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind(("127.0.0.1", 0))
         nobody = f"udpout:127.0.0.1:{s.getsockname()[1]}"

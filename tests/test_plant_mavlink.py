@@ -18,7 +18,7 @@ from mjdmpc.sitl import SitlVehicles
 T_C = 0.2
 
 
-def test_two_processes_fly_paper_2_and_the_failsafe_engages_when_the_controller_stops():
+def test_two_processes_fly_paper_2_and_the_failsafe_engages_when_the_controller_stops(realtime):
     t_start = time.perf_counter()
     scn = scenario.load("paper-2")
     preset = presets.get("safe")

@@ -28,7 +28,7 @@ YAWS = np.array([0.0, math.pi / 2])
 
 
 @pytest.fixture
-def sitl():
+def sitl(realtime):
     vehicles = SitlVehicles("udpin:127.0.0.1:0", STARTS, YAWS)
     with vehicles:
         vehicles.start()
