@@ -24,17 +24,33 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 
 import casadi as ca
 import numpy as np
 
-from controllers import formulation, kinematics
+from controllers import formulation, kinematics, native
+from controllers.centralized_hessian import CentralizedHessian
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solver import NlpSolver
 from controllers.step import ControllerStep
 
 RELAX_WEIGHT = 1e5
 """Price of one m^2 of collision-constraint violation in the elastic problem."""
+STRUCTURED_MIN_INSTRUCTIONS = 150_000
+"""CasADi's automatic Hessian of the Lagrangian is replaced by the structured one from this
+size on. Measured (median step, kinematic closed loop): the structured one is 1.1x faster on
+safe paper-2 (193 000 instructions) to 1.6x on safe paper-5 (840 000), and 0.84-0.95x, i.e.
+slower, on the paper preset's paper-2, -3 and -5 (34 000 to 103 000), where the callback's
+fixed cost dominates."""
+
+
+def _structured_hessian(n: int, params: MPCParameters, n_rate: int) -> CentralizedHessian | None:
+    try:
+        return CentralizedHessian(n, params, n_rate)
+    except native.CompilerError as e:
+        warnings.warn(f"the compiled Hessian is unavailable, using CasADi's: {e}", stacklevel=3)
+        return None
 
 
 class CentralizedMPC:
@@ -43,6 +59,11 @@ class CentralizedMPC:
     Args:
         goals: (n, 3) destinations, ENU [m].
         solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
+        structured_hessian: True: IPOPT takes the Hessian of the Lagrangian from
+            ``controllers.centralized_hessian`` (compiled per-UAV derivatives, the same matrix
+            to rounding) where a C compiler works (else, with a warning, CasADi's). False:
+            CasADi's automatic Hessian. None (default): the structured one where CasADi's
+            has more than STRUCTURED_MIN_INSTRUCTIONS instructions.
     """
 
     def __init__(
@@ -51,6 +72,7 @@ class CentralizedMPC:
         params: MPCParameters = MPCParameters(),
         limits: VehicleLimits = VehicleLimits(),
         solver_options: dict | None = None,
+        structured_hessian: bool | None = None,
     ):
         self.goals = np.asarray(goals, dtype=float)
         self.params, self.limits = params, limits
@@ -87,15 +109,29 @@ class CentralizedMPC:
         self._ubg = np.concatenate([np.ravel(b) for b in ubg] + [np.full(n_col, np.inf)])
         slack = ca.SX.sym("s", n_col)
         g_elastic = ca.vertcat(*g, ca.vertcat(*collide) + slack) if n_col else ca.vertcat(*g)
-        hard = (w, p, f, ca.vertcat(*g, *collide))
+        self.problem = (w, p, f, ca.vertcat(*g, *collide))
+        """The hard problem's CasADi decision vector, parameters, objective and constraints."""
         elastic = (ca.vertcat(w, slack), p, f + RELAX_WEIGHT * ca.sum1(slack), g_elastic)
+        n_rate = sum(int(r.numel()) for r in g)
+        if structured_hessian is None:
+            lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.problem[3].numel())
+            lagrangian = lam_f * f + ca.dot(lam_g, self.problem[3])
+            automatic = ca.Function(
+                "automatic_hessian", [w, p, lam_f, lam_g], [ca.hessian(lagrangian, w)[0]]
+            )
+            structured_hessian = automatic.n_instructions() > STRUCTURED_MIN_INSTRUCTIONS
+        self.hessian = _structured_hessian(n, params, n_rate) if structured_hessian else None
+        """The compiled structured Hessian IPOPT uses on the hard problem (None: CasADi's)."""
         self._solvers = {}
         for name, exact in (("exact", True), ("bfgs", False)):
             options = dict(solver_options or {})
             if not exact:  # positive definite: no creeping along negative curvature
                 options["ipopt.hessian_approximation"] = "limited-memory"
+            hard_options = options
+            if exact and self.hessian is not None:
+                hard_options = dict(options, cache={"nlp_hess_l": self.hessian})
             self._solvers[name] = (
-                NlpSolver(f"centralized_{name}", *hard, options),
+                NlpSolver(f"centralized_{name}", *self.problem, hard_options),
                 NlpSolver(f"centralized_{name}_elastic", *elastic, options),
             )
         self._n_slack = n_col

@@ -1,0 +1,62 @@
+"""The centralized problem's structured Hessian against CasADi's automatic one."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from controllers import centralized
+from controllers.centralized import CentralizedMPC
+from mjdmpc import metrics, presets
+from mjdmpc.loop import run_closed_loop
+from mjdmpc.plant import KinematicPlant
+from mjdmpc.scenario import paper_scenario
+
+
+@pytest.mark.parametrize("preset", ["paper", "safe"])
+@pytest.mark.parametrize("n", [2, 4])
+def test_structured_hessian_equals_casadis_automatic_one(preset, n):
+    p = presets.get(preset)
+    rng = np.random.default_rng(n)
+    mpc = CentralizedMPC(
+        rng.uniform(-10, 10, (n, 3)), p.params_for("centralized"), p.limits, structured_hessian=True
+    )
+    w, par, f, g = mpc.problem
+    lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
+    automatic = ca.Function(
+        "h", [w, par, lam_f, lam_g], [ca.hessian(lam_f * f + ca.dot(lam_g, g), w)[0]]
+    )
+    for objective in (1.0, 0.3, 0.0):  # IPOPT's restoration phase asks for lam_f = 0
+        x = rng.uniform(-1.0, 1.0, w.numel())
+        pv = rng.uniform(-8.0, 8.0, par.numel())
+        lam = rng.normal(size=g.numel())
+        expected = automatic(x, pv, objective, lam).full()
+        got = mpc.hessian(x, pv, objective, lam).full()  # what IPOPT gets: the upper triangle
+        np.testing.assert_allclose(
+            got, np.triu(expected), rtol=0, atol=1e-10 * np.abs(expected).max()
+        )
+
+
+def test_the_default_takes_the_structured_hessian_only_for_large_automatic_ones():
+    goals = np.array([[0.0, 0.0, 10.0], [5.0, 0.0, 10.0]])
+    paper, safe = presets.get("paper"), presets.get("safe")
+    assert CentralizedMPC(goals, paper.params_for("centralized"), paper.limits).hessian is None
+    assert CentralizedMPC(goals, safe.params_for("centralized"), safe.limits).hessian is not None
+    assert centralized.STRUCTURED_MIN_INSTRUCTIONS > 0
+
+
+def test_both_hessians_fly_the_same_closed_loop():
+    p = presets.get("safe")
+    params = p.params_for("centralized")
+    scn = paper_scenario(3)
+    runs = []
+    for structured in (False, True):
+        mpc = CentralizedMPC(scn.goals, params, p.limits, structured_hessian=structured)
+        plant = KinematicPlant(scn.initial_state(), params.T_c)
+        rec, _, error = run_closed_loop(mpc, plant, scn.goals, t_max=20.0)
+        assert error is None
+        runs.append(rec.arrays())
+    a, b = runs
+    assert len(a["inputs"]) == len(b["inputs"])
+    np.testing.assert_allclose(a["inputs"], b["inputs"], atol=1e-6)
+    sep = [metrics.min_separation(r["fine_t"], r["fine_positions"]).distance_m for r in runs]
+    assert sep[0] == pytest.approx(sep[1], abs=1e-6)
