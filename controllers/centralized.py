@@ -37,12 +37,14 @@ from controllers.step import ControllerStep
 
 RELAX_WEIGHT = 1e5
 """Price of one m^2 of collision-constraint violation in the elastic problem."""
-STRUCTURED_MIN_INSTRUCTIONS = 150_000
-"""CasADi's automatic Hessian of the Lagrangian is replaced by the structured one from this
-size on. Measured (median step, kinematic closed loop): the structured one is 1.1x faster on
-safe paper-2 (193 000 instructions) to 1.6x on safe paper-5 (840 000), and 0.84-0.95x, i.e.
-slower, on the paper preset's paper-2, -3 and -5 (34 000 to 103 000), where the callback's
-fixed cost dominates."""
+STRUCTURED_MIN_SIZE = 1000
+"""The structured Hessian replaces CasADi's automatic one from this size on, in units of
+n (6 N_c)^2 H, the per-UAV second-order work (n UAVs, N_c moves, H predicted steps); below it
+the callback's fixed cost dominates. Measured (median step, kinematic closed loop): safe preset
+(N_c = 2, H = 7: size 2016 n) 1.1x faster on paper-2 to 1.6x on paper-5; paper preset
+(N_c = 1, H = 3: size 108 n) 0.84-0.95x, i.e. slower, on paper-2, -3 and -5. CasADi's
+Hessian has 34 000 to 103 000 SX instructions on the latter, 193 000 to 840 000 on the
+former, and 270 000 for the paper preset's n = 10 (size 1080)."""
 
 
 def _structured_hessian(n: int, params: MPCParameters, n_rate: int) -> CentralizedHessian | None:
@@ -62,8 +64,8 @@ class CentralizedMPC:
         structured_hessian: True: IPOPT takes the Hessian of the Lagrangian from
             ``controllers.centralized_hessian`` (compiled per-UAV derivatives, the same matrix
             to rounding) where a C compiler works (else, with a warning, CasADi's). False:
-            CasADi's automatic Hessian. None (default): the structured one where CasADi's
-            has more than STRUCTURED_MIN_INSTRUCTIONS instructions.
+            CasADi's automatic Hessian. None (default): the structured one from
+            STRUCTURED_MIN_SIZE on.
     """
 
     def __init__(
@@ -114,12 +116,7 @@ class CentralizedMPC:
         elastic = (ca.vertcat(w, slack), p, f + RELAX_WEIGHT * ca.sum1(slack), g_elastic)
         n_rate = sum(int(r.numel()) for r in g)
         if structured_hessian is None:
-            lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", self.problem[3].numel())
-            lagrangian = lam_f * f + ca.dot(lam_g, self.problem[3])
-            automatic = ca.Function(
-                "automatic_hessian", [w, p, lam_f, lam_g], [ca.hessian(lagrangian, w)[0]]
-            )
-            structured_hessian = automatic.n_instructions() > STRUCTURED_MIN_INSTRUCTIONS
+            structured_hessian = n * nm**2 * params.horizon >= STRUCTURED_MIN_SIZE
         self.hessian = _structured_hessian(n, params, n_rate) if structured_hessian else None
         """The compiled structured Hessian IPOPT uses on the hard problem (None: CasADi's)."""
         self._solvers = {}

@@ -41,7 +41,7 @@ def test_the_default_takes_the_structured_hessian_only_for_large_automatic_ones(
     paper, safe = presets.get("paper"), presets.get("safe")
     assert CentralizedMPC(goals, paper.params_for("centralized"), paper.limits).hessian is None
     assert CentralizedMPC(goals, safe.params_for("centralized"), safe.limits).hessian is not None
-    assert centralized.STRUCTURED_MIN_INSTRUCTIONS > 0
+    assert centralized.STRUCTURED_MIN_SIZE > 0
 
 
 def test_both_hessians_fly_the_same_closed_loop():
