@@ -5,13 +5,20 @@ Two sets: the paper's cases n = 2..5 (printed beside Table II) and ``swap-N`` fo
 outcome (share of UAVs reaching their goals, minimum separation, flight time) is reported beside
 the speed: speed is never bought with safety here. A run stops after ``wall_limit_s`` of wall
 time; once a size hits that limit the larger sizes of that controller are not run.
+
+Each run has a process of its own (``BenchSettings.isolate``), so its time and peak memory are
+its own: not slowed by the heap an earlier, larger run left behind (a centralized swap-50 run
+peaks at 6.9 GB), and a run that dies (out of memory) ends its series, not the benchmark.
 """
 
 from __future__ import annotations
 
 import math
+import multiprocessing
 import resource
 from collections.abc import Sequence
+from concurrent.futures import ProcessPoolExecutor
+from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -37,6 +44,9 @@ class BenchSettings:
     """Simulated time limit of one run [s]."""
     swap_sizes: tuple[tuple[str, tuple[int, ...]], ...] = tuple(SWAP_SIZES.items())
     """swap-N sizes per controller."""
+    isolate: bool = True
+    """Each run in a fresh process (its peak RSS its own); False: all in this process (the
+    peak RSS is then cumulative)."""
 
     def __post_init__(self) -> None:
         for name in ("wall_limit_s", "t_max"):
@@ -45,7 +55,26 @@ class BenchSettings:
                 raise ValueError(f"BenchSettings.{name} must be > 0 and finite, got {value!r}")
 
 
-def _row(run_summary: dict, n: int, family: str, controller: str) -> dict:
+def _execute(request: RunRequest, wall_limit_s: float, progress: bool) -> tuple[dict, float]:
+    """One run: its summary, and the peak resident memory of the process that ran it [MiB]."""
+    run = runner.execute(request, progress=progress, wall_limit_s=wall_limit_s)
+    return run.summary(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
+class RunDied(RuntimeError):
+    """The process of an isolated run ended without a result (e.g. killed out of memory)."""
+
+
+def _run_isolated(request: RunRequest, wall_limit_s: float, progress: bool) -> tuple[dict, float]:
+    spawn = multiprocessing.get_context("spawn")  # a fresh interpreter: no inherited heap
+    with ProcessPoolExecutor(1, mp_context=spawn) as pool:
+        try:
+            return pool.submit(_execute, request, wall_limit_s, progress).result()
+        except BrokenProcessPool as e:
+            raise RunDied(f"{request.stem}: the run's process died ({e})") from e
+
+
+def _row(run_summary: dict, n: int, family: str, controller: str, rss_mib: float) -> dict:
     arrivals = run_summary["arrival_times_s"]
     st = run_summary["step_time_s"]
     return {
@@ -61,20 +90,25 @@ def _row(run_summary: dict, n: int, family: str, controller: str) -> dict:
         "reached_share": sum(a is not None for a in arrivals) / n,
         "min_separation_m": run_summary["min_separation_m"],
         "flight_time_s": run_summary["flight_time_s"],
-        "peak_rss_mib": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024,
+        "peak_rss_mib": rss_mib,
     }
 
 
 def run(settings: BenchSettings, progress: bool = True, log=print) -> list[dict]:
     """Runs the benchmark; ``log`` gets a line per finished run."""
     rows = []
+    execute = _run_isolated if settings.isolate else _execute
     for n in (2, 3, 4, 5):
         for kind in paper.CONTROLLERS:
             req = RunRequest(
                 scenario.paper_scenario(n), kind, settings.preset, t_max=settings.t_max
             )
-            s = runner.execute(req, progress=progress, wall_limit_s=settings.wall_limit_s)
-            rows.append(_row(s.summary(), n, "paper", kind.value))
+            try:
+                summary, rss = execute(req, settings.wall_limit_s, progress)
+            except RunDied as e:
+                log(str(e))
+                continue
+            rows.append(_row(summary, n, "paper", kind.value, rss))
             log(_line(rows[-1]))
     for controller, sizes in settings.swap_sizes:
         for n in sizes:
@@ -95,8 +129,12 @@ def run(settings: BenchSettings, progress: bool = True, log=print) -> list[dict]
                 settings.preset,
                 t_max=settings.t_max,
             )
-            s = runner.execute(req, progress=progress, wall_limit_s=settings.wall_limit_s)
-            rows.append(_row(s.summary(), n, "swap", controller))
+            try:
+                summary, rss = execute(req, settings.wall_limit_s, progress)
+            except RunDied as e:
+                log(f"{e}; larger sizes of swap-N {controller} not run")
+                break
+            rows.append(_row(summary, n, "swap", controller, rss))
             log(_line(rows[-1]))
     return rows
 

@@ -4,6 +4,7 @@ import json
 
 import pytest
 
+from mjdmpc import bench, runner, scenario
 from mjdmpc.cli import main
 from tests.test_loop import REQUIRED
 
@@ -180,3 +181,12 @@ def test_the_centralized_mpc_refuses_a_solver_other_than_ipopt(tmp_path, capsys)
     argv = ["run", "paper-2", "--controller", "centralized", "--solver", "native"]
     assert main(argv + ["--t-max", "1", "--quiet", "--out", str(tmp_path)]) == 2
     assert "--solver native: the centralized MPC solves with IPOPT only" in capsys.readouterr().err
+
+
+def test_an_isolated_bench_run_is_the_same_run_in_a_process_of_its_own():
+    req = runner.RunRequest(scenario.load("paper-2"), runner.ControllerKind.DISTRIBUTED, t_max=1.0)
+    here, rss_here = bench._execute(req, 60.0, False)
+    alone, rss_alone = bench._run_isolated(req, 60.0, False)
+    for key in ("outcome", "steps", "min_separation_m", "arrival_times_s"):
+        assert alone[key] == here[key]
+    assert 0 < rss_alone and 0 < rss_here
