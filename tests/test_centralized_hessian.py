@@ -4,7 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controllers import centralized
+from controllers import centralized, native
 from controllers.centralized import CentralizedMPC
 from mjdmpc import metrics, presets
 from mjdmpc.loop import run_closed_loop
@@ -60,3 +60,17 @@ def test_both_hessians_fly_the_same_closed_loop():
     np.testing.assert_allclose(a["inputs"], b["inputs"], atol=1e-6)
     sep = [metrics.min_separation(r["fine_t"], r["fine_positions"]).distance_m for r in runs]
     assert sep[0] == pytest.approx(sep[1], abs=1e-6)
+
+
+def test_without_a_compiler_it_warns_and_uses_casadis_hessian(monkeypatch):
+    def no_compiler(*args):
+        raise native.CompilerError("no C compiler found")
+
+    monkeypatch.setattr(centralized, "CentralizedHessian", no_compiler)
+    p = presets.get("safe")
+    scn = paper_scenario(2)
+    with pytest.warns(UserWarning, match="no C compiler found"):
+        mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits)
+    assert mpc.hessian is None
+    step = mpc.step(scn.initial_state())
+    assert step.failures == 0 and np.all(np.isfinite(step.u))
