@@ -38,13 +38,13 @@ from controllers.step import ControllerStep
 RELAX_WEIGHT = 1e5
 """Price of one m^2 of collision-constraint violation in the elastic problem."""
 STRUCTURED_MIN_SIZE = 1000
-"""The structured Hessian replaces CasADi's automatic one from this size on, in units of
-n (6 N_c)^2 H, the per-UAV second-order work (n UAVs, N_c moves, H predicted steps); below it
-the callback's fixed cost dominates. Measured (median step, kinematic closed loop): safe preset
-(N_c = 2, H = 7: size 2016 n) 1.1x faster on paper-2 to 1.6x on paper-5; paper preset
-(N_c = 1, H = 3: size 108 n) 0.84-0.95x, i.e. slower, on paper-2, -3 and -5. CasADi's
-Hessian has 34 000 to 103 000 SX instructions on the latter, 193 000 to 840 000 on the
-former, and 270 000 for the paper preset's n = 10 (size 1080)."""
+"""With two UAVs or more, the structured Hessian replaces CasADi's automatic one from this
+size on, in units of n (6 N_c)^2 H, the per-UAV second-order work (n UAVs, N_c moves, H
+predicted steps); below it the callback's fixed cost dominates. Measured (median step,
+kinematic closed loop): safe preset (N_c = 2, H = 7: size 1008 n) 1.1x faster on paper-2 to
+1.6x on paper-5; paper preset (N_c = 1, H = 3: size 108 n) 0.84-0.95x, i.e. slower, on
+paper-2, -3 and -5, and faster at n = 10 (size 1080: 20.6 -> 16.4 ms on swap-10). A single
+UAV has no pairs, and there CasADi's is faster (4.9 against 5.9 ms, safe preset)."""
 
 
 def _structured_hessian(n: int, params: MPCParameters, n_rate: int) -> CentralizedHessian | None:
@@ -116,20 +116,27 @@ class CentralizedMPC:
         elastic = (ca.vertcat(w, slack), p, f + RELAX_WEIGHT * ca.sum1(slack), g_elastic)
         n_rate = sum(int(r.numel()) for r in g)
         if structured_hessian is None:
-            structured_hessian = n * nm**2 * params.horizon >= STRUCTURED_MIN_SIZE
+            size = n * nm**2 * params.horizon
+            structured_hessian = n >= 2 and size >= STRUCTURED_MIN_SIZE
         self.hessian = _structured_hessian(n, params, n_rate) if structured_hessian else None
         """The compiled structured Hessian IPOPT uses on the hard problem (None: CasADi's)."""
+        elastic_hessian = None  # kept on self: CasADi does not own a Python callback
+        if self.hessian is not None and n_col:
+            elastic_hessian = CentralizedHessian(n, params, n_rate, n_slack=n_col)
+        self._elastic_hessian = elastic_hessian
         self._solvers = {}
         for name, exact in (("exact", True), ("bfgs", False)):
             options = dict(solver_options or {})
             if not exact:  # positive definite: no creeping along negative curvature
                 options["ipopt.hessian_approximation"] = "limited-memory"
-            hard_options = options
+            hard_options, elastic_options = options, options
             if exact and self.hessian is not None:
                 hard_options = dict(options, cache={"nlp_hess_l": self.hessian})
+            if exact and elastic_hessian is not None:
+                elastic_options = dict(options, cache={"nlp_hess_l": elastic_hessian})
             self._solvers[name] = (
                 NlpSolver(f"centralized_{name}", *self.problem, hard_options),
-                NlpSolver(f"centralized_{name}_elastic", *elastic, options),
+                NlpSolver(f"centralized_{name}_elastic", *elastic, elastic_options),
             )
         self._n_slack = n_col
         self.u_prev = np.zeros((n, 6))

@@ -66,15 +66,20 @@ class CentralizedHessian(ca.Callback):
     linear rate constraints (no curvature) and then ||p_ik - p_jk - s_ij||^2 for the pairs
     i < j in order and k = 1..N_D.
 
+    With ``n_slack`` > 0 it is the Hessian of the elastic problem, whose decision vector ends
+    with one slack per collision constraint: the slacks enter f and g linearly, so their rows
+    and columns are zero (structurally absent from the output).
+
     Raises:
         controllers.native.CompilerError: no C compiler, or the build failed.
     """
 
-    def __init__(self, n: int, params: MPCParameters, n_rate: int):
+    def __init__(self, n: int, params: MPCParameters, n_rate: int, n_slack: int = 0):
         ca.Callback.__init__(self)
         self.n, self.params = n, params
         self.nm = kinematics.NU * params.N_c
         self.nx = n * self.nm
+        self._nw = self.nx + n_slack
         self._lib = _library(params.T_c, params.horizon, params.N_c)
         pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
         self._pi = np.array([i for i, _ in pairs], dtype=int)
@@ -83,8 +88,10 @@ class CentralizedHessian(ca.Callback):
         self._ng = n_rate + len(pairs) * params.N_D
         diff = np.eye(self.nm) - np.eye(self.nm, k=-kinematics.NU)  # u_j - u_j-1 (u_-1 given)
         self._smooth = 2 * params.w_u * diff.T @ diff
-        self._np = 18 * n
+        self._np = (2 * kinematics.NX + 6) * n  # x0, goal, u_prev, shift
         self._upper = ca.Sparsity.upper(self.nx)
+        if n_slack:
+            self._upper.enlarge(self._nw, self._nw, range(self.nx), range(self.nx))
         self._lower = np.tril_indices(self.nx)
         self.construct("nlp_hess_l", {})  # the name IPOPT's oracle asks for
 
@@ -102,7 +109,7 @@ class CentralizedHessian(ca.Callback):
         return "hess_gamma_x_x"
 
     def get_sparsity_in(self, i: int) -> ca.Sparsity:
-        return ca.Sparsity.dense((self.nx, self._np, 1, self._ng)[i], 1)
+        return ca.Sparsity.dense((self._nw, self._np, 1, self._ng)[i], 1)
 
     def get_sparsity_out(self, i: int) -> ca.Sparsity:
         return self._upper
@@ -111,8 +118,18 @@ class CentralizedHessian(ca.Callback):
         return True  # eval_buffer: CasADi's own buffers, no conversion to DM and back
 
     def eval_buffer(self, arg, res) -> int:
-        x, p, lam_f, lam_g = (np.frombuffer(a, dtype=float) for a in arg[:4])
-        hess = self.hessian(x, p, float(lam_f[0]), lam_g)
+        if res[0] is None:
+            return 0
+        sizes = (self._nw, self._np, 1, self._ng)
+        # CasADi passes None for an empty input (no constraints: one UAV, N_c = 1).
+        x, p, lam_f, lam_g = (
+            np.zeros(k) if a is None else np.frombuffer(a, dtype=float)
+            for a, k in zip(arg[:4], sizes, strict=True)
+        )
+        try:
+            hess = self.hessian(x[: self.nx], p, float(lam_f[0]), lam_g)
+        except MemoryError:
+            return 1  # an evaluation error: IPOPT reports it, the MPC's fallbacks take over
         # The upper triangle column by column is, H being symmetric, the lower one row by row.
         np.frombuffer(res[0], dtype=float)[:] = hess[self._lower]
         return 0
@@ -122,9 +139,10 @@ class CentralizedHessian(ca.Callback):
         """(nx, nx) Hessian of lam_f f + lam_g^T g at x, with the parameters p."""
         n, nm, pr = self.n, self.nm, self.params
         h, n_pairs = pr.horizon, len(self._pi)
-        x0 = np.ascontiguousarray(p[: 6 * n].reshape(n, 6))
-        goal = p[6 * n : 9 * n].reshape(n, 3)
-        shift = p[15 * n : 18 * n].reshape(n, 3)
+        nx_, nu = kinematics.NX, kinematics.NU
+        x0 = np.ascontiguousarray(p[: nx_ * n].reshape(n, nx_))
+        goal = p[nx_ * n : (nx_ + 3) * n].reshape(n, 3)
+        shift = p[(nx_ + 3 + nu) * n :].reshape(n, 3)
         u = np.ascontiguousarray(x.reshape(n, nm))
         pos, jac = np.empty((n, 3 * h)), np.empty((n, nm, 3 * h))
         if self._lib.mjd_team_sens(n, nm, 3 * h, _ptr(x0), _ptr(u), _ptr(pos), _ptr(jac)):

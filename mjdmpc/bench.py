@@ -55,14 +55,29 @@ class BenchSettings:
                 raise ValueError(f"BenchSettings.{name} must be > 0 and finite, got {value!r}")
 
 
+def peak_rss_mib() -> float:
+    """The peak resident memory of this process [MiB]: Linux's VmHWM, which a fresh process
+    starts anew (``ru_maxrss`` survives exec: a spawned child would report at least its
+    parent's peak); ``ru_maxrss`` where there is no /proc."""
+    try:
+        with open("/proc/self/status") as status:
+            for line in status:
+                if line.startswith("VmHWM:"):
+                    return int(line.split()[1]) / 1024  # kB
+    except OSError:
+        pass
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+
+
 def _execute(request: RunRequest, wall_limit_s: float, progress: bool) -> tuple[dict, float]:
     """One run: its summary, and the peak resident memory of the process that ran it [MiB]."""
     run = runner.execute(request, progress=progress, wall_limit_s=wall_limit_s)
-    return run.summary(), resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    return run.summary(), peak_rss_mib()
 
 
 class RunDied(RuntimeError):
-    """The process of an isolated run ended without a result (e.g. killed out of memory)."""
+    """A run ended without a result: its process died (e.g. killed out of memory), or it
+    raised (the message says what)."""
 
 
 def _run_isolated(request: RunRequest, wall_limit_s: float, progress: bool) -> tuple[dict, float]:
@@ -72,6 +87,17 @@ def _run_isolated(request: RunRequest, wall_limit_s: float, progress: bool) -> t
             return pool.submit(_execute, request, wall_limit_s, progress).result()
         except BrokenProcessPool as e:
             raise RunDied(f"{request.stem}: the run's process died ({e})") from e
+
+
+def _attempt(execute, request: RunRequest, settings: BenchSettings, progress: bool):
+    """(summary, peak RSS) of one run, or RunDied: a run that fails is reported, and the rows
+    already measured are kept."""
+    try:
+        return execute(request, settings.wall_limit_s, progress)
+    except RunDied:
+        raise
+    except Exception as e:  # any failure of one run: logged by the caller, the bench goes on
+        raise RunDied(f"{request.stem}: {type(e).__name__}: {e}") from e
 
 
 def _row(run_summary: dict, n: int, family: str, controller: str, rss_mib: float) -> dict:
@@ -104,9 +130,9 @@ def run(settings: BenchSettings, progress: bool = True, log=print) -> list[dict]
                 scenario.paper_scenario(n), kind, settings.preset, t_max=settings.t_max
             )
             try:
-                summary, rss = execute(req, settings.wall_limit_s, progress)
+                summary, rss = _attempt(execute, req, settings, progress)
             except RunDied as e:
-                log(str(e))
+                log(f"{e}; no row for it")
                 continue
             rows.append(_row(summary, n, "paper", kind.value, rss))
             log(_line(rows[-1]))
@@ -130,7 +156,7 @@ def run(settings: BenchSettings, progress: bool = True, log=print) -> list[dict]
                 t_max=settings.t_max,
             )
             try:
-                summary, rss = execute(req, settings.wall_limit_s, progress)
+                summary, rss = _attempt(execute, req, settings, progress)
             except RunDied as e:
                 log(f"{e}; larger sizes of swap-N {controller} not run")
                 break

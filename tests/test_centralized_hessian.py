@@ -6,25 +6,34 @@ import pytest
 
 from controllers import centralized, native
 from controllers.centralized import CentralizedMPC
+from controllers.parameters import MPCParameters
 from mjdmpc import metrics, presets
 from mjdmpc.loop import run_closed_loop
 from mjdmpc.plant import KinematicPlant
 from mjdmpc.scenario import paper_scenario
 
+CASES = {
+    "paper": presets.get("paper").params_for("centralized"),
+    "safe": presets.get("safe").params_for("centralized"),
+    "N_D>N_p": MPCParameters(N_p=3, N_c=2, N_D=5, D_margin=0.2, right_hand=0.1),
+}
 
-@pytest.mark.parametrize("preset", ["paper", "safe"])
-@pytest.mark.parametrize("n", [2, 4])
-def test_structured_hessian_equals_casadis_automatic_one(preset, n):
-    p = presets.get(preset)
-    rng = np.random.default_rng(n)
-    mpc = CentralizedMPC(
-        rng.uniform(-10, 10, (n, 3)), p.params_for("centralized"), p.limits, structured_hessian=True
-    )
-    w, par, f, g = mpc.problem
+
+def _automatic(w, par, f, g):
     lam_f, lam_g = ca.SX.sym("lam_f"), ca.SX.sym("lam_g", g.numel())
-    automatic = ca.Function(
-        "h", [w, par, lam_f, lam_g], [ca.hessian(lam_f * f + ca.dot(lam_g, g), w)[0]]
-    )
+    hess = ca.hessian(lam_f * f + ca.dot(lam_g, g), w)[0]
+    return ca.Function("automatic", [w, par, lam_f, lam_g], [hess])
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("n", [1, 2, 4])
+def test_structured_hessian_equals_casadis_automatic_one(case, n):
+    rng = np.random.default_rng(n)
+    limits = presets.get("safe").limits
+    goals = rng.uniform(-10, 10, (n, 3))
+    mpc = CentralizedMPC(goals, CASES[case], limits, structured_hessian=True)
+    w, par, f, g = mpc.problem
+    automatic = _automatic(w, par, f, g)
     for objective in (1.0, 0.3, 0.0):  # IPOPT's restoration phase asks for lam_f = 0
         x = rng.uniform(-1.0, 1.0, w.numel())
         pv = rng.uniform(-8.0, 8.0, par.numel())
@@ -32,8 +41,33 @@ def test_structured_hessian_equals_casadis_automatic_one(preset, n):
         expected = automatic(x, pv, objective, lam).full()
         got = mpc.hessian(x, pv, objective, lam).full()  # what IPOPT gets: the upper triangle
         np.testing.assert_allclose(
-            got, np.triu(expected), rtol=0, atol=1e-10 * np.abs(expected).max()
+            got, np.triu(expected), rtol=0, atol=1e-10 * max(1.0, np.abs(expected).max())
         )
+
+
+def test_the_elastic_problems_hessian_has_the_same_block_and_none_for_the_slacks():
+    p = presets.get("safe")
+    goals = np.array([[0.0, 0.0, 10.0], [5.0, 0.0, 10.0], [0.0, 5.0, 10.0]])
+    mpc = CentralizedMPC(goals, p.params_for("centralized"), p.limits, structured_hessian=True)
+    nx, n_slack = mpc.problem[0].numel(), len(mpc.pairs) * mpc.params.N_D
+    rng = np.random.default_rng(7)
+    x = rng.uniform(-1.0, 1.0, nx + n_slack)
+    pv = rng.uniform(-5.0, 5.0, mpc.problem[1].numel())
+    lam = rng.normal(size=mpc.problem[3].numel())
+    got = mpc._elastic_hessian(x, pv, 0.5, lam)
+    assert got.sparsity().size() == (nx + n_slack, nx + n_slack)
+    np.testing.assert_array_equal(got.full()[:nx, :nx], mpc.hessian(x[:nx], pv, 0.5, lam).full())
+    assert got.nnz() == nx * (nx + 1) // 2  # no entry in a slack's row or column
+
+
+def test_ipopt_evaluates_the_structured_hessian():
+    p = presets.get("safe")
+    scn = paper_scenario(2)
+    mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits)
+    assert mpc.step(scn.initial_state()).failures == 0
+    solver = mpc._solvers["exact"][0]._solver
+    assert solver.get_function("nlp_hess_l").class_name() == "CallbackInternal"
+    assert solver.stats()["n_call_nlp_hess_l"] > 0
 
 
 def test_the_default_takes_the_structured_hessian_only_for_large_automatic_ones():
@@ -41,6 +75,8 @@ def test_the_default_takes_the_structured_hessian_only_for_large_automatic_ones(
     paper, safe = presets.get("paper"), presets.get("safe")
     assert CentralizedMPC(goals, paper.params_for("centralized"), paper.limits).hessian is None
     assert CentralizedMPC(goals, safe.params_for("centralized"), safe.limits).hessian is not None
+    one = CentralizedMPC(goals[:1], safe.params_for("centralized"), safe.limits)
+    assert one.hessian is None  # one UAV, no pairs: CasADi's is faster
     assert centralized.STRUCTURED_MIN_SIZE > 0
 
 

@@ -185,8 +185,30 @@ def test_the_centralized_mpc_refuses_a_solver_other_than_ipopt(tmp_path, capsys)
 
 def test_an_isolated_bench_run_is_the_same_run_in_a_process_of_its_own():
     req = runner.RunRequest(scenario.load("paper-2"), runner.ControllerKind.DISTRIBUTED, t_max=1.0)
-    here, rss_here = bench._execute(req, 60.0, False)
+    here, _ = bench._execute(req, 60.0, False)
+    ballast = bytearray(400 * 2**20)  # this process's peak grows by 400 MiB ...
+    ballast[::4096] = b"x" * len(ballast[::4096])  # (touched, so resident)
     alone, rss_alone = bench._run_isolated(req, 60.0, False)
     for key in ("outcome", "steps", "min_separation_m", "arrival_times_s"):
         assert alone[key] == here[key]
-    assert 0 < rss_alone and 0 < rss_here
+    assert 0 < rss_alone < bench.peak_rss_mib() - 300  # ... the isolated run's does not
+    del ballast
+
+
+def test_a_bench_run_that_fails_is_logged_and_the_others_kept(monkeypatch):
+    real = bench._execute
+
+    def fail(request, wall_limit_s, progress):
+        if request.scenario.name == "paper-3":
+            raise RuntimeError("the solver went away")
+        return real(request, wall_limit_s, progress)
+
+    monkeypatch.setattr(bench, "_execute", fail)
+    settings = bench.BenchSettings(t_max=0.4, swap_sizes=(), isolate=False)
+    lines = []
+    rows = bench.run(settings, progress=False, log=lines.append)
+    assert sorted({r["n"] for r in rows}) == [2, 4, 5]
+    assert (
+        sum("paper-3" in line and "RuntimeError: the solver went away" in line for line in lines)
+        == 2
+    )

@@ -142,7 +142,7 @@ def test_realtime_run_streams_every_command_at_rate(tmp_path, realtime):
 @pytest.mark.parametrize(
     "mode", [SetpointMode.POSITION_VELOCITY_LOCAL_NED, SetpointMode.VELOCITY_BODY_FRD]
 )
-def test_link_per_uav_and_other_modes(tmp_path, mode):
+def test_link_per_uav_and_other_modes(tmp_path, mode, realtime):
     tlog = tmp_path / "run.tlog"
     settings = StreamSettings(rate_hz=100.0, mode=mode, realtime=True, speed=4.0, tlog_path=tlog)
     with Receiver() as rx1, Receiver() as rx2:

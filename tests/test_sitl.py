@@ -205,7 +205,7 @@ def test_bad_input_is_counted_and_a_valid_stream_still_flies(sitl, gcs):
     assert stats.overruns == 0
 
 
-def test_position_setpoint_pulls_toward_the_position():
+def test_position_setpoint_pulls_toward_the_position(realtime):
     limits = SetpointLimits(v_xy_max=1.0, v_z_max=1.0, yaw_rate_max=1.0)
     settings = SitlSettings(limits, K_p=2.0)
     vehicles = SitlVehicles("udpin:127.0.0.1:0", STARTS[:1], YAWS[:1], settings)
