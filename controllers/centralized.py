@@ -47,6 +47,12 @@ paper-2, -3 and -5, and faster at n = 10 (size 1080: 20.6 -> 16.4 ms on swap-10)
 UAV has no pairs, and there CasADi's is faster (4.9 against 5.9 ms, safe preset)."""
 
 
+STRUCTURED_MAX_HORIZON_MOVES = 14
+"""... and up to this H N_c: the generated C grows with it, and so does its one-time build
+(measured with gcc -O2 here: 25 s for H = 7, N_c = 2; 56 s for H = 14, N_c = 1; over 270 s
+for H = 28, N_c = 1, near native.COMPILE_TIMEOUT_S)."""
+
+
 def _structured_hessian(n: int, params: MPCParameters, n_rate: int) -> CentralizedHessian | None:
     try:
         return CentralizedHessian(n, params, n_rate)
@@ -65,7 +71,7 @@ class CentralizedMPC:
             ``controllers.centralized_hessian`` (compiled per-UAV derivatives, the same matrix
             to rounding) where a C compiler works (else, with a warning, CasADi's). False:
             CasADi's automatic Hessian. None (default): the structured one from
-            STRUCTURED_MIN_SIZE on.
+            STRUCTURED_MIN_SIZE on, up to STRUCTURED_MAX_HORIZON_MOVES.
     """
 
     def __init__(
@@ -117,7 +123,8 @@ class CentralizedMPC:
         n_rate = sum(int(r.numel()) for r in g)
         if structured_hessian is None:
             size = n * nm**2 * params.horizon
-            structured_hessian = n >= 2 and size >= STRUCTURED_MIN_SIZE
+            compiles = params.horizon * params.N_c <= STRUCTURED_MAX_HORIZON_MOVES
+            structured_hessian = n >= 2 and size >= STRUCTURED_MIN_SIZE and compiles
         self.hessian = _structured_hessian(n, params, n_rate) if structured_hessian else None
         """The compiled structured Hessian IPOPT uses on the hard problem (None: CasADi's)."""
         elastic_hessian = None  # kept on self: CasADi does not own a Python callback

@@ -77,6 +77,8 @@ def test_the_default_takes_the_structured_hessian_only_for_large_automatic_ones(
     assert CentralizedMPC(goals, safe.params_for("centralized"), safe.limits).hessian is not None
     one = CentralizedMPC(goals[:1], safe.params_for("centralized"), safe.limits)
     assert one.hessian is None  # one UAV, no pairs: CasADi's is faster
+    long = MPCParameters(N_p=15, N_D=15, D_margin=0.2)  # H N_c = 15: too long to compile
+    assert CentralizedMPC(goals, long, safe.limits).hessian is None
     assert centralized.STRUCTURED_MIN_SIZE > 0
 
 
