@@ -7,8 +7,9 @@ the speed: speed is never bought with safety here. A run stops after ``wall_limi
 time; once a size hits that limit the larger sizes of that controller are not run.
 
 Each run has a process of its own (``BenchSettings.isolate``), so its time and peak memory are
-its own: not slowed by the heap an earlier, larger run left behind (a centralized swap-50 run
-peaks at 6.9 GB), and a run that dies (out of memory) ends its series, not the benchmark.
+its own: not slowed by the heap an earlier, larger run left behind (the distributed swap-500
+ran 1.6x slower after a centralized swap-50 run that had peaked at 6.7 GiB), and a run that
+dies or raises is logged, not the end of the benchmark.
 """
 
 from __future__ import annotations
