@@ -43,14 +43,15 @@ size on, in units of n (6 N_c)^2 H, the per-UAV second-order work (n UAVs, N_c m
 predicted steps); below it the callback's fixed cost dominates. Measured (median step,
 kinematic closed loop): safe preset (N_c = 2, H = 7: size 1008 n) 1.1x faster on paper-2 to
 1.6x on paper-5; paper preset (N_c = 1, H = 3: size 108 n) 0.84-0.95x, i.e. slower, on
-paper-2, -3 and -5, and faster at n = 10 (size 1080: 20.6 -> 16.4 ms on swap-10). A single
-UAV has no pairs, and there CasADi's is faster (4.9 against 5.9 ms, safe preset)."""
+paper-2, -3 and -5, and faster at n = 10 (size 1080; swap-10: 20.6 ms with CasADi's in an
+earlier bench today, 15.7-16.4 ms with the structured one in two later ones). A single UAV has
+no pairs, and there CasADi's is faster (4.9 against 6.0 ms, safe preset, two A/B runs)."""
 
 
 STRUCTURED_MAX_HORIZON_MOVES = 14
 """... and up to this H N_c: the generated C grows with it, and so does its one-time build
-(measured with gcc -O2 here: 25 s for H = 7, N_c = 2; 56 s for H = 14, N_c = 1; over 270 s
-for H = 28, N_c = 1, near native.COMPILE_TIMEOUT_S)."""
+(measured with gcc -O2 here: 25 s for H = 7, N_c = 2; 56 s for H = 14, N_c = 1, the time
+growing faster than H)."""
 
 
 def _structured_hessian(n: int, params: MPCParameters, n_rate: int) -> CentralizedHessian | None:
@@ -82,6 +83,10 @@ class CentralizedMPC:
         solver_options: dict | None = None,
         structured_hessian: bool | None = None,
     ):
+        if structured_hessian is not None and not isinstance(structured_hessian, bool):
+            raise ValueError(
+                f"structured_hessian must be True, False or None, got {structured_hessian!r}"
+            )
         self.goals = np.asarray(goals, dtype=float)
         self.params, self.limits = params, limits
         n = self.n = len(self.goals)

@@ -126,10 +126,9 @@ class CentralizedHessian(ca.Callback):
             np.zeros(k) if a is None else np.frombuffer(a, dtype=float)
             for a, k in zip(arg[:4], sizes, strict=True)
         )
-        try:
-            hess = self.hessian(x[: self.nx], p, float(lam_f[0]), lam_g)
-        except MemoryError:
-            return 1  # an evaluation error: IPOPT reports it, the MPC's fallbacks take over
+        # An exception here reaches IPOPT as a failed evaluation (CasADi catches it): the
+        # solve fails and the MPC's fallbacks take over.
+        hess = self.hessian(x[: self.nx], p, float(lam_f[0]), lam_g)
         # The upper triangle column by column is, H being symmetric, the lower one row by row.
         np.frombuffer(res[0], dtype=float)[:] = hess[self._lower]
         return 0

@@ -47,13 +47,15 @@ class BenchSettings:
     """swap-N sizes per controller."""
     isolate: bool = True
     """Each run in a fresh process (its peak RSS its own); False: all in this process (the
-    peak RSS is then cumulative)."""
+    peak RSS is then this process's peak so far)."""
 
     def __post_init__(self) -> None:
         for name in ("wall_limit_s", "t_max"):
             value = getattr(self, name)
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"BenchSettings.{name} must be > 0 and finite, got {value!r}")
+        if not isinstance(self.isolate, bool):
+            raise ValueError(f"BenchSettings.isolate must be True or False, got {self.isolate!r}")
 
 
 def peak_rss_mib() -> float:

@@ -112,3 +112,26 @@ def test_without_a_compiler_it_warns_and_uses_casadis_hessian(monkeypatch):
     assert mpc.hessian is None
     step = mpc.step(scn.initial_state())
     assert step.failures == 0 and np.all(np.isfinite(step.u))
+
+
+def test_a_failing_hessian_evaluation_falls_back_instead_of_crashing_the_step():
+    p = presets.get("safe")
+    scn = paper_scenario(2)
+    mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits)
+
+    def out_of_memory(*args):
+        raise MemoryError("the team derivatives ran out of memory")
+
+    mpc.hessian.hessian = out_of_memory
+    mpc._elastic_hessian.hessian = out_of_memory
+    step = mpc.step(scn.initial_state())  # IPOPT sees evaluation errors; the L-BFGS retry solves
+    assert not mpc._solvers["exact"][0]._solver.stats()["success"]
+    assert np.all(np.isfinite(step.u))
+
+
+def test_bad_settings_are_named():
+    goals = np.zeros((2, 3))
+    with pytest.raises(
+        ValueError, match="structured_hessian must be True, False or None, got 'yes'"
+    ):
+        CentralizedMPC(goals, structured_hessian="yes")

@@ -212,3 +212,8 @@ def test_a_bench_run_that_fails_is_logged_and_the_others_kept(monkeypatch):
         sum("paper-3" in line and "RuntimeError: the solver went away" in line for line in lines)
         == 2
     )
+
+
+def test_bench_settings_name_a_bad_isolate():
+    with pytest.raises(ValueError, match="BenchSettings.isolate must be True or False, got 1"):
+        bench.BenchSettings(isolate=1)
