@@ -43,19 +43,17 @@ def _library(T_c: float, horizon: int, N_c: int) -> ctypes.CDLL:
     mu = ca.SX.sym("mu", 3 * horizon)
     moves = [u[6 * j : 6 * j + 6] for j in range(N_c)]
     pos = ca.vertcat(*[s[0:3] for s in formulation.predict(x0, moves, params)])
-    gen = ca.CodeGenerator("mjd_team", {"with_header": False})
-    gen.add(ca.Function("tp_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]))
-    gen.add(ca.Function("tp_hmu", [x0, u, mu], [ca.densify(ca.hessian(ca.dot(mu, pos), u)[0])]))
-    lib = native.load(f"mjdmpc_team_h{horizon}_c{N_c}", gen.dump() + "\n" + _SOURCE.read_text())
+    functions = [
+        ca.Function("tp_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]),
+        ca.Function("tp_hmu", [x0, u, mu], [ca.densify(ca.hessian(ca.dot(mu, pos), u)[0])]),
+    ]
+    name = f"mjdmpc_team_h{horizon}_c{N_c}"
+    lib = native.load_generated(name, functions, _SOURCE.read_text(), generator="mjd_team")
     dp, i = ctypes.POINTER(ctypes.c_double), ctypes.c_int
     lib.mjd_team_sens.argtypes = [i, i, i, dp, dp, dp, dp]
     lib.mjd_team_hmu.argtypes = [i, i, i, dp, dp, dp, dp]
     lib.mjd_team_sens.restype = lib.mjd_team_hmu.restype = ctypes.c_int
     return lib
-
-
-def _ptr(a: np.ndarray):
-    return a.ctypes.data_as(ctypes.POINTER(ctypes.c_double))
 
 
 class CentralizedHessian(ca.Callback):
@@ -137,6 +135,7 @@ class CentralizedHessian(ca.Callback):
     def hessian(self, x: np.ndarray, p: np.ndarray, lam_f: float, lam_g: np.ndarray):
         """(nx, nx) Hessian of lam_f f + lam_g^T g at x, with the parameters p."""
         n, nm, pr = self.n, self.nm, self.params
+        ptr = native.pointer
         h, n_pairs = pr.horizon, len(self._pi)
         nx_, nu = kinematics.NX, kinematics.NU
         x0 = np.ascontiguousarray(p[: nx_ * n].reshape(n, nx_))
@@ -144,7 +143,7 @@ class CentralizedHessian(ca.Callback):
         shift = p[(nx_ + 3 + nu) * n :].reshape(n, 3)
         u = np.ascontiguousarray(x.reshape(n, nm))
         pos, jac = np.empty((n, 3 * h)), np.empty((n, nm, 3 * h))
-        if self._lib.mjd_team_sens(n, nm, 3 * h, _ptr(x0), _ptr(u), _ptr(pos), _ptr(jac)):
+        if self._lib.mjd_team_sens(n, nm, 3 * h, ptr(x0), ptr(u), ptr(pos), ptr(jac)):
             raise MemoryError(f"the team derivatives ran out of memory for {n} UAVs")
         pos = pos.reshape(n, h, 3)
         jac = jac.transpose(0, 2, 1).reshape(n, h, 3, nm)  # column-major per UAV -> (n, H, 3, nm)
@@ -158,7 +157,7 @@ class CentralizedHessian(ca.Callback):
         np.subtract.at(mu[:, : pr.N_D], self._pj, 2 * lam[:, :, None] * d)
         second = np.empty((n, nm, nm))
         mu = np.ascontiguousarray(mu.reshape(n, -1))
-        if self._lib.mjd_team_hmu(n, nm, 3 * h, _ptr(x0), _ptr(u), _ptr(mu), _ptr(second)):
+        if self._lib.mjd_team_hmu(n, nm, 3 * h, ptr(x0), ptr(u), ptr(mu), ptr(second)):
             raise MemoryError(f"the team derivatives ran out of memory for {n} UAVs")
         jt = jac[:, : pr.N_p]
         diag = 2 * lam_f * np.einsum("nkcm,c,nkcl->nml", jt, w, jt) + lam_f * self._smooth

@@ -18,6 +18,8 @@ import subprocess
 import tempfile
 from pathlib import Path
 
+import casadi as ca
+
 CC_FLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 """Flags for every build; ``$CC`` chooses the compiler (default: cc, then gcc, then clang)."""
 OPENMP_FLAG = "-fopenmp"
@@ -50,6 +52,22 @@ def compiler() -> tuple[str, str]:
         "no C compiler found ($CC, cc, gcc, clang): install one (Debian: apt install gcc) "
         "or choose the Python solver (Solver.GAUSS_NEWTON)"
     )
+
+
+def load_generated(
+    name: str, functions: list, source: str, generator: str, preamble: str = ""
+) -> ctypes.CDLL:
+    """:func:`load` of the C that CasADi generates for ``functions`` (one ``CodeGenerator``
+    named ``generator``, no header), followed by the hand-written ``source`` that calls it."""
+    gen = ca.CodeGenerator(generator, {"with_header": False})
+    for f in functions:
+        gen.add(f)
+    return load(name, preamble + gen.dump() + "\n" + source)
+
+
+def pointer(array, kind=ctypes.c_double):
+    """A ctypes pointer to a contiguous numpy array's data (the array must outlive the call)."""
+    return array.ctypes.data_as(ctypes.POINTER(kind))
 
 
 def load(name: str, source: str) -> ctypes.CDLL:

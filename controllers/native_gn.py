@@ -96,11 +96,17 @@ def _library(T_c: float, horizon: int) -> ctypes.CDLL:
     u = ca.SX.sym("u", kinematics.NU)
     params = MPCParameters(T_c=T_c, N_p=horizon, N_D=horizon)
     pos = ca.vertcat(*[s[0:3] for s in formulation.predict(x0, [u], params)])
-    gen = ca.CodeGenerator("mjd_pred", {"with_header": False})
-    gen.add(ca.Function("mjd_pred", [x0, u], [pos]))
-    gen.add(ca.Function("mjd_pred_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]))
-    source = "#define _POSIX_C_SOURCE 199309L /* clock_gettime */\n" + gen.dump() + "\n"
-    lib = native.load(f"mjdmpc_gn_h{horizon}", source + _SOURCE.read_text())
+    functions = [
+        ca.Function("mjd_pred", [x0, u], [pos]),
+        ca.Function("mjd_pred_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]),
+    ]
+    lib = native.load_generated(
+        f"mjdmpc_gn_h{horizon}",
+        functions,
+        _SOURCE.read_text(),
+        generator="mjd_pred",
+        preamble="#define _POSIX_C_SOURCE 199309L /* clock_gettime */\n",
+    )
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
     lib.mjd_solve.argtypes = [ctypes.c_int, ctypes.POINTER(_Settings)] + [dp] * 6 + [ip, dp]
     lib.mjd_solve.argtypes += [dp, ip, ip, dp, dp, ctypes.c_int]
@@ -108,10 +114,6 @@ def _library(T_c: float, horizon: int) -> ctypes.CDLL:
     lib.mjd_predict.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp]
     lib.mjd_predict.restype = ctypes.c_int
     return lib
-
-
-def _ptr(a: np.ndarray, kind=ctypes.c_double):
-    return a.ctypes.data_as(ctypes.POINTER(kind))
 
 
 def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
@@ -207,19 +209,19 @@ class NativeGaussNewton:
         rc = self._lib.mjd_solve(
             n,
             ctypes.byref(self._settings),
-            _ptr(x0),
-            _ptr(goal),
-            _ptr(u_prev),
-            _ptr(lb),
-            _ptr(ub),
-            _ptr(guess),
-            _ptr(offsets, ctypes.c_int),
-            _ptr(others),
-            _ptr(x),
-            _ptr(success, ctypes.c_int),
-            _ptr(iterations, ctypes.c_int),
-            _ptr(cost),
-            _ptr(time_s),
+            native.pointer(x0),
+            native.pointer(goal),
+            native.pointer(u_prev),
+            native.pointer(lb),
+            native.pointer(ub),
+            native.pointer(guess),
+            native.pointer(offsets, ctypes.c_int),
+            native.pointer(others),
+            native.pointer(x),
+            native.pointer(success, ctypes.c_int),
+            native.pointer(iterations, ctypes.c_int),
+            native.pointer(cost),
+            native.pointer(time_s),
             threads,
         )
         if rc != 0:
@@ -232,7 +234,10 @@ class NativeGaussNewton:
         n, h = len(x0), self.params.horizon
         x0, u = _c_array(x0, (n, 6)), _c_array(u, (n, 6))
         out = np.empty((n, h, 3))
-        if self._lib.mjd_predict(n, h, _ptr(x0), _ptr(u), _ptr(out)) != 0:
+        if (
+            self._lib.mjd_predict(n, h, native.pointer(x0), native.pointer(u), native.pointer(out))
+            != 0
+        ):
             raise MemoryError(f"the native prediction ran out of memory for {n} agents")
         return out
 
