@@ -31,9 +31,11 @@ import numpy as np
 
 from controllers import formulation, kinematics, native
 from controllers.centralized_hessian import CentralizedHessian
+from controllers.interior_point import InteriorPointSettings
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import NlpSolver
+from controllers.solver import NlpSolver, SolveOutcome, Solver
 from controllers.step import ControllerStep
+from controllers.team_problem import TeamProblem, TeamStep
 
 RELAX_WEIGHT = 1e5
 """Price of one m^2 of collision-constraint violation in the elastic problem."""
@@ -48,15 +50,37 @@ earlier bench today, 15.7-16.4 ms with the structured one in two later ones). A 
 no pairs, and there CasADi's is faster (4.9 against 6.0 ms, safe preset, two A/B runs)."""
 
 
+INTERIOR_POINT = InteriorPointSettings()
+"""The compiled solver's settings (IPOPT's tolerance, 60 iterations before IPOPT takes over)."""
+
+
 STRUCTURED_MAX_HORIZON_MOVES = 14
 """... and up to this H N_c: the generated C grows with it, and so does its one-time build
 (measured with gcc -O2 here: 25 s for H = 7, N_c = 2; 56 s for H = 14, N_c = 1, the time
 growing faster than H)."""
 
 
-def _structured_hessian(n: int, params: MPCParameters, n_rate: int) -> CentralizedHessian | None:
+def _team_problem(
+    n: int, params: MPCParameters, limits: VehicleLimits, solver: Solver
+) -> TeamProblem | None:
+    """The compiled problem for Solver.NATIVE (errors propagate) and Solver.AUTO (up to
+    STRUCTURED_MAX_HORIZON_MOVES, else, or without a compiler, None: IPOPT alone)."""
+    if solver is Solver.NATIVE:
+        return TeamProblem(n, params, limits)
+    if solver is Solver.IPOPT or params.horizon * params.N_c > STRUCTURED_MAX_HORIZON_MOVES:
+        return None
     try:
-        return CentralizedHessian(n, params, n_rate)
+        return TeamProblem(n, params, limits)
+    except native.CompilerError as e:
+        warnings.warn(f"the compiled solver is unavailable, using IPOPT: {e}", stacklevel=3)
+        return None
+
+
+def _structured_hessian(
+    n: int, params: MPCParameters, limits: VehicleLimits, n_rate: int
+) -> CentralizedHessian | None:
+    try:
+        return CentralizedHessian(n, params, limits, n_rate)
     except native.CompilerError as e:
         warnings.warn(f"the compiled Hessian is unavailable, using CasADi's: {e}", stacklevel=3)
         return None
@@ -73,6 +97,10 @@ class CentralizedMPC:
             to rounding) where a C compiler works (else, with a warning, CasADi's). False:
             CasADi's automatic Hessian. None (default): the structured one from
             STRUCTURED_MIN_SIZE on, up to STRUCTURED_MAX_HORIZON_MOVES.
+        solver: NATIVE: the compiled interior-point method first, IPOPT where it does not
+            converge (needs a C compiler). IPOPT: IPOPT alone (the reference). AUTO
+            (default): NATIVE up to STRUCTURED_MAX_HORIZON_MOVES where a compiler works
+            (else, with a warning, IPOPT).
     """
 
     def __init__(
@@ -82,10 +110,16 @@ class CentralizedMPC:
         limits: VehicleLimits = VehicleLimits(),
         solver_options: dict | None = None,
         structured_hessian: bool | None = None,
+        solver: Solver = Solver.AUTO,
     ):
         if structured_hessian is not None and not isinstance(structured_hessian, bool):
             raise ValueError(
                 f"structured_hessian must be True, False or None, got {structured_hessian!r}"
+            )
+        if solver not in (Solver.AUTO, Solver.NATIVE, Solver.IPOPT):
+            raise ValueError(
+                f"solver must be Solver.AUTO, NATIVE or IPOPT for the centralized MPC, got "
+                f"{solver!r}"
             )
         self.goals = np.asarray(goals, dtype=float)
         self.params, self.limits = params, limits
@@ -130,11 +164,13 @@ class CentralizedMPC:
             size = n * nm**2 * params.horizon
             compiles = params.horizon * params.N_c <= STRUCTURED_MAX_HORIZON_MOVES
             structured_hessian = n >= 2 and size >= STRUCTURED_MIN_SIZE and compiles
-        self.hessian = _structured_hessian(n, params, n_rate) if structured_hessian else None
+        self.hessian = None
+        if structured_hessian:
+            self.hessian = _structured_hessian(n, params, limits, n_rate)
         """The compiled structured Hessian IPOPT uses on the hard problem (None: CasADi's)."""
         elastic_hessian = None  # kept on self: CasADi does not own a Python callback
         if self.hessian is not None and n_col:
-            elastic_hessian = CentralizedHessian(n, params, n_rate, n_slack=n_col)
+            elastic_hessian = CentralizedHessian(n, params, limits, n_rate, n_slack=n_col)
         self._elastic_hessian = elastic_hessian
         self._solvers = {}
         for name, exact in (("exact", True), ("bfgs", False)):
@@ -151,13 +187,31 @@ class CentralizedMPC:
                 NlpSolver(f"centralized_{name}_elastic", *elastic, elastic_options),
             )
         self._n_slack = n_col
+        self.team = _team_problem(n, params, limits, solver)
+        """The compiled problem and solver (None: IPOPT alone)."""
+        self.solver = Solver.IPOPT if self.team is None else Solver.NATIVE
+        self.reference_solves = 0
+        """Hard problems the compiled solver did not converge on, handed to IPOPT."""
         self.u_prev = np.zeros((n, 6))
         self._warm: np.ndarray | None = None
 
+    def _solve_hard(self, guess, pv, lbx, ubx, hessian) -> SolveOutcome:
+        """The hard problem: the compiled solver first (exact Hessian only), then IPOPT."""
+        spent = 0.0
+        if self.team is not None and hessian == "exact":
+            problem = self.team.at(TeamStep.from_parameters(pv, self.n))
+            fast = problem.solve(guess, lbx, ubx, INTERIOR_POINT)
+            if fast.success:
+                return fast
+            self.reference_solves += 1
+            spent = fast.time_s
+        out = self._solvers[hessian][0].solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+        return dataclasses.replace(out, time_s=out.time_s + spent)
+
     def _solve(self, guess, pv, lbx, ubx, hessian="exact"):
         """The hard problem, then its elastic version if that fails: (outcome, relaxed 0/1)."""
-        hard, soft = self._solvers[hessian]
-        out = hard.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+        soft = self._solvers[hessian][1]
+        out = self._solve_hard(guess, pv, lbx, ubx, hessian)
         if out.success or not self._n_slack:
             return out, 0
         z = np.zeros(self._n_slack)

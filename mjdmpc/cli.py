@@ -354,9 +354,10 @@ def build_parser() -> argparse.ArgumentParser:
         "--solver",
         choices=[s.value for s in Solver],
         default=Solver.AUTO.value,
-        help="the agents' solver (distributed, decentralized): native (compiled Gauss-Newton, "
-        "batched), gauss-newton (the same in Python), ipopt (the reference); auto: native "
-        "where a C compiler works (default: auto; the centralized MPC uses IPOPT)",
+        help="the solver: native (distributed, decentralized: compiled Gauss-Newton, batched; "
+        "centralized: a compiled interior-point method, IPOPT where it does not converge), "
+        "gauss-newton (the agents' Gauss-Newton in Python), ipopt (the reference); auto: "
+        "native where a C compiler works (default: auto)",
     )
     _add_output_arguments(run, "runs", "also write the JSON summary here")
     _add_plant_arguments(run)

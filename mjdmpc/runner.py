@@ -55,8 +55,9 @@ class RunRequest:
     seed: int = 0
     """Seed of the plant's randomness (gusts)."""
     solver: Solver = Solver.AUTO
-    """The agents' solver (distributed and decentralized MPC); the centralized MPC solves
-    with IPOPT."""
+    """The solver: for the distributed and decentralized MPC the agents' (native, gauss-newton,
+    ipopt), for the centralized MPC native (its compiled interior-point method, IPOPT where
+    it does not converge) or ipopt."""
 
     def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
         p = presets.get(self.preset)
@@ -113,11 +114,12 @@ def execute(
     params, limits = request.parameters()
     kind = request.controller
     if kind is ControllerKind.CENTRALIZED:
-        if request.solver not in (Solver.AUTO, Solver.IPOPT):
+        if request.solver is Solver.GAUSS_NEWTON:
             raise ValueError(
-                f"--solver {request.solver.value}: the centralized MPC solves with IPOPT only"
+                f"--solver {request.solver.value}: the centralized MPC solves with native "
+                "(its compiled interior-point method) or ipopt"
             )
-        controller = CentralizedMPC(request.scenario.goals, params, limits)
+        controller = CentralizedMPC(request.scenario.goals, params, limits, solver=request.solver)
     else:
         controller = CONTROLLERS[kind](
             request.scenario.goals, params, limits, solver=request.solver

@@ -1,4 +1,4 @@
-"""The centralized problem's structured Hessian against CasADi's automatic one."""
+"""The centralized problem's structured Hessian (for IPOPT) against CasADi's automatic one."""
 
 import casadi as ca
 import numpy as np
@@ -7,6 +7,7 @@ import pytest
 from controllers import centralized, native
 from controllers.centralized import CentralizedMPC
 from controllers.parameters import MPCParameters
+from controllers.solver import Solver
 from mjdmpc import metrics, presets
 from mjdmpc.loop import run_closed_loop
 from mjdmpc.plant import KinematicPlant
@@ -63,7 +64,7 @@ def test_the_elastic_problems_hessian_has_the_same_block_and_none_for_the_slacks
 def test_ipopt_evaluates_the_structured_hessian():
     p = presets.get("safe")
     scn = paper_scenario(2)
-    mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits)
+    mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits, solver=Solver.IPOPT)
     assert mpc.step(scn.initial_state()).failures == 0
     solver = mpc._solvers["exact"][0]._solver
     assert solver.get_function("nlp_hess_l").class_name() == "CallbackInternal"
@@ -88,7 +89,9 @@ def test_both_hessians_fly_the_same_closed_loop():
     scn = paper_scenario(3)
     runs = []
     for structured in (False, True):
-        mpc = CentralizedMPC(scn.goals, params, p.limits, structured_hessian=structured)
+        mpc = CentralizedMPC(
+            scn.goals, params, p.limits, structured_hessian=structured, solver=Solver.IPOPT
+        )
         plant = KinematicPlant(scn.initial_state(), params.T_c)
         rec, _, error = run_closed_loop(mpc, plant, scn.goals, t_max=20.0)
         assert error is None
@@ -108,7 +111,7 @@ def test_without_a_compiler_it_warns_and_uses_casadis_hessian(monkeypatch):
     p = presets.get("safe")
     scn = paper_scenario(2)
     with pytest.warns(UserWarning, match="no C compiler found"):
-        mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits)
+        mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits, solver=Solver.IPOPT)
     assert mpc.hessian is None
     step = mpc.step(scn.initial_state())
     assert step.failures == 0 and np.all(np.isfinite(step.u))
@@ -117,7 +120,7 @@ def test_without_a_compiler_it_warns_and_uses_casadis_hessian(monkeypatch):
 def test_a_failing_hessian_evaluation_falls_back_instead_of_crashing_the_step():
     p = presets.get("safe")
     scn = paper_scenario(2)
-    mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits)
+    mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits, solver=Solver.IPOPT)
 
     def out_of_memory(*args):
         raise MemoryError("the team derivatives ran out of memory")

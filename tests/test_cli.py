@@ -177,10 +177,11 @@ def test_run_takes_the_agents_solver(solver, tmp_path):
     assert json.loads((tmp_path / "s.json").read_text())["steps"] == 5
 
 
-def test_the_centralized_mpc_refuses_a_solver_other_than_ipopt(tmp_path, capsys):
-    argv = ["run", "paper-2", "--controller", "centralized", "--solver", "native"]
+def test_the_centralized_mpc_refuses_the_agents_gauss_newton(tmp_path, capsys):
+    argv = ["run", "paper-2", "--controller", "centralized", "--solver", "gauss-newton"]
     assert main(argv + ["--t-max", "1", "--quiet", "--out", str(tmp_path)]) == 2
-    assert "--solver native: the centralized MPC solves with IPOPT only" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "--solver gauss-newton: the centralized MPC solves with native" in err
 
 
 def test_an_isolated_bench_run_is_the_same_run_in_a_process_of_its_own():

@@ -3,10 +3,11 @@
 import numpy as np
 import pytest
 
-from controllers import formulation, gauss_newton, native_gn
+from controllers import centralized, formulation, gauss_newton, native_gn
 from controllers.centralized import CentralizedMPC
 from controllers.decentralized import DecentralizedMPC
 from controllers.distributed import DistributedMPC, PredictionMessage
+from controllers.interior_point import InteriorPointSettings
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solver import Solver
 from mjdmpc import metrics, presets
@@ -122,9 +123,10 @@ def test_distributed_agent_is_pushed_away_by_a_neighbour_message(solver):
 
 @pytest.mark.parametrize("cls", ALL)
 def test_solver_failure_applies_the_safe_fallback(cls, monkeypatch):
-    """Gauss-Newton stopped after one iteration (and no finishing stage) hands over to IPOPT,
-    stopped after one too."""
+    """Gauss-Newton (the centralized MPC: its interior-point method) stopped after one
+    iteration (and no finishing stage) hands over to IPOPT, stopped after one too."""
     monkeypatch.setattr(gauss_newton, "MAX_ITER", 1)
+    monkeypatch.setattr(centralized, "INTERIOR_POINT", InteriorPointSettings(max_iter=1))
     monkeypatch.setattr(native_gn, "FINISH_MAX_ITER", 0)
     starts, goals = far_apart(n=2, spacing=30)
     ctrl = cls(goals, solver_options={"ipopt.max_iter": 1})

@@ -1,0 +1,301 @@
+/* A dense primal-dual interior-point method for small NLPs (controllers/interior_point.py
+   documents the method and its settings; this is its implementation).
+
+     minimise f(x)  subject to  lb <= x <= ub,  c(x) >= 0     (x: n values, c: m rows)
+
+   The problem comes as two callbacks: ipm_eval (f, c and, when asked, the gradient and the
+   dense row-major (m, n) Jacobian A) and ipm_hess (the Hessian of lam_f f - z^T c at the x of
+   the last ipm_eval with derivatives). Rows of A are mostly zero (a collision row touches two
+   UAVs): the condensed matrix is accumulated from each row's nonzeros. */
+
+#include <math.h>
+#include <stdlib.h>
+#include <string.h>
+
+typedef int (*ipm_eval_fn)(void *ctx, const double *x, int derivatives, double *f, double *g,
+                           double *c, double *A);
+typedef int (*ipm_hess_fn)(void *ctx, const double *x, double lam_f, const double *z,
+                           double *H);
+
+enum { IPM_CONVERGED = 0, IPM_MAX_ITER = 1, IPM_LINE_SEARCH = 2, IPM_SINGULAR = 3,
+       IPM_EVAL_FAILED = 4, IPM_NO_MEMORY = 5 };
+
+/* The order of interior_point.InteriorPointSettings's fields. */
+enum { S_TOL, S_MAX_ITER, S_TAU_MIN, S_ARMIJO, S_MIN_STEP, S_BOUND_PUSH, S_BOUND_FRAC,
+       S_SLACK_PUSH, S_MU_INIT, S_DELTA_FIRST, S_KAPPA_SIGMA, S_RHO, S_SCALING_MAX_GRADIENT,
+       S_S_MAX, S_COUNT };
+
+static double dmin(double a, double b) { return a < b ? a : b; }
+static double dmax(double a, double b) { return a > b ? a : b; }
+
+/* The largest alpha in (0, 1] with v + alpha sign dv >= (1 - tau) v. */
+static double max_step(int k, const double *v, const double *dv, double sign, double tau) {
+  double alpha = 1.0;
+  for (int i = 0; i < k; ++i) {
+    const double d = sign * dv[i];
+    if (d < 0) alpha = dmin(alpha, -tau * v[i] / d);
+  }
+  return alpha;
+}
+
+/* In-place lower Cholesky of the (n, n) row-major L; 0 if positive definite. */
+static int cholesky(int n, double *L) {
+  for (int j = 0; j < n; ++j) {
+    double d = L[j * n + j];
+    for (int k = 0; k < j; ++k) d -= L[j * n + k] * L[j * n + k];
+    if (!(d > 0.0) || !isfinite(d)) return 1;
+    d = sqrt(d);
+    L[j * n + j] = d;
+    for (int i = j + 1; i < n; ++i) {
+      double v = L[i * n + j];
+      for (int k = 0; k < j; ++k) v -= L[i * n + k] * L[j * n + k];
+      L[i * n + j] = v / d;
+    }
+  }
+  return 0;
+}
+
+static void chol_solve(int n, const double *L, double *b) {
+  for (int i = 0; i < n; ++i) {
+    double v = b[i];
+    for (int k = 0; k < i; ++k) v -= L[i * n + k] * b[k];
+    b[i] = v / L[i * n + i];
+  }
+  for (int i = n - 1; i >= 0; --i) {
+    double v = b[i];
+    for (int k = i + 1; k < n; ++k) v -= L[k * n + i] * b[k];
+    b[i] = v / L[i * n + i];
+  }
+}
+
+static double merit(int n, int m, double f, const double *x, const double *s, const double *c,
+                    const double *lb, const double *ub, double mu, double nu) {
+  double barrier = 0.0, infeasibility = 0.0;
+  for (int r = 0; r < m; ++r) {
+    barrier += log(s[r]);
+    infeasibility += fabs(c[r] - s[r]);
+  }
+  for (int i = 0; i < n; ++i) barrier += log(x[i] - lb[i]) + log(ub[i] - x[i]);
+  return f - mu * barrier + nu * infeasibility;  /* NaN outside the bounds: rejected */
+}
+
+/* Solves from x (the guess on entry, the last iterate on return). Returns an IPM_ status;
+   *iterations gets the count. */
+static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx,
+                     const double *st, const double *lb, const double *ub, double *x,
+                     int *iterations) {
+  const double tol = st[S_TOL];
+  const int max_iter = (int)st[S_MAX_ITER];
+  const size_t nn = (size_t)n * n, mn = (size_t)m * n;
+  double *buf = malloc((3 * nn + mn + 11 * (size_t)n + 9 * (size_t)m + 1) * sizeof(double));
+  int *nz = malloc(((size_t)n + 1) * sizeof(int));
+  if (!buf || !nz) {
+    free(buf);
+    free(nz);
+    return IPM_NO_MEMORY;
+  }
+  double *H = buf, *K = H + nn, *L = K + nn, *A = L + nn, *g = A + mn;
+  double *xl = g + n, *xu = xl + n, *zl = xu + n, *zu = zl + n, *rd = zu + n, *dx = rd + n;
+  double *dzl = dx + n, *dzu = dzl + n, *x_new = dzu + n, *tmp = x_new + n;
+  double *c = tmp + n, *s = c + m, *z = s + m, *rp = z + m, *ds = rp + m, *dz = ds + m;
+  double *s_new = dz + m, *c_new = s_new + m, *w = c_new + m;
+  double f, f_new;
+  int status = IPM_MAX_ITER, it = 0;
+
+  for (int i = 0; i < n; ++i) {
+    const double width = ub[i] - lb[i];
+    const double pl = dmin(st[S_BOUND_PUSH] * dmax(1.0, fabs(lb[i])), st[S_BOUND_FRAC] * width);
+    const double pu = dmin(st[S_BOUND_PUSH] * dmax(1.0, fabs(ub[i])), st[S_BOUND_FRAC] * width);
+    x[i] = dmin(dmax(x[i], lb[i] + pl), ub[i] - pu);
+  }
+  if (eval(ctx, x, 1, &f, g, c, A)) {
+    status = IPM_EVAL_FAILED;
+    goto done;
+  }
+  double gmax = 0.0;
+  for (int i = 0; i < n; ++i) gmax = dmax(gmax, fabs(g[i]));
+  const double scale = dmin(1.0, st[S_SCALING_MAX_GRADIENT] / dmax(gmax, 1e-300));
+  f *= scale;
+  for (int i = 0; i < n; ++i) g[i] *= scale;
+  double mu = st[S_MU_INIT], nu = 1.0, last_delta = 0.0;
+  for (int r = 0; r < m; ++r) {
+    s[r] = dmax(c[r], st[S_SLACK_PUSH] * dmax(1.0, fabs(c[r])));
+    z[r] = mu / s[r];
+  }
+  for (int i = 0; i < n; ++i) zl[i] = zu[i] = 1.0;
+  const int n_products = m + 2 * n;
+
+  for (;;) {
+    /* Convergence: IPOPT's scaled KKT error. */
+    double zsum = 0.0, err_d = 0.0, err_p = 0.0, compl = 0.0;
+    for (int i = 0; i < n; ++i) {
+      xl[i] = x[i] - lb[i];
+      xu[i] = ub[i] - x[i];
+      rd[i] = g[i] - zl[i] + zu[i];
+      zsum += zl[i] + zu[i];
+      compl = dmax(compl, dmax(xl[i] * zl[i], xu[i] * zu[i]));
+    }
+    for (int r = 0; r < m; ++r) {
+      const double *a = A + (size_t)r * n;
+      if (z[r] != 0.0)
+        for (int i = 0; i < n; ++i) rd[i] -= a[i] * z[r];
+      rp[r] = c[r] - s[r];
+      zsum += z[r];
+      err_p = dmax(err_p, fabs(rp[r]));
+      compl = dmax(compl, s[r] * z[r]);
+    }
+    for (int i = 0; i < n; ++i) err_d = dmax(err_d, fabs(rd[i]));
+    const double s_d = dmax(st[S_S_MAX], zsum / n_products) / st[S_S_MAX];
+    const double error = dmax(dmax(err_d / s_d, err_p), compl / s_d);
+    if (error <= tol) {
+      status = IPM_CONVERGED;
+      break;
+    }
+    if (!isfinite(error) || it >= max_iter) break;
+    ++it;
+
+    /* The barrier parameter: LOQO's rule. */
+    double sum = 0.0, smallest = INFINITY;
+    for (int r = 0; r < m; ++r) {
+      sum += s[r] * z[r];
+      smallest = dmin(smallest, s[r] * z[r]);
+    }
+    for (int i = 0; i < n; ++i) {
+      sum += xl[i] * zl[i] + xu[i] * zu[i];
+      smallest = dmin(smallest, dmin(xl[i] * zl[i], xu[i] * zu[i]));
+    }
+    const double average = sum / n_products, spread = smallest / average;
+    const double sigma = 0.1 * pow(dmin(0.05 * (1.0 - spread) / spread, 2.0), 3);
+    mu = dmax(tol / 10, sigma * average);
+
+    /* The condensed Newton system K dx = rhs. */
+    for (int r = 0; r < m; ++r) w[r] = z[r] / scale;
+    if (hess(ctx, x, 1.0, w, H)) {
+      status = IPM_EVAL_FAILED;
+      break;
+    }
+    for (size_t k = 0; k < nn; ++k) H[k] *= scale;
+    memcpy(K, H, nn * sizeof(double));
+    for (int i = 0; i < n; ++i) {
+      K[(size_t)i * n + i] += zl[i] / xl[i] + zu[i] / xu[i];
+      tmp[i] = -g[i] + mu / xl[i] - mu / xu[i];
+    }
+    for (int r = 0; r < m; ++r) {
+      const double *a = A + (size_t)r * n;
+      const double sig = z[r] / s[r], coef = mu / s[r] - sig * rp[r];
+      int k = 0;
+      for (int i = 0; i < n; ++i)
+        if (a[i] != 0.0) nz[k++] = i;
+      for (int p = 0; p < k; ++p) {
+        const int i = nz[p];
+        tmp[i] += a[i] * coef;
+        const double ai = sig * a[i];
+        for (int q = 0; q < k; ++q) K[(size_t)i * n + nz[q]] += ai * a[nz[q]];
+      }
+    }
+    memcpy(L, K, nn * sizeof(double));
+    double delta = 0.0;
+    if (cholesky(n, L)) {
+      const double first = st[S_DELTA_FIRST];
+      delta = last_delta == 0.0 ? first : dmax(first * 1e-4, last_delta / 3);
+      for (;;) {
+        memcpy(L, K, nn * sizeof(double));
+        for (int i = 0; i < n; ++i) L[(size_t)i * n + i] += delta;
+        if (!cholesky(n, L)) break;
+        delta *= 8.0;
+        if (delta > 1e40) break;
+      }
+      if (delta > 1e40) {
+        status = IPM_SINGULAR;
+        break;
+      }
+      last_delta = delta;
+    }
+    memcpy(dx, tmp, (size_t)n * sizeof(double));
+    chol_solve(n, L, dx);
+    for (int r = 0; r < m; ++r) {
+      const double *a = A + (size_t)r * n;
+      double v = rp[r];
+      for (int i = 0; i < n; ++i) v += a[i] * dx[i];
+      ds[r] = v;
+      dz[r] = mu / s[r] - z[r] - z[r] / s[r] * v;
+    }
+    for (int i = 0; i < n; ++i) {
+      dzl[i] = mu / xl[i] - zl[i] - zl[i] / xl[i] * dx[i];
+      dzu[i] = mu / xu[i] - zu[i] + zu[i] / xu[i] * dx[i];
+    }
+    const double tau = dmax(st[S_TAU_MIN], 1.0 - mu);
+    double alpha = dmin(max_step(m, s, ds, 1.0, tau),
+                        dmin(max_step(n, xl, dx, 1.0, tau), max_step(n, xu, dx, -1.0, tau)));
+    const double alpha_d = dmin(max_step(m, z, dz, 1.0, tau),
+                                dmin(max_step(n, zl, dzl, 1.0, tau), max_step(n, zu, dzu, 1.0, tau)));
+
+    /* Merit penalty large enough for a descent direction (Nocedal & Wright, 18.36). */
+    double infeasibility = 0.0, slope = 0.0, curvature = 0.0, dxdx = 0.0;
+    for (int r = 0; r < m; ++r) {
+      infeasibility += fabs(rp[r]);
+      slope -= mu * ds[r] / s[r];
+    }
+    for (int i = 0; i < n; ++i) {
+      slope += g[i] * dx[i] - mu * (dx[i] / xl[i] - dx[i] / xu[i]);
+      double hi = 0.0;
+      for (int j = 0; j < n; ++j) hi += H[(size_t)i * n + j] * dx[j];
+      curvature += dx[i] * hi;
+      dxdx += dx[i] * dx[i];
+    }
+    if (infeasibility > 0.0) {
+      const double c2 = dmax(0.0, 0.5 * curvature + 0.5 * delta * dxdx);
+      const double needed = (slope + c2) / ((1.0 - st[S_RHO]) * infeasibility);
+      if (needed > nu) nu = dmax(needed, 2.0 * nu);
+    }
+    slope -= nu * infeasibility;
+
+    /* Backtracking on the merit function. */
+    const double current = merit(n, m, f, x, s, c, lb, ub, mu, nu);
+    int accepted = 0;
+    while (alpha >= st[S_MIN_STEP]) {
+      for (int i = 0; i < n; ++i) x_new[i] = x[i] + alpha * dx[i];
+      for (int r = 0; r < m; ++r) s_new[r] = s[r] + alpha * ds[r];
+      if (eval(ctx, x_new, 0, &f_new, NULL, c_new, NULL)) {
+        status = IPM_EVAL_FAILED;
+        goto done;
+      }
+      const double trial = merit(n, m, scale * f_new, x_new, s_new, c_new, lb, ub, mu, nu);
+      if (trial <= current + st[S_ARMIJO] * alpha * dmin(slope, 0.0) ||
+          fabs(trial - current) <= 1e-14 * dmax(1.0, fabs(current))) {
+        accepted = 1;
+        break;
+      }
+      alpha *= 0.5;
+    }
+    if (!accepted) {
+      status = IPM_LINE_SEARCH;
+      break;
+    }
+    const double kappa = st[S_KAPPA_SIGMA];
+    memcpy(x, x_new, (size_t)n * sizeof(double));
+    for (int r = 0; r < m; ++r) {
+      s[r] = dmax(s_new[r], c_new[r]); /* a slack below its constraint only adds infeasibility */
+      z[r] = dmin(dmax(z[r] + alpha_d * dz[r], mu / (kappa * s[r])), kappa * mu / s[r]);
+    }
+    for (int i = 0; i < n; ++i) {
+      const double l = x[i] - lb[i], u = ub[i] - x[i];
+      zl[i] = dmin(dmax(zl[i] + alpha_d * dzl[i], mu / (kappa * l)), kappa * mu / l);
+      zu[i] = dmin(dmax(zu[i] + alpha_d * dzu[i], mu / (kappa * u)), kappa * mu / u);
+    }
+    if (eval(ctx, x, 1, &f, g, c, A)) {
+      status = IPM_EVAL_FAILED;
+      break;
+    }
+    f *= scale;
+    for (int i = 0; i < n; ++i) g[i] *= scale;
+  }
+done:
+  *iterations = it;
+  free(buf);
+  free(nz);
+  return status;
+}
+
+/* How many settings ipm_solve reads (a check on the Python side's field order). */
+int mjd_ipm_settings_count(void) { return S_COUNT; }

@@ -1,0 +1,186 @@
+"""The centralized MPC's compiled interior-point solver against IPOPT, its reference."""
+
+import casadi as ca
+import numpy as np
+import pytest
+
+from controllers import centralized, formulation, interior_point, native
+from controllers.centralized import CentralizedMPC
+from controllers.interior_point import InteriorPointSettings
+from controllers.parameters import MPCParameters
+from controllers.solver import Solver
+from controllers.team_problem import TeamProblem, TeamStep
+from mjdmpc import presets, runner
+from mjdmpc.scenario import paper_scenario
+
+CASES = {
+    "paper": presets.get("paper").params_for("centralized"),
+    "safe": presets.get("safe").params_for("centralized"),
+    "N_D>N_p": MPCParameters(N_p=3, N_c=2, N_D=5, D_margin=0.2, right_hand=0.1),
+}
+LIMITS = presets.get("safe").limits
+
+
+def _casadi_terms(mpc: CentralizedMPC):
+    """f, its gradient, g, its Jacobian and the Hessian of f + lam^T g of CentralizedMPC's
+    own CasADi problem: the independent reference."""
+    w, par, f, g = mpc.problem
+    lam = ca.SX.sym("lam", g.numel())
+    hess = ca.hessian(f + ca.dot(lam, g), w)[0]
+    return ca.Function("ref", [w, par, lam], [f, ca.gradient(f, w), g, ca.jacobian(g, w), hess])
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("n", [1, 2, 4])
+def test_the_compiled_problem_equals_casadis(case, n):
+    rng = np.random.default_rng(n)
+    params = CASES[case]
+    goals = rng.uniform(-10, 10, (n, 3))
+    mpc = CentralizedMPC(goals, params, LIMITS, solver=Solver.IPOPT)
+    reference = _casadi_terms(mpc)
+    team = TeamProblem(n, params, LIMITS)
+    n_rate = mpc.problem[3].numel() - team.n_collisions  # CasADi's g: u_j - u_j-1, then pairs
+    du = np.tile(LIMITS.du_max(params.T_c), n_rate // 6)
+    for _ in range(3):
+        x = rng.uniform(-1.0, 1.0, team.nx)
+        pv = rng.uniform(-8.0, 8.0, mpc.problem[1].numel())
+        lam_col = rng.normal(size=team.n_collisions)
+        lam = np.concatenate([rng.normal(size=n_rate), lam_col])
+        f, grad, g, jac, hess = (v.full() for v in reference(x, pv, lam))
+        problem = team.at(TeamStep.from_parameters(pv, n))
+        got_f, got_grad, got_c, got_a = problem.derivatives(x)
+        rate, col = g.ravel()[:n_rate], g.ravel()[n_rate:] - params.D_eff**2
+        tol = 1e-12
+        assert got_f == pytest.approx(f.item(), rel=tol)
+        np.testing.assert_allclose(got_grad, grad.ravel(), rtol=0, atol=tol * np.abs(grad).max())
+        np.testing.assert_allclose(got_c, np.concatenate([du - rate, du + rate, col]), atol=1e-9)
+        np.testing.assert_allclose(got_a, np.vstack([-jac[:n_rate], jac[:n_rate], jac[n_rate:]]))
+        value, c = problem.values(x)
+        assert value == got_f and np.array_equal(c, got_c)
+        np.testing.assert_allclose(
+            problem.hessian(x, 1.0, lam_col), hess, rtol=0, atol=tol * max(1.0, np.abs(hess).max())
+        )
+
+
+def _random_steps(rng, n, params, goals, count, spacing=4.0):
+    """Seeded random steps of n UAVs at least ``spacing`` apart, flying, tilted a little."""
+    steps = []
+    while len(steps) < count:
+        state = np.zeros((n, 6))
+        state[:, :3] = rng.uniform(-6.0, 6.0, (n, 3)) + [0.0, 0.0, 10.0]
+        gaps = np.linalg.norm(state[:, None, :3] - state[None, :, :3], axis=2)
+        if np.min(gaps + np.eye(n) * 1e9) < spacing:
+            continue
+        state[:, 3:] = rng.normal(scale=0.1, size=(n, 3))
+        u_prev = rng.uniform(-0.8, 0.8, (n, 6)) * LIMITS.u_max
+        lbx, ubx = (b.ravel() for b in formulation.move_bounds(u_prev, params, LIMITS))
+        shift = params.right_hand * formulation.left_unit(state[:, :3], goals)
+        pv = np.concatenate([state.ravel(), goals.ravel(), u_prev.ravel(), shift.ravel()])
+        guess = np.clip(np.tile(u_prev, (1, params.N_c)).ravel(), lbx, ubx)
+        steps.append((guess, pv, lbx, ubx))
+    return steps
+
+
+@pytest.mark.parametrize("preset", ["paper", "safe"])
+def test_the_compiled_solver_and_ipopt_agree_on_random_steps(preset):
+    """Seeded random steps that IPOPT solves (some random states leave the hard collision
+    constraints no feasible input: IPOPT reports them infeasible, and so are they for the
+    compiled solver): the compiled solver converges on each, to the same inputs within 1e-5
+    (both stop at a scaled KKT error of 1e-8; they differ by about 1e-7)."""
+    p = presets.get(preset)
+    params, n = p.params_for("centralized"), 3
+    rng = np.random.default_rng(11)
+    goals = rng.uniform(-10.0, 10.0, (n, 3)) + [0.0, 0.0, 15.0]
+    mpc = CentralizedMPC(goals, params, p.limits, solver=Solver.IPOPT)
+    team = TeamProblem(n, params, p.limits)
+    solved = 0
+    for guess, pv, lbx, ubx in _random_steps(rng, n, params, goals, 16):
+        ref = mpc._solvers["exact"][0].solve(guess, pv, lbx, ubx, mpc._lbg, mpc._ubg)
+        if not ref.success:
+            continue
+        solved += 1
+        fast = team.at(TeamStep.from_parameters(pv, n)).solve(guess, lbx, ubx)
+        assert fast.success, fast.status
+        np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-5)
+    assert solved >= 10
+
+
+@pytest.mark.parametrize("preset", ["paper", "safe"])
+@pytest.mark.parametrize("n", [2, 5])
+def test_the_compiled_solver_flies_ipopts_closed_loop(preset, n):
+    """The speed issue's criterion: the same flight time within one control step and the same
+    minimum separation within 1 cm as the IPOPT reference."""
+    summaries = []
+    for solver in (Solver.IPOPT, Solver.NATIVE):
+        req = runner.RunRequest(
+            paper_scenario(n), runner.ControllerKind.CENTRALIZED, preset=preset, solver=solver
+        )
+        run = runner.execute(req, progress=False)
+        assert run.error is None
+        summaries.append(run.summary())
+    ref, fast = summaries
+    assert ref["reached"] and fast["reached"]
+    T_c = presets.get(preset).params_for("centralized").T_c
+    assert fast["flight_time_s"] == pytest.approx(ref["flight_time_s"], abs=T_c + 1e-9)
+    assert fast["min_separation_m"] == pytest.approx(ref["min_separation_m"], abs=0.01)
+
+
+def test_where_the_compiled_solver_does_not_converge_ipopt_solves_the_step(monkeypatch):
+    p = presets.get("safe")
+    scn = paper_scenario(3)
+    params = p.params_for("centralized")
+    reference = CentralizedMPC(scn.goals, params, p.limits, solver=Solver.IPOPT)
+    mpc = CentralizedMPC(scn.goals, params, p.limits, solver=Solver.NATIVE)
+    monkeypatch.setattr(centralized, "INTERIOR_POINT", InteriorPointSettings(max_iter=1))
+    state = scn.initial_state()
+    got, expected = mpc.step(state), reference.step(state)
+    assert mpc.reference_solves == 1
+    np.testing.assert_allclose(got.u, expected.u, atol=1e-9)
+    assert got.failures == 0
+
+
+def test_the_settings_reach_the_compiled_solver_in_order():
+    params = CASES["paper"]
+    team = TeamProblem(2, params, LIMITS)
+    lib = team.lib
+    assert lib.mjd_ipm_settings_count() == len(interior_point.as_array(InteriorPointSettings()))
+    scn = paper_scenario(2)
+    state = scn.initial_state()
+    shift = np.zeros((2, 3))
+    pv = np.concatenate([state.ravel(), scn.goals.ravel(), np.zeros(12), shift.ravel()])
+    lbx, ubx = (b.ravel() for b in formulation.move_bounds(np.zeros((2, 6)), params, LIMITS))
+    problem = team.at(TeamStep.from_parameters(pv, 2))
+    out = problem.solve(np.zeros(12), lbx, ubx, InteriorPointSettings(max_iter=0))
+    assert (out.success, out.iterations, out.status) == (False, 0, "maximum iterations")
+    loose = problem.solve(np.zeros(12), lbx, ubx, InteriorPointSettings(tol=1e-3))
+    tight = problem.solve(np.zeros(12), lbx, ubx)
+    assert loose.success and tight.success and loose.iterations < tight.iterations
+
+
+def test_bad_input_is_named():
+    goals = np.zeros((2, 3))
+    with pytest.raises(ValueError, match="solver must be Solver.AUTO, NATIVE or IPOPT .*GAUSS"):
+        CentralizedMPC(goals, solver=Solver.GAUSS_NEWTON)
+    team = TeamProblem(2, CASES["paper"], LIMITS)
+    problem = team.at(TeamStep.from_parameters(np.zeros(36), 2))
+    with pytest.raises(ValueError, match=r"x must have shape \(12,\), got \(11,\)"):
+        problem.values(np.zeros(11))
+    with pytest.raises(ValueError, match=r"lam_col must have shape \(1,\), got \(2,\)"):
+        problem.hessian(np.zeros(12), 1.0, np.zeros(2))
+
+
+def test_without_a_compiler_it_warns_and_solves_with_ipopt(monkeypatch):
+    def no_compiler(*args):
+        raise native.CompilerError("no C compiler found")
+
+    monkeypatch.setattr(centralized, "TeamProblem", no_compiler)
+    monkeypatch.setattr(centralized, "CentralizedHessian", no_compiler)
+    p = presets.get("safe")
+    scn = paper_scenario(2)
+    with pytest.warns(UserWarning, match="the compiled solver is unavailable, using IPOPT"):
+        mpc = CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits)  # and the Hessian
+    assert mpc.team is None and mpc.solver is Solver.IPOPT
+    step = mpc.step(scn.initial_state())
+    assert step.failures == 0 and np.all(np.isfinite(step.u))
+    with pytest.raises(native.CompilerError), pytest.warns(UserWarning, match="Hessian"):
+        CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits, solver=Solver.NATIVE)
