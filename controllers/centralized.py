@@ -50,6 +50,15 @@ earlier bench today, 15.7-16.4 ms with the structured one in two later ones). A 
 no pairs, and there CasADi's is faster (4.9 against 6.0 ms, safe preset, two A/B runs)."""
 
 
+NATIVE_MAX_UAVS = 20
+"""Solver.AUTO takes the compiled solver up to this many UAVs, IPOPT alone beyond. Measured
+(median step, `swap-N`, first 3-4 s): 10 UAVs 26 against 92 ms, 20 UAVs 121 against 564 ms
+(safe preset) and 7.0 against 41 ms (paper preset); 50 UAVs 10.7 against 7.4 s (safe) and
+677 against 513 ms (paper): there the crossing puts many collision constraints near
+activity at once while each UAV's cost is strongly non-convex in its body rates (the
+Hessian's smallest eigenvalue about -500 at 20 m from the goals), the method's inertia
+correction keeps its steps short, it runs out of iterations on most steps and IPOPT then
+solves them from the start."""
 INTERIOR_POINT = InteriorPointSettings()
 """The compiled solver's settings (IPOPT's tolerance, 60 iterations before IPOPT takes over)."""
 
@@ -64,10 +73,12 @@ def _team_problem(
     n: int, params: MPCParameters, limits: VehicleLimits, solver: Solver
 ) -> TeamProblem | None:
     """The compiled problem for Solver.NATIVE (errors propagate) and Solver.AUTO (up to
-    STRUCTURED_MAX_HORIZON_MOVES, else, or without a compiler, None: IPOPT alone)."""
+    NATIVE_MAX_UAVS and STRUCTURED_MAX_HORIZON_MOVES, else, or without a compiler, None:
+    IPOPT alone)."""
     if solver is Solver.NATIVE:
         return TeamProblem(n, params, limits)
-    if solver is Solver.IPOPT or params.horizon * params.N_c > STRUCTURED_MAX_HORIZON_MOVES:
+    too_long = params.horizon * params.N_c > STRUCTURED_MAX_HORIZON_MOVES
+    if solver is Solver.IPOPT or too_long or n > NATIVE_MAX_UAVS:
         return None
     try:
         return TeamProblem(n, params, limits)
@@ -99,8 +110,8 @@ class CentralizedMPC:
             STRUCTURED_MIN_SIZE on, up to STRUCTURED_MAX_HORIZON_MOVES.
         solver: NATIVE: the compiled interior-point method first, IPOPT where it does not
             converge (needs a C compiler). IPOPT: IPOPT alone (the reference). AUTO
-            (default): NATIVE up to STRUCTURED_MAX_HORIZON_MOVES where a compiler works
-            (else, with a warning, IPOPT).
+            (default): NATIVE up to NATIVE_MAX_UAVS and STRUCTURED_MAX_HORIZON_MOVES where a
+            compiler works (else IPOPT; without a compiler with a warning).
     """
 
     def __init__(

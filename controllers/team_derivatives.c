@@ -28,29 +28,49 @@
 
 #include <stdlib.h>
 #include <string.h>
+#ifdef _OPENMP
+#include <omp.h>
+#define MAX_THREADS omp_get_max_threads()
+#else
+#define MAX_THREADS 1
+#endif
 
 typedef int (*tp_work_fn)(casadi_int *, casadi_int *, casadi_int *, casadi_int *);
 typedef int (*tp_eval_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
 
 static int run_batch(tp_work_fn work, tp_eval_fn eval, int n, int n_in, const double **in,
-                     const int *in_size, int n_out, double **out, const int *out_size) {
+                     const int *in_size, int n_out, double **out, const int *out_size,
+                     int threads) {
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
   work(&sz_arg, &sz_res, &sz_iw, &sz_w);
-  const casadi_real **arg = malloc((size_t)(sz_arg + 1) * sizeof(casadi_real *));
-  casadi_real **res = malloc((size_t)(sz_res + 1) * sizeof(casadi_real *));
-  casadi_int *iw = malloc((size_t)(sz_iw + 1) * sizeof(casadi_int));
-  casadi_real *w = malloc((size_t)(sz_w + 1) * sizeof(casadi_real));
-  int rc = (arg && res && iw && w) ? 0 : 1;
-  for (int i = 0; i < n && rc == 0; ++i) {
-    for (int a = 0; a < n_in; ++a) arg[a] = in[a] + (size_t)i * in_size[a];
-    for (int r = 0; r < n_out; ++r) res[r] = out[r] + (size_t)i * out_size[r];
-    rc = eval(arg, res, iw, w, 0);
+  int failed = 0;
+#pragma omp parallel num_threads(threads) if (threads > 1 && n > 1)
+  {
+    const casadi_real **arg = malloc((size_t)(sz_arg + 1) * sizeof(casadi_real *));
+    casadi_real **res = malloc((size_t)(sz_res + 1) * sizeof(casadi_real *));
+    casadi_int *iw = malloc((size_t)(sz_iw + 1) * sizeof(casadi_int));
+    casadi_real *w = malloc((size_t)(sz_w + 1) * sizeof(casadi_real));
+    const int ready = arg && res && iw && w;
+#pragma omp for schedule(static)
+    for (int i = 0; i < n; ++i) {
+      if (!ready) {
+#pragma omp atomic write
+        failed = 1;
+        continue;
+      }
+      for (int a = 0; a < n_in; ++a) arg[a] = in[a] + (size_t)i * in_size[a];
+      for (int r = 0; r < n_out; ++r) res[r] = out[r] + (size_t)i * out_size[r];
+      if (eval(arg, res, iw, w, 0)) {
+#pragma omp atomic write
+        failed = 1;
+      }
+    }
+    free(arg);
+    free(res);
+    free(iw);
+    free(w);
   }
-  free(arg);
-  free(res);
-  free(iw);
-  free(w);
-  return rc != 0;
+  return failed;
 }
 
 /* pos (and jac if not NULL) of all n agents. */
@@ -61,11 +81,11 @@ static int predict(int n, int nm, int h3, const double *x0, const double *u, dou
   if (!jac) {
     double *out[1] = {pos};
     const int out_size[1] = {h3};
-    return run_batch(tp_pos_work, tp_pos, n, 2, in, in_size, 1, out, out_size);
+    return run_batch(tp_pos_work, tp_pos, n, 2, in, in_size, 1, out, out_size, 1);
   }
   double *out[2] = {pos, jac};
   const int out_size[2] = {h3, h3 * nm};
-  return run_batch(tp_sens_work, tp_sens, n, 2, in, in_size, 2, out, out_size);
+  return run_batch(tp_sens_work, tp_sens, n, 2, in, in_size, 2, out, out_size, 1);
 }
 
 /* d = p_ik - p_jk - s_q (3,) */
@@ -193,7 +213,8 @@ static int collision_hessian(const int *dims, const double *consts, const int *p
   const int in_size[3] = {6, nm, h3};
   double *out[1] = {second};
   const int out_size[1] = {nm * nm};
-  int rc = run_batch(tp_hmu_work, tp_hmu, n, 3, in, in_size, 1, out, out_size);
+  /* The second derivatives are most of a Hessian's cost: spread over the cores. */
+  int rc = run_batch(tp_hmu_work, tp_hmu, n, 3, in, in_size, 1, out, out_size, MAX_THREADS);
   if (rc == 0)
     for (int i = 0; i < n; ++i)
       for (int m = 0; m < nm; ++m)

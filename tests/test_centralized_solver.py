@@ -184,3 +184,16 @@ def test_without_a_compiler_it_warns_and_solves_with_ipopt(monkeypatch):
     assert step.failures == 0 and np.all(np.isfinite(step.u))
     with pytest.raises(native.CompilerError), pytest.warns(UserWarning, match="Hessian"):
         CentralizedMPC(scn.goals, p.params_for("centralized"), p.limits, solver=Solver.NATIVE)
+
+
+def test_the_default_takes_the_compiled_solver_up_to_its_size_limits():
+    p = presets.get("paper")
+    params = p.params_for("centralized")
+    rng = np.random.default_rng(3)
+    small = CentralizedMPC(rng.uniform(-9, 9, (3, 3)), params, p.limits)
+    assert small.solver is Solver.NATIVE and small.team is not None
+    many = rng.uniform(-90, 90, (centralized.NATIVE_MAX_UAVS + 1, 3))
+    assert CentralizedMPC(many, params, p.limits).solver is Solver.IPOPT
+    long = MPCParameters(N_p=15, N_D=15, D_margin=0.2)  # H N_c = 15: too long to compile
+    assert CentralizedMPC(many[:3], long, p.limits).solver is Solver.IPOPT
+    assert CentralizedMPC(many[:3], params, p.limits, solver=Solver.IPOPT).team is None
