@@ -342,19 +342,8 @@ int mjd_team_values(TEAM_ARGS, const double *x, int derivatives, double *f, doub
    collision rows' multipliers). 0, or 1 (no memory). */
 int mjd_team_hessian(TEAM_ARGS, const double *x, double lam_f, const double *lam_col, double *H) {
   team t;
-  double f;
-  double *g = malloc(((size_t)dims[0] * dims[1] + 1) * sizeof(double));
-  double *c = NULL, *A = NULL;
-  int rc = TEAM_OPEN(t) || !g;
-  if (!rc) {
-    c = malloc(((size_t)t.m + 1) * sizeof(double));
-    A = malloc(((size_t)t.m * t.nx + 1) * sizeof(double));
-    rc = !c || !A || team_eval(&t, x, 1, &f, g, c, A) ||
-         team_lagrangian_hessian(&t, x, lam_f, lam_col, H);
-  }
-  free(g);
-  free(c);
-  free(A);
+  int rc = TEAM_OPEN(t) || predict(t.n, t.nm, 3 * dims[2], x0, x, t.pos, t.jac) ||
+           team_lagrangian_hessian(&t, x, lam_f, lam_col, H);
   team_close(&t);
   return rc;
 }

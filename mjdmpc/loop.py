@@ -59,6 +59,9 @@ class Run:
     plant_summary: dict[str, Any]
     error: str | None = None
     r_goal: float = metrics.R_GOAL
+    reference_solves: int | None = None
+    """Solves the controller's fast solver did not converge on and handed to IPOPT (None:
+    a controller without a fast solver)."""
 
     def summary(self) -> dict[str, Any]:
         """The JSON summary (see README.md for the fields)."""
@@ -90,6 +93,7 @@ class Run:
             "solver_failures": int(a["failures"].sum()),
             "fallback_steps": int(a["fallback"].any(axis=1).sum()),
             "relaxed_steps": int(a["relaxed"].sum()),
+            "reference_solves": self.reference_solves,
             "steps": int(len(a["step_time_s"])),
             "duration_s": float(a["t"][-1]),
             "step_time_s": metrics.time_stats(a["step_time_s"]),

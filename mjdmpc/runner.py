@@ -154,6 +154,7 @@ def execute(
         outcome,
         summary,
         error,
+        reference_solves=getattr(controller, "reference_solves", None),
     )
 
 
