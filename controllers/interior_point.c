@@ -26,6 +26,14 @@ enum { S_TOL, S_MAX_ITER, S_TAU_MIN, S_ARMIJO, S_MIN_STEP, S_BOUND_PUSH, S_BOUND
        S_S_MAX, S_COUNT };
 
 static double dmin(double a, double b) { return a < b ? a : b; }
+
+/* 1 if f and the k values all are finite. */
+static int finite(double f, size_t k, const double *v) {
+  if (!isfinite(f)) return 0;
+  for (size_t i = 0; i < k; ++i)
+    if (!isfinite(v[i])) return 0;
+  return 1;
+}
 static double dmax(double a, double b) { return a > b ? a : b; }
 
 /* The largest alpha in (0, 1] with v + alpha sign dv >= (1 - tau) v. */
@@ -108,7 +116,7 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
     const double pu = dmin(st[S_BOUND_PUSH] * dmax(1.0, fabs(ub[i])), st[S_BOUND_FRAC] * width);
     x[i] = dmin(dmax(x[i], lb[i] + pl), ub[i] - pu);
   }
-  if (eval(ctx, x, 1, &f, g, c, A)) {
+  if (eval(ctx, x, 1, &f, g, c, A) || !finite(f, n, g) || !finite(0, m, c) || !finite(0, mn, A)) {
     status = IPM_EVAL_FAILED;
     goto done;
   }
@@ -151,7 +159,11 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
       status = IPM_CONVERGED;
       break;
     }
-    if (!isfinite(error) || it >= max_iter) break;
+    if (!isfinite(error)) {
+      status = IPM_EVAL_FAILED;
+      break;
+    }
+    if (it >= max_iter) break;
     ++it;
 
     /* The barrier parameter: LOQO's rule. */
@@ -170,7 +182,7 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
 
     /* The condensed Newton system K dx = rhs. */
     for (int r = 0; r < m; ++r) w[r] = z[r] / scale;
-    if (hess(ctx, x, 1.0, w, H)) {
+    if (hess(ctx, x, 1.0, w, H) || !finite(0, nn, H)) {
       status = IPM_EVAL_FAILED;
       break;
     }
@@ -283,7 +295,8 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
       zl[i] = dmin(dmax(zl[i] + alpha_d * dzl[i], mu / (kappa * l)), kappa * mu / l);
       zu[i] = dmin(dmax(zu[i] + alpha_d * dzu[i], mu / (kappa * u)), kappa * mu / u);
     }
-    if (eval(ctx, x, 1, &f, g, c, A)) {
+    if (eval(ctx, x, 1, &f, g, c, A) || !finite(f, n, g) || !finite(0, m, c) ||
+        !finite(0, mn, A)) {
       status = IPM_EVAL_FAILED;
       break;
     }

@@ -6,7 +6,7 @@ The centralized MPC's problem is of this kind and small (6 N_c inputs per UAV, a
 constraints). IPOPT solves it, but spends about 1 ms an iteration on it in work that does not
 depend on its size (its general sparse machinery and CasADi's calls around it). This is the
 textbook method (Nocedal & Wright, *Numerical Optimization*, 2nd ed., ch. 19; IPOPT's
-choices where there are several) in dense numpy, for a problem that supplies its own
+choices where there are several) on dense matrices, for a problem that supplies its own
 derivatives. It is written in C (``interior_point.c``, compiled with the problem that calls
 it: ``controllers.team_problem``); this module holds its description and settings.
 
@@ -16,13 +16,16 @@ it: ``controllers.team_problem``); this module holds its description and setting
   positive definite where it is not by adding delta I (IPOPT's inertia correction: a
   Cholesky factorisation succeeds exactly when the uncondensed KKT matrix has the inertia of
   a descent step);
-- the barrier parameter from the LOQO rule each iteration (mu = sigma s^T z / m with sigma
-  from the spread of the complementarity products; IPOPT's ``mu_oracle loqo``);
+- the barrier parameter from the LOQO rule each iteration (mu = sigma times the mean of the
+  m + 2n complementarity products, the bounds' included, with sigma from their spread;
+  IPOPT's ``mu_oracle loqo``);
 - fraction-to-the-boundary step limits and a backtracking (Armijo) line search on the merit
-  function f - mu sum ln(slacks) + nu ||c(x) - s||_1, the penalty nu raised as needed for a
-  descent direction (Nocedal & Wright, eq. 18.36);
-- IPOPT's stopping test: scaled dual infeasibility, primal infeasibility and complementarity
-  all at most ``tol``.
+  function f - mu (sum ln s + sum ln(x - lb) + sum ln(ub - x)) + nu ||c(x) - s||_1, the
+  penalty nu raised as needed for a descent direction (Nocedal & Wright, eq. 18.36);
+- IPOPT's overall stopping test: the dual infeasibility and the complementarity, both divided
+  by IPOPT's s_d (from the mean multiplier), and the primal infeasibility all at most ``tol``
+  (IPOPT's separate unscaled tolerances and its constraint scaling are not reproduced);
+- a non-finite value anywhere in an evaluation ends the solve ("evaluation failed").
 
 It has no feasibility restoration and no second-order correction. Where the line search
 fails or the iterations run out it returns unconverged, and the caller's reference (IPOPT)
@@ -82,6 +85,26 @@ class InteriorPointSettings:
     nlp_scaling_max_gradient)."""
     s_max: float = 100.0
     """Scaling threshold of the dual infeasibility and complementarity (IPOPT's s_max)."""
+
+    def __post_init__(self) -> None:
+        def check(name: str, ok: bool, rule: str) -> None:
+            if not ok:
+                value = getattr(self, name)
+                raise ValueError(f"InteriorPointSettings.{name} must be {rule}, got {value!r}")
+
+        positive = ("tol", "min_step", "bound_push", "slack_push", "mu_init", "delta_first")
+        for name in (*positive, "scaling_max_gradient", "s_max"):
+            value = getattr(self, name)
+            check(name, isinstance(value, (int, float)) and np.isfinite(value) and value > 0,
+                  "> 0 and finite")  # fmt: skip
+        mi = self.max_iter
+        check("max_iter", isinstance(mi, int) and not isinstance(mi, bool) and mi >= 0,
+              "an integer >= 0")  # fmt: skip
+        check("tau_min", 0 < self.tau_min < 1, "in (0, 1)")
+        check("armijo", 0 < self.armijo < 1, "in (0, 1)")
+        check("bound_frac", 0 < self.bound_frac <= 0.5, "in (0, 0.5]")
+        check("rho", 0 <= self.rho < 1, "in [0, 1)")
+        check("kappa_sigma", self.kappa_sigma > 1, "> 1")
 
 
 def as_array(settings: InteriorPointSettings) -> np.ndarray:

@@ -18,7 +18,7 @@
    products J^T J, so the cost grows with n and the pairs, never with the pairs' second
    derivatives. The smoothness term w_u sum_j ||u_ij - u_ij-1||^2 (u_i,-1 the last applied
    input) and the rate rows du -+ (u_ij - u_ij-1) >= 0 (j >= 1) are added here too; the rows
-   of c are the rate rows (all "-" rows, then all "+" rows, UAV-major), then the collisions
+   of c are the rate rows (all "-" rows, then all "+" rows, each UAV-major), then the collisions
    (pair-major, k = 1..N_D).
 
    Layouts: x = u (n, nm), x0 (n, 6), goal (n, 3), s (P, 3), u_prev (n, 6), du (6,),
@@ -44,7 +44,7 @@ static int run_batch(tp_work_fn work, tp_eval_fn eval, int n, int n_in, const do
   casadi_int sz_arg, sz_res, sz_iw, sz_w;
   work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   int failed = 0;
-#pragma omp parallel num_threads(threads) if (threads > 1 && n > 1)
+#pragma omp parallel num_threads(threads < n ? threads : n) if (threads > 1 && n > 1)
   {
     const casadi_real **arg = malloc((size_t)(sz_arg + 1) * sizeof(casadi_real *));
     casadi_real **res = malloc((size_t)(sz_res + 1) * sizeof(casadi_real *));

@@ -5,7 +5,7 @@ team's stacked moves x = (u_1, ..., u_n), u_i the N_c moves of UAV i:
 
     minimise   f(x) = sum_i sum_{k <= N_p} (X_ik - x_d,i)^T W (X_ik - x_d,i) + w_u ||D u_i - o_i||^2
     subject to lb <= x <= ub                                   (|u| <= u_max, first move's rate)
-               c(x) >= 0:  du - (u_ij - u_ij-1), du + (u_ij - u_ij-1)        j >= 1, per UAV
+               c(x) >= 0:  du - (u_ij - u_ij-1) (every UAV), then du + (...)   j >= 1
                            ||X_ik - X_jk - s_ij||^2 - D_eff^2               pairs i < j, k <= N_D
 
 Every nonlinear term is built from one UAV's predicted positions p_i(u_i), so the values,
@@ -159,7 +159,10 @@ class TeamInstance:
 
     def _check(self, rc: int, what: str) -> None:
         if rc:
-            raise MemoryError(f"the team {what} ran out of memory for {self.pr.n} UAVs")
+            raise RuntimeError(
+                f"the team problem's {what} failed for {self.pr.n} UAVs (out of memory, or "
+                "the compiled prediction failed)"
+            )
 
     def values(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """f(x) and the (m,) constraints c(x) (>= 0 where satisfied)."""
@@ -197,10 +200,22 @@ class TeamInstance:
         settings: InteriorPointSettings | None = None,
     ) -> SolveOutcome:
         """The compiled interior-point method (``controllers.interior_point``) from guess
-        (moved inside [lb, ub])."""
+        (moved inside [lb, ub]; the bounds finite, lb < ub).
+
+        Raises:
+            ValueError: an array of the wrong shape, or bounds that are not finite with
+                lb < ub (the index and values named).
+        """
         t0 = time.perf_counter()
         x = self._x(guess).copy()
         lb, ub = self._x(lb), self._x(ub)
+        bad = ~(np.isfinite(lb) & np.isfinite(ub) & (lb < ub))
+        if np.any(bad):
+            i = int(np.flatnonzero(bad)[0])
+            raise ValueError(
+                f"bounds must be finite with lb < ub: lb[{i}] = {float(lb[i])!r}, "
+                f"ub[{i}] = {float(ub[i])!r}"
+            )
         iterations = np.zeros(1, dtype=np.intc)
         st = interior_point.as_array(settings or InteriorPointSettings())
         rc = self.pr.lib.mjd_team_solve(

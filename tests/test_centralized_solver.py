@@ -105,6 +105,41 @@ def test_the_compiled_solver_and_ipopt_agree_on_random_steps(preset):
     assert solved >= 10
 
 
+@pytest.mark.parametrize(
+    ("case", "n"),
+    [("paper", 1), ("safe", 1), ("N_D>N_p", 3)],  # m = 0 (no pairs, N_c = 1); rate rows only
+)
+def test_one_uav_and_a_look_ahead_past_the_horizon_solve_as_ipopt(case, n):
+    params = CASES[case]
+    rng = np.random.default_rng(5)
+    goals = rng.uniform(-10.0, 10.0, (n, 3)) + [0.0, 0.0, 15.0]
+    mpc = CentralizedMPC(goals, params, LIMITS, solver=Solver.IPOPT)
+    team = TeamProblem(n, params, LIMITS)
+    assert team.m == team.n_rate + team.n_collisions
+    solved = 0
+    for guess, pv, lbx, ubx in _random_steps(rng, n, params, goals, 6):
+        ref = mpc._solvers["exact"][0].solve(guess, pv, lbx, ubx, mpc._lbg, mpc._ubg)
+        if not ref.success:
+            continue
+        solved += 1
+        fast = team.at(TeamStep.from_parameters(pv, n)).solve(guess, lbx, ubx)
+        assert fast.success, fast.status
+        np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-5)
+    assert solved >= 4
+
+
+def test_a_non_finite_evaluation_ends_the_solve_as_failed():
+    team = TeamProblem(2, CASES["paper"], LIMITS)
+    pv = np.zeros(36)
+    pv[12] = np.nan  # the first UAV's goal x
+    problem = team.at(TeamStep.from_parameters(pv, 2))
+    lbx, ubx = (
+        b.ravel() for b in formulation.move_bounds(np.zeros((2, 6)), CASES["paper"], LIMITS)
+    )
+    out = problem.solve(np.zeros(12), lbx, ubx)
+    assert (out.success, out.status) == (False, "evaluation failed")
+
+
 @pytest.mark.parametrize("preset", ["paper", "safe"])
 @pytest.mark.parametrize("n", [2, 5])
 def test_the_compiled_solver_flies_ipopts_closed_loop(preset, n):
@@ -167,6 +202,20 @@ def test_bad_input_is_named():
         problem.values(np.zeros(11))
     with pytest.raises(ValueError, match=r"lam_col must have shape \(1,\), got \(2,\)"):
         problem.hessian(np.zeros(12), 1.0, np.zeros(2))
+    lb, ub = -np.ones(12), np.ones(12)
+    lb[3] = -np.inf
+    with pytest.raises(ValueError, match=r"finite with lb < ub: lb\[3\] = -inf, ub\[3\] = 1.0"):
+        problem.solve(np.zeros(12), lb, ub)
+    with pytest.raises(ValueError, match=r"lb\[0\] = 1.0, ub\[0\] = 1.0"):
+        problem.solve(np.zeros(12), np.ones(12), np.ones(12))
+    with pytest.raises(ValueError, match="InteriorPointSettings.max_iter must be an integer >= 0"):
+        InteriorPointSettings(max_iter=-1)
+    with pytest.raises(
+        ValueError, match=r"InteriorPointSettings.tol must be > 0 and finite, got nan"
+    ):
+        InteriorPointSettings(tol=float("nan"))
+    with pytest.raises(ValueError, match=r"InteriorPointSettings.rho must be in \[0, 1\), got 1.0"):
+        InteriorPointSettings(rho=1.0)
 
 
 def test_without_a_compiler_it_warns_and_solves_with_ipopt(monkeypatch):
