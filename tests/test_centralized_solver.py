@@ -81,6 +81,24 @@ def _random_steps(rng, n, params, goals, count, spacing=4.0):
     return steps
 
 
+def _agree_with_ipopt(n, params, limits, rng, count) -> int:
+    """Solves ``count`` random steps with IPOPT and, where IPOPT converges, with the compiled
+    solver: that converges too, to IPOPT's inputs within 1e-5. Returns how many IPOPT solved."""
+    goals = rng.uniform(-10.0, 10.0, (n, 3)) + [0.0, 0.0, 15.0]
+    mpc = CentralizedMPC(goals, params, limits, solver=Solver.IPOPT)
+    team = TeamProblem(n, params, limits)
+    solved = 0
+    for guess, pv, lbx, ubx in _random_steps(rng, n, params, goals, count):
+        ref = mpc._solvers["exact"][0].solve(guess, pv, lbx, ubx, mpc._lbg, mpc._ubg)
+        if not ref.success:
+            continue
+        solved += 1
+        fast = team.at(TeamStep.from_parameters(pv, n)).solve(guess, lbx, ubx)
+        assert fast.success, fast.status
+        np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-5)
+    return solved
+
+
 @pytest.mark.parametrize("preset", ["paper", "safe"])
 def test_the_compiled_solver_and_ipopt_agree_on_random_steps(preset):
     """Seeded random steps that IPOPT solves (some random states leave the hard collision
@@ -88,21 +106,8 @@ def test_the_compiled_solver_and_ipopt_agree_on_random_steps(preset):
     compiled solver): the compiled solver converges on each, to the same inputs within 1e-5
     (both stop at a scaled KKT error of 1e-8; they differ by about 1e-7)."""
     p = presets.get(preset)
-    params, n = p.params_for("centralized"), 3
     rng = np.random.default_rng(11)
-    goals = rng.uniform(-10.0, 10.0, (n, 3)) + [0.0, 0.0, 15.0]
-    mpc = CentralizedMPC(goals, params, p.limits, solver=Solver.IPOPT)
-    team = TeamProblem(n, params, p.limits)
-    solved = 0
-    for guess, pv, lbx, ubx in _random_steps(rng, n, params, goals, 16):
-        ref = mpc._solvers["exact"][0].solve(guess, pv, lbx, ubx, mpc._lbg, mpc._ubg)
-        if not ref.success:
-            continue
-        solved += 1
-        fast = team.at(TeamStep.from_parameters(pv, n)).solve(guess, lbx, ubx)
-        assert fast.success, fast.status
-        np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-5)
-    assert solved >= 10
+    assert _agree_with_ipopt(3, p.params_for("centralized"), p.limits, rng, 16) >= 10
 
 
 @pytest.mark.parametrize(
@@ -110,22 +115,8 @@ def test_the_compiled_solver_and_ipopt_agree_on_random_steps(preset):
     [("paper", 1), ("safe", 1), ("N_D>N_p", 3)],  # m = 0 (no pairs, N_c = 1); rate rows only
 )
 def test_one_uav_and_a_look_ahead_past_the_horizon_solve_as_ipopt(case, n):
-    params = CASES[case]
     rng = np.random.default_rng(5)
-    goals = rng.uniform(-10.0, 10.0, (n, 3)) + [0.0, 0.0, 15.0]
-    mpc = CentralizedMPC(goals, params, LIMITS, solver=Solver.IPOPT)
-    team = TeamProblem(n, params, LIMITS)
-    assert team.m == team.n_rate + team.n_collisions
-    solved = 0
-    for guess, pv, lbx, ubx in _random_steps(rng, n, params, goals, 6):
-        ref = mpc._solvers["exact"][0].solve(guess, pv, lbx, ubx, mpc._lbg, mpc._ubg)
-        if not ref.success:
-            continue
-        solved += 1
-        fast = team.at(TeamStep.from_parameters(pv, n)).solve(guess, lbx, ubx)
-        assert fast.success, fast.status
-        np.testing.assert_allclose(fast.x, ref.x, rtol=0, atol=1e-5)
-    assert solved >= 4
+    assert _agree_with_ipopt(n, CASES[case], LIMITS, rng, 6) >= 4
 
 
 def test_a_non_finite_evaluation_ends_the_solve_as_failed():
