@@ -53,6 +53,7 @@ class CentralizedHessian(ca.Callback):
         self.nx = n * self.nm
         self._nw = self.nx + n_slack
         self._problem = TeamProblem(n, params, limits)
+        self._step = None  # (p, the TeamInstance bound to it)
         self._n_rate = n_rate
         self._ng = n_rate + self._problem.n_collisions
         self._np = (2 * kinematics.NX + 6) * n  # x0, goal, u_prev, shift
@@ -103,5 +104,7 @@ class CentralizedHessian(ca.Callback):
     # -- the matrix ------------------------------------------------------------------------
     def hessian(self, x: np.ndarray, p: np.ndarray, lam_f: float, lam_g: np.ndarray):
         """(nx, nx) Hessian of lam_f f + lam_g^T g at x, with the parameters p."""
-        instance = self._problem.at(TeamStep.from_parameters(p, self.n))
-        return instance.hessian(x, lam_f, lam_g[self._n_rate :])
+        if self._step is None or not np.array_equal(self._step[0], p):
+            # IPOPT calls this every iteration with the solve's same p: bound once per solve.
+            self._step = (p.copy(), self._problem.at(TeamStep.from_parameters(p, self.n)))
+        return self._step[1].hessian(x, lam_f, lam_g[self._n_rate :])
