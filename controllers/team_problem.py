@@ -92,6 +92,11 @@ class TeamStep:
         vec(u_prev) (6, n), vec(shift) (3, n)] (each UAV's block contiguous)."""
         p = np.asarray(p, dtype=float)
         nx_, nu = kinematics.NX, kinematics.NU
+        if p.shape != ((2 * nx_ + 6) * n,):
+            raise ValueError(
+                f"the parameter vector of {n} UAVs must have shape ({(2 * nx_ + 6) * n},), "
+                f"got {p.shape}"
+            )
         return cls(
             x0=p[: nx_ * n].reshape(n, nx_),
             goals=p[nx_ * n : (nx_ + 3) * n].reshape(n, 3),

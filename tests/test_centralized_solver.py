@@ -189,6 +189,8 @@ def test_bad_input_is_named():
         CentralizedMPC(goals, solver=Solver.GAUSS_NEWTON)
     team = TeamProblem(2, CASES["paper"], LIMITS)
     problem = team.at(TeamStep.from_parameters(np.zeros(36), 2))
+    with pytest.raises(ValueError, match=r"of 2 UAVs must have shape \(36,\), got \(35,\)"):
+        TeamStep.from_parameters(np.zeros(35), 2)
     with pytest.raises(ValueError, match=r"x must have shape \(12,\), got \(11,\)"):
         problem.values(np.zeros(11))
     with pytest.raises(ValueError, match=r"lam_col must have shape \(1,\), got \(2,\)"):
