@@ -49,6 +49,11 @@ class DecentralizedMPC:
         self.u_prev = np.zeros((n, 6))
         self._warm: list[np.ndarray | None] = [None] * n
 
+    @property
+    def reference_solves(self) -> int:
+        """Solves the fast solver did not converge on, handed to IPOPT."""
+        return self.problem.reference_solves
+
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
         t0 = time.perf_counter()

@@ -239,3 +239,12 @@ def test_the_default_takes_the_compiled_solver_up_to_its_size_limits():
     long = MPCParameters(N_p=15, N_D=15, D_margin=0.2)  # H N_c = 15: too long to compile
     assert CentralizedMPC(many[:3], long, p.limits).solver is Solver.IPOPT
     assert CentralizedMPC(many[:3], params, p.limits, solver=Solver.IPOPT).team is None
+
+
+def test_the_run_summary_counts_the_solves_handed_to_ipopt(monkeypatch):
+    monkeypatch.setattr(centralized, "INTERIOR_POINT", InteriorPointSettings(max_iter=1))
+    req = runner.RunRequest(paper_scenario(2), runner.ControllerKind.CENTRALIZED, t_max=1.0)
+    s = runner.execute(req, progress=False).summary()
+    assert s["steps"] == 5 and s["reference_solves"] == 5  # every step handed over
+    req = runner.RunRequest(paper_scenario(2), runner.ControllerKind.DECENTRALIZED, t_max=1.0)
+    assert isinstance(runner.execute(req, progress=False).summary()["reference_solves"], int)
