@@ -19,10 +19,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from controllers import formulation  # noqa: E402
-from controllers.agent_problem import AgentProblem  # noqa: E402
-from controllers.native_gn import NativeGaussNewton, available_cores  # noqa: E402
-from controllers.solver import Solver  # noqa: E402
+from controllers.mpc import formulation  # noqa: E402
+from controllers.mpc.agent_problem import AgentProblem  # noqa: E402
+from controllers.solvers.gauss_newton_native import NativeGaussNewton, available_cores  # noqa: E402
+from controllers.solvers.nlp import Solver  # noqa: E402
 from mjdmpc import presets  # noqa: E402
 from tests.test_gauss_newton import random_case  # noqa: E402
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from controllers.solver import Solver  # noqa: E402
+from controllers.solvers.nlp import Solver  # noqa: E402
 from mjdmpc import presets, runner, scenario  # noqa: E402
 from mjdmpc.runner import ControllerKind, RunRequest  # noqa: E402
 

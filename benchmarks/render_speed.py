@@ -1,7 +1,7 @@
 """Off-screen rendering speed of a 5-UAV video (prints figures).
 
 Flies the paper's 5-UAV case (distributed MPC, default preset, kinematic plant) for
-``--seconds`` of simulated time, renders it with :func:`mjdmpc.render.render_run` and reports
+``--seconds`` of simulated time, renders it with :func:`mjdmpc.render.frames.render_run` and reports
 frames per second of rendering plus encoding, and the share of the wall time spent outside
 MuJoCo's renderer calls (``mjr_render`` and ``mjr_readPixels``): posing, scene update, trails,
 text, encoding, and setting up the scene and the GL context.
@@ -19,8 +19,9 @@ from pathlib import Path
 
 import mujoco
 
-from mjdmpc import gl, render, runner, scenario
-from mjdmpc.video import Camera, VideoRequest, playback
+from mjdmpc import runner, scenario
+from mjdmpc.render import frames, gl
+from mjdmpc.render.video import Camera, VideoRequest, playback
 
 
 def _timed(function, spent: list[float]):
@@ -60,17 +61,17 @@ def main() -> None:
             Path(folder) / f"bench.{args.format}", width, height, args.fps, camera=args.camera
         )
         start = time.perf_counter()
-        path = render.render_run(arrays, summary, request, progress=False)
+        path = frames.render_run(arrays, summary, request, progress=False)
         wall = time.perf_counter() - start
         size_kb = path.stat().st_size / 1024
-    frames = len(playback(arrays, summary, request).t)
+    n_frames = len(playback(arrays, summary, request).t)
     print(
         f"paper-5, {width}x{height}, {args.camera}, .{args.format}, MUJOCO_GL={backend}: "
-        f"{frames} frames in {wall:.2f} s = {frames / wall:.1f} frames/s "
+        f"{n_frames} frames in {wall:.2f} s = {n_frames / wall:.1f} frames/s "
         f"(render + encode, {size_kb:.0f} KiB)"
     )
     print(
-        f"MuJoCo renderer calls {spent[0]:.2f} s ({spent[0] / frames * 1e3:.1f} ms/frame); "
+        f"MuJoCo renderer calls {spent[0]:.2f} s ({spent[0] / n_frames * 1e3:.1f} ms/frame); "
         f"outside them {wall - spent[0]:.2f} s = {100 * (1 - spent[0] / wall):.1f} % "
         "of the wall time"
     )

@@ -13,10 +13,11 @@ import dataclasses
 
 import numpy as np
 
-from controllers.centralized import CentralizedMPC
-from controllers.distributed import DistributedMPC
-from mjdmpc import loop, paper, presets, scenario
-from mjdmpc.plant import KinematicPlant
+from controllers.mpc.centralized import CentralizedMPC
+from controllers.mpc.distributed import DistributedMPC
+from mjdmpc import loop, presets, scenario
+from mjdmpc.experiments import paper
+from mjdmpc.sim.plant import KinematicPlant
 
 CONTROLLERS = {"centralized": CentralizedMPC, "distributed": DistributedMPC}
 

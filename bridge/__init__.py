@@ -1,22 +1,12 @@
 """MAVLink edge of the testbed: the only place where ENU/FLU meets NED/FRD.
 
-Layers, each using only those before it: ``frames`` (pure conversions) -> ``setpoints`` and
-``identity`` (message coding) -> ``links`` (transports, .tlog) -> ``streamer`` (background
-sending). Nothing here imports the testbed (``mjdmpc``) or ``controllers``.
+Layers, each using only those before it: ``frames`` (pure conversions) -> ``codec/`` (message
+coding: setpoints, heartbeat identity) -> ``transport/`` (links, .tlog) -> ``offboard/``
+(background setpoint streaming). Nothing here imports the testbed (``mjdmpc``) or ``controllers``.
 """
 
-from bridge.errors import (
-    BridgeError,
-    InvalidSetpointError,
-    LinkError,
-    MessageEncodeError,
-    SetpointError,
-    StreamerError,
-    UnsupportedSetpointError,
-)
-from bridge.identity import BootClock, MavIdentity, offboard_heartbeat, vehicle_heartbeat
-from bridge.links import LinkStats, MavLink
-from bridge.setpoints import (
+from bridge.codec.identity import BootClock, MavIdentity, offboard_heartbeat, vehicle_heartbeat
+from bridge.codec.setpoints import (
     TYPE_MASK_POSITION_VELOCITY_YAW_RATE,
     TYPE_MASK_VELOCITY_YAW_RATE,
     Setpoint,
@@ -27,7 +17,17 @@ from bridge.setpoints import (
     encode_setpoint,
     setpoint_from_command,
 )
-from bridge.streamer import SetpointStreamer, StreamerSettings, StreamerStats
+from bridge.errors import (
+    BridgeError,
+    InvalidSetpointError,
+    LinkError,
+    MessageEncodeError,
+    SetpointError,
+    StreamerError,
+    UnsupportedSetpointError,
+)
+from bridge.offboard.streamer import SetpointStreamer, StreamerSettings, StreamerStats
+from bridge.transport.links import LinkStats, MavLink
 
 __all__ = [
     "TYPE_MASK_POSITION_VELOCITY_YAW_RATE",

@@ -18,7 +18,7 @@ The right-hand side is written once, element-wise, and evaluated either with num
 caller passes the ``sin``/``cos`` of the backend.
 
 Discretisation: the MPCs predict with one classical Runge-Kutta (RK4) step per control interval
-T_c; the kinematic plant integrates with RK4 at T_c / 10 (``mjdmpc.plant.KinematicPlant``).
+T_c; the kinematic plant integrates with RK4 at T_c / 10 (``mjdmpc.sim.plant.KinematicPlant``).
 """
 
 from __future__ import annotations

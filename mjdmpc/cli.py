@@ -12,22 +12,13 @@ from collections.abc import Sequence
 from pathlib import Path
 
 from bridge import BridgeError
-from controllers.native import CompilerError
-from controllers.solver import Solver
-from mjdmpc import (
-    bench,
-    families,
-    mavlink_stream,
-    paper,
-    plots,
-    presets,
-    render,
-    runner,
-    scenario,
-    sitl_cli,
-    validate,
-)
-from mjdmpc.gl import RenderSetupError
+from controllers.solvers.native import CompilerError
+from controllers.solvers.nlp import Solver
+from mjdmpc import families, plots, presets, runner, scenario
+from mjdmpc.experiments import bench, paper, validate
+from mjdmpc.mavlink import sitl_cli, stream
+from mjdmpc.render import frames
+from mjdmpc.render.gl import RenderSetupError
 
 log = logging.getLogger(__name__)
 
@@ -105,7 +96,7 @@ def _add_plant_arguments(parser: argparse.ArgumentParser) -> None:
 
 def _disturbances(args: argparse.Namespace):
     """The Disturbances the flags ask for, or None for still air and the nominal model."""
-    from mjdmpc.plant_mujoco import Disturbances
+    from mjdmpc.sim.mujoco_plant import Disturbances
 
     given = {
         k: getattr(args, a)
@@ -169,8 +160,8 @@ def cmd_run(args: argparse.Namespace) -> int:
     req.parameters()  # overrides checked before any work
     out = _writable_dir(args.out)
     _check_json_path(args.json)
-    video = render.video_request_from_args(args, n_uavs=scn.n)  # and the GL, before the run
-    observer = mavlink_stream.observer_from_args(args, scn.n)
+    video = frames.video_request_from_args(args, n_uavs=scn.n)  # and the GL, before the run
+    observer = stream.observer_from_args(args, scn.n)
     with observer if observer is not None else contextlib.nullcontext():
         observers = [observer] if observer is not None else []
         run = runner.execute(req, progress=not args.quiet, observers=observers)
@@ -185,7 +176,7 @@ def cmd_run(args: argparse.Namespace) -> int:
     print(runner.summary_line(summary))
     print(f"saved {npz} and {js}")
     if video is not None:  # after the run is saved: a rendering error cannot lose it
-        print(f"saved {render.render_run(arrays, summary, video, progress=not args.quiet)}")
+        print(f"saved {frames.render_run(arrays, summary, video, progress=not args.quiet)}")
     return 1 if run.error else 0
 
 
@@ -211,7 +202,7 @@ VALIDATE_DISTURBANCES = {
 
 
 def cmd_validate(args: argparse.Namespace) -> int:
-    from mjdmpc.plant_mujoco import Disturbances
+    from mjdmpc.sim.mujoco_plant import Disturbances
 
     scn = scenario.load(args.scenario)
     out = _writable_dir(args.out)
@@ -361,8 +352,8 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_output_arguments(run, "runs", "also write the JSON summary here")
     _add_plant_arguments(run)
-    mavlink_stream.add_arguments(run)
-    render.add_video_arguments(run)
+    stream.add_arguments(run)
+    frames.add_video_arguments(run)
     run.set_defaults(func=cmd_run)
 
     pap = sub.add_parser(
@@ -427,7 +418,7 @@ def build_parser() -> argparse.ArgumentParser:
     ben.set_defaults(func=cmd_bench)
 
     sitl_cli.register(sub)
-    render.register(sub)
+    frames.register(sub)
 
     scn = sub.add_parser("scenarios", help="list the built-in scenarios and presets")
     scn.set_defaults(func=cmd_scenarios)

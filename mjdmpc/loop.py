@@ -18,8 +18,8 @@ import numpy as np
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.step import ControllerStep
 from mjdmpc import metrics
-from mjdmpc.plant import Plant
 from mjdmpc.recorder import Recorder
+from mjdmpc.sim.plant import Plant
 
 
 class Controller(Protocol):

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from controllers.step import ControllerStep
-from mjdmpc.plant import PlantStep
+from mjdmpc.sim.plant import PlantStep
 
 
 @dataclass

@@ -11,15 +11,15 @@ from pathlib import Path
 import numpy as np
 from tqdm import tqdm
 
-from controllers.centralized import CentralizedMPC
-from controllers.decentralized import DecentralizedMPC
-from controllers.distributed import DistributedMPC
+from controllers.mpc.centralized import CentralizedMPC
+from controllers.mpc.decentralized import DecentralizedMPC
+from controllers.mpc.distributed import DistributedMPC
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import Solver
+from controllers.solvers.nlp import Solver
 from mjdmpc import loop, presets, recorder
-from mjdmpc.plant import KinematicPlant, Plant
-from mjdmpc.plant_mujoco import Disturbances
 from mjdmpc.scenario import Scenario
+from mjdmpc.sim.mujoco_plant import Disturbances
+from mjdmpc.sim.plant import KinematicPlant, Plant
 
 log = logging.getLogger(__name__)
 
@@ -78,7 +78,7 @@ def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
     if request.plant == "kinematic":
         return KinematicPlant(scn.initial_state(), params.T_c)
     if request.plant == "mujoco":
-        from mjdmpc.plant_mujoco import MujocoPlant
+        from mjdmpc.sim.mujoco_plant import MujocoPlant
 
         if np.any(scn.attitudes[:, :2] != 0.0):
             log.warning(
@@ -93,7 +93,7 @@ def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
             rng=np.random.default_rng(request.seed),
         )
     if request.plant.startswith("mavlink:") and len(request.plant) > len("mavlink:"):
-        from mjdmpc.plant_mavlink import MavlinkPlant
+        from mjdmpc.mavlink.plant import MavlinkPlant
 
         return MavlinkPlant(request.plant.removeprefix("mavlink:"), scn.n, params.T_c)
     raise ValueError(f"unknown plant {request.plant!r}: expected one of {list(PLANTS)}")

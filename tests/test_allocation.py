@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from controllers.allocation import ControlAllocator
-from controllers.vehicle import FZ, TX, TY, TZ, VehicleModel
+from controllers.vehicle.allocation import ControlAllocator
+from controllers.vehicle.model import FZ, TX, TY, TZ, VehicleModel
 from tests.test_vehicle_model import MODEL_NAMES, compile_quadrotor, models
 
 

@@ -362,7 +362,7 @@ def test_link_survives_garbage():
 
 
 def test_send_to_absent_peer_neither_raises_nor_blocks(caplog):
-    caplog.set_level(logging.WARNING, logger="bridge.links")
+    caplog.set_level(logging.WARNING, logger="bridge.transport.links")
     with MavLink(f"udpout:127.0.0.1:{_free_udp_port()}", MavIdentity(1)) as link:
         t0 = time.perf_counter()
         results = [link.send(offboard_heartbeat()) for _ in range(200)]

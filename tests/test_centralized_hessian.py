@@ -4,14 +4,15 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controllers import centralized, native
-from controllers.centralized import CentralizedMPC
+from controllers.mpc import centralized
+from controllers.mpc.centralized import CentralizedMPC
 from controllers.parameters import MPCParameters
-from controllers.solver import Solver
+from controllers.solvers import native
+from controllers.solvers.nlp import Solver
 from mjdmpc import metrics, presets
 from mjdmpc.loop import run_closed_loop
-from mjdmpc.plant import KinematicPlant
 from mjdmpc.scenario import paper_scenario
+from mjdmpc.sim.plant import KinematicPlant
 
 CASES = {
     "paper": presets.get("paper").params_for("centralized"),

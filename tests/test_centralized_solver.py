@@ -4,12 +4,13 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controllers import centralized, formulation, interior_point, native
-from controllers.centralized import CentralizedMPC
-from controllers.interior_point import InteriorPointSettings
+from controllers.mpc import centralized, formulation
+from controllers.mpc.centralized import CentralizedMPC
 from controllers.parameters import MPCParameters
-from controllers.solver import Solver
-from controllers.team_problem import TeamProblem, TeamStep
+from controllers.solvers import interior_point, native
+from controllers.solvers.interior_point import InteriorPointSettings
+from controllers.solvers.nlp import Solver
+from controllers.solvers.team_problem import TeamProblem, TeamStep
 from mjdmpc import presets, runner
 from mjdmpc.scenario import paper_scenario
 

@@ -4,8 +4,9 @@ import json
 
 import pytest
 
-from mjdmpc import bench, runner, scenario
+from mjdmpc import runner, scenario
 from mjdmpc.cli import main
+from mjdmpc.experiments import bench
 from tests.test_loop import REQUIRED
 
 
@@ -101,13 +102,13 @@ def test_disturbances_need_the_mujoco_plant(tmp_path, capsys):
 
 
 def test_a_rendering_error_after_the_run_keeps_the_saved_run(tmp_path, capsys, monkeypatch):
-    from mjdmpc import render
-    from mjdmpc.gl import RenderSetupError
+    from mjdmpc.render import frames
+    from mjdmpc.render.gl import RenderSetupError
 
     def broken(*args, **kwargs):
         raise RenderSetupError("the GL context was lost")
 
-    monkeypatch.setattr(render, "render_run", broken)
+    monkeypatch.setattr(frames, "render_run", broken)
     argv = [
         "run",
         "paper-2",
@@ -159,7 +160,7 @@ def test_bench_prints_table_II_form_and_swap_sizes(tmp_path, capsys):
 
 
 def test_paper_tables_print_the_measured_beside_the_papers(tmp_path):
-    from mjdmpc import paper
+    from mjdmpc.experiments import paper
 
     rows = paper.run_all(["paper"], tmp_path, ns=(2,), progress=False)
     text = paper.format_tables(rows)

@@ -3,17 +3,18 @@
 import numpy as np
 import pytest
 
-from controllers import centralized, formulation, gauss_newton, native_gn
-from controllers.centralized import CentralizedMPC
-from controllers.decentralized import DecentralizedMPC
-from controllers.distributed import DistributedMPC, PredictionMessage
-from controllers.interior_point import InteriorPointSettings
+from controllers.mpc import centralized, formulation
+from controllers.mpc.centralized import CentralizedMPC
+from controllers.mpc.decentralized import DecentralizedMPC
+from controllers.mpc.distributed import DistributedMPC, PredictionMessage
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import Solver
+from controllers.solvers import gauss_newton, gauss_newton_native
+from controllers.solvers.interior_point import InteriorPointSettings
+from controllers.solvers.nlp import Solver
 from mjdmpc import metrics, presets
 from mjdmpc.loop import run_closed_loop
-from mjdmpc.plant import KinematicPlant
 from mjdmpc.scenario import paper_scenario
+from mjdmpc.sim.plant import KinematicPlant
 
 ALL = (CentralizedMPC, DistributedMPC, DecentralizedMPC)
 
@@ -127,7 +128,7 @@ def test_solver_failure_applies_the_safe_fallback(cls, monkeypatch):
     iteration (and no finishing stage) hands over to IPOPT, stopped after one too."""
     monkeypatch.setattr(gauss_newton, "MAX_ITER", 1)
     monkeypatch.setattr(centralized, "INTERIOR_POINT", InteriorPointSettings(max_iter=1))
-    monkeypatch.setattr(native_gn, "FINISH_MAX_ITER", 0)
+    monkeypatch.setattr(gauss_newton_native, "FINISH_MAX_ITER", 0)
     starts, goals = far_apart(n=2, spacing=30)
     ctrl = cls(goals, solver_options={"ipopt.max_iter": 1})
     lim, p = VehicleLimits(), MPCParameters()
@@ -161,7 +162,7 @@ def test_at_the_goal_the_papers_cost_keeps_a_body_rate_turning():
     """The property behind the attitude drift at scale (README, swap-500): the cost (eq. 18)
     penalises the change of the input, not the input, and with zero velocity at the goal
     the body rates do not move the position, so the optimal move keeps the previous rates."""
-    from controllers.agent_problem import AgentProblem
+    from controllers.mpc.agent_problem import AgentProblem
 
     p, lim = MPCParameters(), VehicleLimits()
     goal = np.array([3.0, -2.0, 5.0])

@@ -4,11 +4,11 @@ import casadi as ca
 import numpy as np
 import pytest
 
-from controllers import formulation
-from controllers.agent_problem import AgentProblem
-from controllers.gauss_newton import BoxGaussNewton
+from controllers.mpc import formulation
+from controllers.mpc.agent_problem import AgentProblem
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solver import Solver
+from controllers.solvers.gauss_newton import BoxGaussNewton
+from controllers.solvers.nlp import Solver
 from mjdmpc import presets
 
 
@@ -98,10 +98,10 @@ def test_fast_and_reference_paths_fly_the_same_closed_loop(preset, n):
     step and separation within 1 cm. (Not asserted for the safe preset's paper-3 and paper-5:
     there the inputs agree to 1e-7 for 14-15 steps and then jump apart in one step, 10.32 vs
     11.72 s on paper-3, separations 2.168 vs 2.156 m on paper-5; README.)"""
-    from controllers.distributed import DistributedMPC
+    from controllers.mpc.distributed import DistributedMPC
     from mjdmpc.loop import Run, run_closed_loop
-    from mjdmpc.plant import KinematicPlant
     from mjdmpc.scenario import paper_scenario
+    from mjdmpc.sim.plant import KinematicPlant
 
     s = paper_scenario(n)
     p = presets.get(preset)

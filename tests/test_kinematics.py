@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 from controllers import kinematics
-from mjdmpc.plant import KinematicPlant
+from mjdmpc.sim.plant import KinematicPlant
 
 
 def elementary(phi, theta, psi):

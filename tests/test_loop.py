@@ -4,10 +4,10 @@ import json
 
 import numpy as np
 
-from controllers.distributed import DistributedMPC
+from controllers.mpc.distributed import DistributedMPC
 from mjdmpc import loop, recorder
-from mjdmpc.plant import KinematicPlant
 from mjdmpc.scenario import paper_scenario
+from mjdmpc.sim.plant import KinematicPlant
 
 REQUIRED = {
     "scenario",
@@ -105,7 +105,7 @@ def test_the_loop_stops_once_every_uav_has_settled():
 def test_the_median_agent_solve_is_recorded_per_step_and_summarised():
     """Distributed: every step's median single-agent solve, positive and below the step's
     wall time; the summary is their median. Centralized (no agent solves): NaN and None."""
-    from controllers.centralized import CentralizedMPC
+    from controllers.mpc.centralized import CentralizedMPC
 
     run = make_run()
     a, s = run.recorder.arrays(), run.summary()

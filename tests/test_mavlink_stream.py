@@ -15,7 +15,7 @@ from bridge import TYPE_MASK_POSITION_VELOCITY_YAW_RATE, TYPE_MASK_VELOCITY_YAW_
 from bridge.frames import enu_to_ned, flu_to_frd
 from controllers import kinematics
 from mjdmpc import runner, scenario
-from mjdmpc.mavlink_stream import (
+from mjdmpc.mavlink.stream import (
     MavlinkStreamObserver,
     RealtimePacer,
     StreamSettings,

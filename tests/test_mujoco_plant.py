@@ -7,14 +7,14 @@ import numpy as np
 import pytest
 
 from controllers import kinematics
-from mjdmpc.plant import PlantStep
-from mjdmpc.plant_mujoco import (
+from mjdmpc.sim.mujoco_plant import (
     Disturbances,
     MujocoPlant,
     SafetyBounds,
     SimulationUnstableError,
     quat_to_euler_zyx,
 )
+from mjdmpc.sim.plant import PlantStep
 
 T_C = 0.2
 

@@ -3,11 +3,12 @@
 import numpy as np
 import pytest
 
-from controllers import formulation, native
-from controllers.agent_problem import AgentProblem
-from controllers.native_gn import NativeGaussNewton
+from controllers.mpc import formulation
+from controllers.mpc.agent_problem import AgentProblem
 from controllers.parameters import VehicleLimits
-from controllers.solver import Solver
+from controllers.solvers import gauss_newton_native, native
+from controllers.solvers.gauss_newton_native import NativeGaussNewton
+from controllers.solvers.nlp import Solver
 from mjdmpc import presets
 from tests.test_gauss_newton import assert_local_minimum, random_case
 
@@ -154,10 +155,10 @@ def test_the_cache_builds_once(tmp_path, monkeypatch):
 @pytest.mark.parametrize("cls", ["distributed", "decentralized"])
 def test_teams_take_the_same_inputs_from_the_compiled_and_the_python_solver(cls):
     """Ten closed-loop steps of paper-5 (safe preset), batched C against per-agent Python."""
-    from controllers.decentralized import DecentralizedMPC
-    from controllers.distributed import DistributedMPC
-    from mjdmpc.plant import KinematicPlant
+    from controllers.mpc.decentralized import DecentralizedMPC
+    from controllers.mpc.distributed import DistributedMPC
     from mjdmpc.scenario import paper_scenario
+    from mjdmpc.sim.plant import KinematicPlant
 
     ctrl_cls = DistributedMPC if cls == "distributed" else DecentralizedMPC
     s = paper_scenario(5)
@@ -184,13 +185,12 @@ def test_an_unwritable_cache_is_a_compiler_error_naming_it(tmp_path, monkeypatch
 
 
 def test_without_a_compiler_auto_falls_back_to_python_with_a_warning(monkeypatch):
-    from controllers import native_gn
-    from controllers.distributed import DistributedMPC
+    from controllers.mpc.distributed import DistributedMPC
 
     def no_compiler(*args):
         raise native.CompilerError("no C compiler found (test)")
 
-    monkeypatch.setattr(native_gn, "_library", no_compiler)
+    monkeypatch.setattr(gauss_newton_native, "_library", no_compiler)
     goals = np.array([[0.0, 0.0, 5.0], [10.0, 0.0, 5.0]])
     with pytest.warns(UserWarning, match="compiled solver is unavailable"):
         ctrl = DistributedMPC(goals)
@@ -204,17 +204,17 @@ def test_without_a_compiler_auto_falls_back_to_python_with_a_warning(monkeypatch
 def test_a_compiler_without_openmp_builds_the_solver_serially(tmp_path, monkeypatch):
     """As Apple's clang would: the OpenMP flag is refused, the build is retried without it
     and the solver gives the same answer on one thread."""
-    from controllers import native_gn
+    from controllers.solvers import gauss_newton_native
 
     monkeypatch.setenv("MJDMPC_CACHE", str(tmp_path))
     monkeypatch.setattr(native, "OPENMP_FLAG", "-fno-such-flag-here")
-    native_gn._library.cache_clear()
+    gauss_newton_native._library.cache_clear()
     p = presets.get("paper").mpc
     try:
         serial = NativeGaussNewton(p, threads=2)
         x0, goal, u_prev, lb, ub, others = batch(p, 4, 20, seed=3)
         a = serial.solve(x0, goal, u_prev, lb, ub, u_prev, others)
     finally:
-        native_gn._library.cache_clear()
+        gauss_newton_native._library.cache_clear()
     b = NativeGaussNewton(p, threads=1).solve(x0, goal, u_prev, lb, ub, u_prev, others)
     assert np.array_equal(a.x, b.x)

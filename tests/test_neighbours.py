@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from controllers import neighbours
-from controllers.distributed import SLOT_CAP, DistributedMPC, PredictionMessage
+from controllers.mpc import neighbours
+from controllers.mpc.distributed import SLOT_CAP, DistributedMPC, PredictionMessage
 from controllers.parameters import MPCParameters, VehicleLimits
 from mjdmpc import presets
 
@@ -80,7 +80,7 @@ def test_move_box_reach_bounds_how_far_a_move_of_the_box_moves_the_path(preset):
     """Random states (roll and pitch up to 1.3 rad, any yaw), random pairs of extreme moves
     in the same box: the predicted paths never differ by more than the estimate at that
     pitch (the reach without its safety factor), which is infinite near +-90 deg."""
-    from controllers import formulation
+    from controllers.mpc import formulation
 
     p, lim = presets.get(preset).mpc, presets.get(preset).limits
     rng = np.random.default_rng(8)
@@ -105,8 +105,8 @@ def test_the_ipopt_finish_of_a_large_team_keeps_only_the_neighbours_it_can_reach
     """A team of 20 (no fixed slots): an agent with 3 neighbours close and 30 far from its
     path. The IPOPT finish builds a problem with the smallest slot count and reaches the same
     point as IPOPT given every row (the far ones cannot enter the collision term)."""
-    from controllers import formulation
-    from controllers.distributed import AgentRequest
+    from controllers.mpc import formulation
+    from controllers.mpc.distributed import AgentRequest
 
     preset = presets.get("safe")
     p, lim = preset.mpc, preset.limits

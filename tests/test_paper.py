@@ -7,7 +7,8 @@ import functools
 
 import pytest
 
-from mjdmpc import paper, runner, scenario
+from mjdmpc import runner, scenario
+from mjdmpc.experiments import paper
 from mjdmpc.runner import ControllerKind, RunRequest
 
 CASES = [(n, c) for n in (2, 3, 4, 5) for c in ("centralized", "distributed")]
@@ -76,9 +77,9 @@ def test_head_on_swap_along_one_axis():
     right-hand rule the distributed MPC deadlocks; with it both controllers pass."""
     import dataclasses
 
-    from controllers.distributed import DistributedMPC
+    from controllers.mpc.distributed import DistributedMPC
     from mjdmpc.loop import Outcome, run_closed_loop
-    from mjdmpc.plant import KinematicPlant
+    from mjdmpc.sim.plant import KinematicPlant
 
     for controller in ("centralized", "distributed"):
         s = summary_of(

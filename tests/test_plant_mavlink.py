@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 
 from controllers import kinematics
-from controllers.distributed import DistributedMPC
+from controllers.mpc.distributed import DistributedMPC
 from mjdmpc import loop, metrics, presets, scenario
-from mjdmpc.plant_mavlink import MavlinkPlant, MavlinkPlantSettings, TelemetryTimeoutError
-from mjdmpc.plant_mujoco import MujocoPlant
-from mjdmpc.sitl import SitlVehicles
+from mjdmpc.mavlink.plant import MavlinkPlant, MavlinkPlantSettings, TelemetryTimeoutError
+from mjdmpc.mavlink.sitl import SitlVehicles
+from mjdmpc.sim.mujoco_plant import MujocoPlant
 
 T_C = 0.2
 
@@ -24,8 +24,8 @@ def test_two_processes_fly_paper_2_and_the_failsafe_engages_when_the_controller_
     preset = presets.get("safe")
     params, limits = scn.apply(preset.params_for("distributed"), preset.limits)
     sitl = subprocess.Popen(
-        [sys.executable, "-m", "mjdmpc.sitl_cli", "paper-2", "--listen", "udpin:127.0.0.1:0"]
-        + ["--duration", "35"],
+        [sys.executable, "-m", "mjdmpc.mavlink.sitl_cli", "paper-2"]
+        + ["--listen", "udpin:127.0.0.1:0", "--duration", "35"],
         stdout=subprocess.PIPE,
         text=True,
     )

@@ -11,10 +11,11 @@ import pytest
 from PIL import Image, ImageSequence
 
 from controllers.kinematics import rotation_entries
-from mjdmpc import gl, render, runner, scenario, video
-from mjdmpc.plant_mujoco import quat_to_euler_zyx
-from mjdmpc.scene import PALETTE
-from mjdmpc.video import Camera, RunFileError, VideoRequest, VideoRequestError
+from mjdmpc import runner, scenario
+from mjdmpc.render import frames, gl, video
+from mjdmpc.render.video import Camera, RunFileError, VideoRequest, VideoRequestError
+from mjdmpc.sim.mujoco_plant import quat_to_euler_zyx
+from mjdmpc.sim.scene import PALETTE
 
 W, H = 128, 96
 
@@ -52,7 +53,7 @@ def all_frames(arrays, summary, **kw):
     request = VideoRequest(
         kw.pop("path", "unused.gif"), kw.pop("width", W), kw.pop("height", H), **kw
     )
-    return list(render.frames(arrays, summary, request))
+    return list(frames.frames(arrays, summary, request))
 
 
 @pytest.fixture(scope="module")
@@ -187,8 +188,8 @@ def test_the_three_cameras_see_different_pictures():
 def test_a_saved_run_gives_the_same_frames_as_the_run_in_memory(kinematic_run, tmp_path):
     npz, _ = runner.save_run(kinematic_run, tmp_path, "run")
     request = VideoRequest(tmp_path / "v.gif", W, H, fps=4.0)
-    live = render.frames(kinematic_run.recorder.arrays(), kinematic_run.summary(), request)
-    saved = render.frames(*video.load_run_file(npz), request)
+    live = frames.frames(kinematic_run.recorder.arrays(), kinematic_run.summary(), request)
+    saved = frames.frames(*video.load_run_file(npz), request)
     pairs = list(zip(live, saved, strict=True))
     assert len(pairs) == 9
     assert all(np.array_equal(a, b) for a, b in pairs)
@@ -210,7 +211,7 @@ def test_a_mujoco_run_is_posed_from_its_quaternions(mujoco_run):
 def test_gif_has_one_frame_per_frame_time(tmp_path):
     arrays, summary = straight_run()
     request = VideoRequest(tmp_path / "run.gif", W, H, fps=10.0)
-    path = render.render_run(arrays, summary, request, progress=False)
+    path = frames.render_run(arrays, summary, request, progress=False)
     decoded = iio.imread(path, index=None)[..., :3]
     assert decoded.shape == (21, H, W, 3)  # 2 s at 10 fps: floor(2 * 10) + 1
     assert all(np.any(a != b) for a, b in zip(decoded[:-1], decoded[1:], strict=True))
@@ -220,7 +221,7 @@ def test_gif_has_one_frame_per_frame_time(tmp_path):
 
 def test_mp4_is_h264_yuv420p_with_one_frame_per_frame_time(kinematic_run, tmp_path):
     request = VideoRequest(tmp_path / "run.mp4", W, H, fps=10.0, speed=2.0)
-    render.render_run(
+    frames.render_run(
         kinematic_run.recorder.arrays(), kinematic_run.summary(), request, progress=False
     )
     reader = imageio_ffmpeg.read_frames(str(request.path))
@@ -284,15 +285,15 @@ def no_rendering(monkeypatch):
     def fail(*args, **kwargs):
         pytest.fail("rendering started before the request was checked")
 
-    monkeypatch.setattr(render, "OffscreenRenderer", fail)
-    monkeypatch.setattr(render, "VideoWriter", fail)
+    monkeypatch.setattr(frames, "OffscreenRenderer", fail)
+    monkeypatch.setattr(frames, "VideoWriter", fail)
 
 
 def test_a_follow_index_out_of_range_fails_before_rendering(no_rendering, tmp_path):
     arrays, summary = straight_run(n=2)
     request = VideoRequest(tmp_path / "v.gif", W, H, camera="follow", follow=2)
     with pytest.raises(VideoRequestError, match=r"^follow: UAV index 2 is out of range for 2"):
-        render.render_run(arrays, summary, request, progress=False)
+        frames.render_run(arrays, summary, request, progress=False)
 
 
 def test_an_unwritable_folder_fails_before_rendering(no_rendering, tmp_path):
@@ -302,7 +303,7 @@ def test_an_unwritable_folder_fails_before_rendering(no_rendering, tmp_path):
     arrays, summary = straight_run()
     request = VideoRequest(blocker / "v.gif", W, H)
     with pytest.raises(VideoRequestError, match=r"^path: cannot write into the folder .*file"):
-        render.render_run(arrays, summary, request, progress=False)
+        frames.render_run(arrays, summary, request, progress=False)
     assert blocker.is_file()
 
 
@@ -310,15 +311,15 @@ def test_run_files_that_are_missing_or_malformed_are_named(tmp_path):
     request = VideoRequest(tmp_path / "v.gif", W, H)
     missing = tmp_path / "nope.npz"
     with pytest.raises(RunFileError, match="nope.npz: no such run file"):
-        render.render_run_file(missing, request, progress=False)
+        frames.render_run_file(missing, request, progress=False)
     garbage = tmp_path / "garbage.npz"
     garbage.write_text("not a zip")
     with pytest.raises(RunFileError, match="garbage.npz: not a saved mjdmpc run"):
-        render.render_run_file(garbage, request, progress=False)
+        frames.render_run_file(garbage, request, progress=False)
     partial = tmp_path / "partial.npz"
     np.savez(partial, summary_json=np.array('{"D_m": 2.0}'), t=np.zeros(1))
     with pytest.raises(RunFileError, match="partial.npz: no array 'states'"):
-        render.render_run_file(partial, request, progress=False)
+        frames.render_run_file(partial, request, progress=False)
     assert not request.path.exists()
 
 
@@ -369,7 +370,7 @@ def test_gl_works_here(fresh_gl):
 
 def render_parser():
     parser = argparse.ArgumentParser(prog="mjdmpc")
-    render.register(parser.add_subparsers(dest="command", required=True))
+    frames.register(parser.add_subparsers(dest="command", required=True))
     return parser
 
 
@@ -378,7 +379,7 @@ def test_render_subcommand_writes_the_video(kinematic_run, tmp_path, capsys):
     out = tmp_path / "videos" / "run.gif"
     argv = ["render", str(npz), "--video", str(out), "--size", "64x48", "--fps", "5", "--quiet"]
     args = render_parser().parse_args(argv)
-    assert args.func is render.cmd_render
+    assert args.func is frames.cmd_render
     assert args.func(args) == 0
     assert iio.imread(out, index=None).shape[:3] == (11, 48, 64)
     assert str(out) in capsys.readouterr().out
@@ -399,13 +400,13 @@ def test_render_help_and_bad_size(capsys):
 
 def test_video_options_are_checked_before_a_run(tmp_path):
     parser = argparse.ArgumentParser()
-    render.add_video_arguments(parser)
-    assert render.video_request_from_args(parser.parse_args([])) is None
+    frames.add_video_arguments(parser)
+    assert frames.video_request_from_args(parser.parse_args([])) is None
     args = parser.parse_args(["--video", str(tmp_path / "v.mp4"), "--size", "64x48"])
-    request = render.video_request_from_args(args, n_uavs=2)
+    request = frames.video_request_from_args(args, n_uavs=2)
     assert (request.width, request.height, request.fps, request.speed) == (64, 48, 30.0, 1.0)
     assert request.camera is Camera.OVERVIEW and request.follow == 0
     with pytest.raises(VideoRequestError, match="^fps"):
-        render.video_request_from_args(parser.parse_args(["--video", "v.mp4", "--fps", "-5"]))
+        frames.video_request_from_args(parser.parse_args(["--video", "v.mp4", "--fps", "-5"]))
     with pytest.raises(VideoRequestError, match="^follow"):
-        render.video_request_from_args(parser.parse_args(["--video", "v.mp4", "--follow", "3"]), 2)
+        frames.video_request_from_args(parser.parse_args(["--video", "v.mp4", "--follow", "3"]), 2)

@@ -4,8 +4,8 @@ import mujoco
 import numpy as np
 import pytest
 
-from mjdmpc.meshes import MESH_DIR, write_meshes
-from mjdmpc.scene import (
+from mjdmpc.sim.meshes import MESH_DIR, write_meshes
+from mjdmpc.sim.scene import (
     MODEL_PATH,
     PALETTE,
     build_scene,

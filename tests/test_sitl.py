@@ -20,8 +20,8 @@ from bridge import (
     encode_setpoint,
     offboard_heartbeat,
 )
-from mjdmpc.sitl import SitlSettings, SitlVehicles, VehicleMode, limits_for
-from mjdmpc.sitl_cli import main
+from mjdmpc.mavlink.sitl import SitlSettings, SitlVehicles, VehicleMode, limits_for
+from mjdmpc.mavlink.sitl_cli import main
 
 STARTS = np.array([[0.0, 0.0, 0.0], [6.0, 0.0, 0.0]])  # ENU
 YAWS = np.array([0.0, math.pi / 2])

@@ -10,9 +10,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from controllers.vehicle import FZ, TX, TY, TZ, UnflyableModelError, VehicleModel
-from mjdmpc.meshes import MESH_DIR
-from mjdmpc.scene import MODEL_PATH
+from controllers.vehicle.model import FZ, TX, TY, TZ, UnflyableModelError, VehicleModel
+from mjdmpc.sim.meshes import MESH_DIR
+from mjdmpc.sim.scene import MODEL_PATH
 
 G = 9.81
 

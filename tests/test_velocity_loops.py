@@ -13,9 +13,9 @@ import mujoco
 import numpy as np
 import pytest
 
-from controllers.allocation import ControlAllocator
-from controllers.vehicle import VehicleModel
-from controllers.velocity_loops import (
+from controllers.vehicle.allocation import ControlAllocator
+from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.velocity_loops import (
     LoopRates,
     VelocityLoopController,
     VelocityLoopGains,

@@ -1,0 +1,171 @@
+"""One agent's own MPC problem (distributed and decentralized MPC), built once.
+
+minimise   sum_k T_i + w_u ||Delta u_i||^2 + G_D      (eq. 18; G_D absent with no neighbours)
+subject to |u| <= u_max, |Delta u| <= du_max
+
+The problem sees only the agent's own state, goal and previous input, plus the positions its
+neighbours shared (held fixed during the solve).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+from controllers import kinematics
+from controllers.mpc import formulation
+from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solvers.gauss_newton import BoxGaussNewton
+from controllers.solvers.nlp import NlpSolver, SolveOutcome, Solver
+
+
+@dataclass(frozen=True)
+class AgentSolution:
+    """Moves (N_c, 6) and the solver's outcome."""
+
+    moves: np.ndarray
+    outcome: SolveOutcome
+
+
+class AgentProblem:
+    """The NLP of one agent with ``n_neighbours`` neighbour slots.
+
+    The cost is one residual vector r, ||r||^2 = T_i + w_u ||Delta u||^2 + G_D, solved by the
+    projected Gauss-Newton solver (N_c = 1, box bounds only) or by IPOPT on ||r||^2 (the
+    reference, any N_c). Where Gauss-Newton does not converge, IPOPT solves the same problem
+    from the same guess (counted in ``reference_solves``). ``solver_options`` go to
+    ``casadi.nlpsol`` over
+    :data:`controllers.solvers.nlp.IPOPT_OPTIONS`.
+
+    Parameter vector: [x0 (6), goal (3), u_prev (6), neighbours (K x 3 N_D), active (K)].
+    """
+
+    def __init__(
+        self,
+        params: MPCParameters,
+        limits: VehicleLimits,
+        n_neighbours: int,
+        solver_options: dict | None = None,
+        solver: Solver = Solver.AUTO,
+    ):
+        self.params, self.limits, self.n_neighbours = params, limits, n_neighbours
+        nk = n_neighbours
+        w = ca.SX.sym("u", kinematics.NU * params.N_c)
+        x0 = ca.SX.sym("x0", kinematics.NX)
+        goal = ca.SX.sym("goal", 3)
+        u_prev = ca.SX.sym("u_prev", kinematics.NU)
+        others = ca.SX.sym("others", nk, 3 * params.N_D)
+        active = ca.SX.sym("active", nk)
+        moves = [w[6 * j : 6 * j + 6] for j in range(params.N_c)]
+        states = formulation.predict(x0, moves, params)
+        r = [
+            formulation.tracking_residual(states, goal, params),
+            formulation.smoothness_residual(moves, u_prev, params),
+        ]
+        if nk:
+            r.append(formulation.collision_residual(states, others, active, params))
+        r = ca.vertcat(*r)
+        g = formulation.rate_constraints(moves)
+        p = ca.vertcat(x0, goal, u_prev, ca.vec(others), active)
+        self._lbg, self._ubg = formulation.rate_bounds(params, limits)
+        if solver in (Solver.AUTO, Solver.NATIVE):
+            # NATIVE batches a team's agents (solvers.gauss_newton_native); alone, an agent solves
+            # with the same algorithm in Python.
+            solver = Solver.GAUSS_NEWTON if params.N_c == 1 else Solver.IPOPT
+        if solver is Solver.GAUSS_NEWTON:
+            if g:
+                raise ValueError(
+                    "the Gauss-Newton solver takes box bounds only: N_c must be 1, got "
+                    f"{params.N_c!r} (use the IPOPT solver)"
+                )
+            self._fast = BoxGaussNewton("agent", w, p, r)
+        else:
+            self._fast = None
+        self._objective = ca.Function("objective", [w, p], [ca.sumsqr(r)])
+        g = ca.vertcat(*g) if g else None
+        self._reference = NlpSolver("agent", w, p, ca.sumsqr(r), g, solver_options)
+        self.solver = solver
+        self.reference_solves = 0
+        """Solves where the fast solver did not converge and IPOPT took over."""
+
+    def _parameter_vector(self, x0, goal, u_prev, neighbours, active=None) -> np.ndarray:
+        p, nk = self.params, self.n_neighbours
+        others = np.zeros((nk, 3 * p.N_D))
+        flags = np.zeros(nk)
+        if neighbours is not None and len(neighbours):
+            k = len(neighbours)
+            if k > nk:
+                raise ValueError(f"{k} neighbours given, the problem has {nk} slots")
+            others[:k] = np.asarray(neighbours)[:, : p.N_D].reshape(k, -1)
+            flags[:k] = 1.0 if active is None else np.asarray(active, dtype=float)
+        return np.concatenate([x0, goal, u_prev, others.ravel(order="F"), flags])
+
+    def cost(
+        self,
+        x0: np.ndarray,
+        goal: np.ndarray,
+        u_prev: np.ndarray,
+        neighbours: np.ndarray | None,
+        moves: np.ndarray,
+    ) -> float:
+        """The objective ||r||^2 at the given (N_c, 6) moves (arguments as in :meth:`solve`)."""
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours)
+        return float(self._objective(np.ravel(moves), pv))
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        goal: np.ndarray,
+        u_prev: np.ndarray,
+        neighbours: np.ndarray | None = None,
+        warm: np.ndarray | None = None,
+        active: np.ndarray | None = None,
+    ) -> AgentSolution:
+        """Solves the agent's problem.
+
+        Args:
+            x0: (6,) the agent's state.
+            goal: (3,) its destination, ENU [m].
+            u_prev: (6,) its previous applied input.
+            neighbours: (k, N_D, 3) positions shared by k <= n_neighbours neighbours (already
+                shifted by the right-hand rule); unused slots are inactive.
+            warm: (N_c, 6) initial guess (default: u_prev held).
+            active: (k,) 0/1 flags for the k neighbours given (default: all 1); a 0 row takes
+                no part in the cost.
+        """
+        p = self.params
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours, active)
+        lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
+        guess = np.tile(u_prev, p.N_c) if warm is None else np.ravel(warm)
+        guess = np.clip(guess, lbx, ubx)
+        if self._fast is None:
+            out = self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+            return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
+        out = self._fast.solve(guess, pv, lbx, ubx)
+        if out.success:
+            return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
+        return self.refine(x0, goal, u_prev, neighbours, out.x, active, spent_s=out.time_s)
+
+    def refine(
+        self,
+        x0: np.ndarray,
+        goal: np.ndarray,
+        u_prev: np.ndarray,
+        neighbours: np.ndarray | None,
+        start: np.ndarray,
+        active: np.ndarray | None = None,
+        spent_s: float = 0.0,
+    ) -> AgentSolution:
+        """IPOPT from ``start`` (the last iterate of a fast solver that did not converge);
+        ``spent_s`` is added to the solve time. Counted in ``reference_solves``."""
+        p = self.params
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours, active)
+        lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
+        self.reference_solves += 1
+        start = np.clip(np.ravel(start), lbx, ubx)
+        out = self._reference.solve(start, pv, lbx, ubx, self._lbg, self._ubg)
+        out = dataclasses.replace(out, time_s=out.time_s + spent_s)
+        return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)

@@ -1,0 +1,365 @@
+"""The paper's distributed MPC (Section III-B): one agent per UAV, Jacobi iterations.
+
+Each :class:`DistributedAgent` owns its state, goal, previous input and problem. The only thing
+that crosses between agents is a :class:`PredictionMessage` (the sender's id and predicted
+positions); the coordinator :class:`DistributedMPC` just runs the iteration and carries
+messages, as a radio would::
+
+    P <- 1; K_i <- K_i(initial)
+    while max_i K_i > eps and P <= P_max:
+        every agent i (Jacobi, from the messages of iteration P - 1): u_i* = argmin J_i
+        u_i^P = w_i u_i* + (1 - w_i) u_i^(P-1);  send the positions predicted under u_i^P
+        K_i = ||u_i^P - u_i^(P-1)||_inf;  P <- P + 1
+
+u_i^0 is the agent's previous applied input, and the messages of iteration 0 are the positions
+predicted by holding it.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from controllers.mpc import formulation, neighbours
+from controllers.mpc.agent_problem import AgentProblem, AgentSolution
+from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solvers import gauss_newton_native
+from controllers.solvers.nlp import Solver
+from controllers.step import ControllerStep
+
+
+@dataclass(frozen=True)
+class PredictionMessage:
+    """What one agent transmits: its predicted positions, nothing else.
+
+    Attributes:
+        sender: the sending agent's index.
+        positions: (H, 3) predicted positions X_1 .. X_H, H = max(N_p, N_D), ENU [m].
+    """
+
+    sender: int
+    positions: np.ndarray
+
+
+SLOT_CAP = 16
+"""Teams of up to SLOT_CAP + 1 agents give every agent one slot per team-mate; larger teams
+give it only as many slots as neighbours within the pruning radius (at least SLOT_CAP, rounded
+up to a multiple of SLOT_STEP, so that few problems are built)."""
+SLOT_STEP = 8
+
+
+class ProblemCache:
+    """The agent problems of one team, built once per slot count and shared by its agents
+    (each still solves only its own instance)."""
+
+    def __init__(
+        self,
+        params: MPCParameters,
+        limits: VehicleLimits,
+        n_agents: int,
+        solver_options: dict | None = None,
+        solver: Solver = Solver.AUTO,
+    ):
+        self.params, self.limits, self.n_agents = params, limits, n_agents
+        self._options, self._solver = solver_options, solver
+        self._built: dict[int, AgentProblem] = {}
+
+    def get(self, n_neighbours: int) -> AgentProblem:
+        """A problem with at least ``n_neighbours`` slots."""
+        if self.n_agents - 1 <= SLOT_CAP:
+            slots = self.n_agents - 1
+        else:
+            slots = max(SLOT_CAP, SLOT_STEP * -(-n_neighbours // SLOT_STEP))
+        if slots not in self._built:
+            self._built[slots] = AgentProblem(
+                self.params, self.limits, slots, self._options, self._solver
+            )
+        return self._built[slots]
+
+    @property
+    def reference_solves(self) -> int:
+        """IPOPT hand-overs of all the problems built."""
+        return sum(p.reference_solves for p in self._built.values())
+
+
+@dataclass(frozen=True)
+class AgentRequest:
+    """One agent's problem in one Jacobi iteration, as the solvers take it.
+
+    Attributes:
+        state: (6,) the agent's measured state.
+        goal: (3,) its destination [m].
+        u_prev: (6,) its previous applied input.
+        neighbours: (k, N_D, 3) the positions its neighbours shared, shifted by the
+            right-hand rule, or None.
+        active: (k,) 0/1 flags (a 0 row is an unused slot), or None when every row is used.
+        warm: (N_c, 6) initial guess, or None (u_prev held).
+    """
+
+    state: np.ndarray
+    goal: np.ndarray
+    u_prev: np.ndarray
+    neighbours: np.ndarray | None
+    active: np.ndarray | None
+    warm: np.ndarray | None
+
+
+class DistributedAgent:
+    """One UAV's controller: its own problem, costs, bounds and memory.
+
+    Args:
+        index: the agent's id (used only to tag its messages).
+        goal: (3,) destination, ENU [m].
+        params, limits: its MPC parameters and vehicle limits.
+        n_agents: the number of agents in the team (it sizes the neighbour slots).
+        problems: the team's :class:`ProblemCache`, to share compiled solvers between
+            identical agents.
+    """
+
+    def __init__(
+        self,
+        index: int,
+        goal: np.ndarray,
+        params: MPCParameters,
+        limits: VehicleLimits,
+        n_agents: int,
+        problems: ProblemCache | None = None,
+    ):
+        self.index = index
+        self.goal = np.asarray(goal, dtype=float)
+        self.params, self.limits = params, limits
+        self.n_agents = n_agents
+        self.problems = problems or ProblemCache(params, limits, n_agents)
+        self.u_prev = np.zeros(6)
+        self._state = np.zeros(6)
+        self._shift = np.zeros(3)
+        self._moves = np.zeros((params.N_c, 6))
+        self._warm: np.ndarray | None = None
+        self.compute_time_s = 0.0
+        self.failures = 0
+        self.fell_back = False
+
+    @property
+    def moves(self) -> np.ndarray:
+        """(N_c, 6) the current iterate of the agent's moves."""
+        return self._moves
+
+    @property
+    def state(self) -> np.ndarray:
+        """(6,) the state measured at the start of the step."""
+        return self._state
+
+    @property
+    def warm(self) -> np.ndarray | None:
+        """(N_c, 6) the initial guess of the next solve (the last solution), or None."""
+        return self._warm
+
+    @property
+    def shift(self) -> np.ndarray:
+        """(3,) how far the agent sees its neighbours shifted this step (right-hand rule)."""
+        return self._shift
+
+    def begin_step(
+        self, state: np.ndarray, positions: np.ndarray | None = None
+    ) -> PredictionMessage:
+        """Takes the agent's own measured (6,) state; returns its iteration-0 message (with
+        the (H, 3) ``positions`` a team predicted for it in one batch, if given)."""
+        self._state = np.asarray(state, dtype=float)
+        self._shift = self.params.right_hand * formulation.left_unit(self._state[:3], self.goal)
+        self._moves = np.tile(self.u_prev, (self.params.N_c, 1))
+        self.compute_time_s = 0.0
+        self.failures = 0
+        self.fell_back = False
+        return self.message(positions)
+
+    def request(self, inbox: list[PredictionMessage]) -> AgentRequest:
+        """The agent's problem given the latest messages of (at least) the neighbours within
+        the pruning radius. In a team of up to SLOT_CAP + 1 agents each team-mate has its
+        own slot, in sender order (unused slots inactive)."""
+        p = self.params
+        shift = self._shift
+        others = [m for m in inbox if m.sender != self.index]
+        rows, active = None, None
+        if self.n_agents - 1 <= SLOT_CAP:
+            rows = np.zeros((self.n_agents - 1, p.N_D, 3))
+            active = np.zeros(self.n_agents - 1)
+            for m in others:
+                slot = m.sender - (m.sender > self.index)
+                rows[slot], active[slot] = m.positions[: p.N_D] + shift, 1.0
+        elif others:
+            rows = np.array([m.positions[: p.N_D] + shift for m in others])
+        if rows is not None and not len(rows):
+            rows, active = None, None
+        return AgentRequest(self._state, self.goal, self.u_prev, rows, active, self._warm)
+
+    def solve(self, request: AgentRequest) -> AgentSolution:
+        """Solves a request alone (the per-agent path; a team may batch them instead)."""
+        k = 0 if request.neighbours is None else len(request.neighbours)
+        return self.problems.get(k).solve(
+            request.state,
+            request.goal,
+            request.u_prev,
+            request.neighbours,
+            request.warm,
+            request.active,
+        )
+
+    def conclude(self, sol: AgentSolution) -> float:
+        """Takes the solution of this iteration's problem; returns K_i."""
+        p = self.params
+        self.compute_time_s += sol.outcome.time_s
+        if sol.outcome.success:
+            moves_star = sol.moves
+            self._warm = sol.moves
+        else:
+            self.failures += 1
+            self.fell_back = True
+            fallback = formulation.safe_fallback(self.u_prev, p, self.limits)
+            moves_star = np.tile(fallback, (p.N_c, 1))
+            self._warm = None
+        moves_new = p.w_i * moves_star + (1.0 - p.w_i) * self._moves
+        k_i = float(np.max(np.abs(moves_new - self._moves)))
+        self._moves = moves_new
+        return k_i
+
+    def iterate(self, inbox: list[PredictionMessage]) -> float:
+        """One Jacobi iteration on its own: request, solve, conclude; returns K_i."""
+        return self.conclude(self.solve(self.request(inbox)))
+
+    def message(self, positions: np.ndarray | None = None) -> PredictionMessage:
+        """The positions predicted under the agent's current iterate of its moves (or the
+        (H, 3) ``positions`` a team computed for that iterate in one batch)."""
+        if positions is None:
+            positions = formulation.predict_positions(
+                self._state[None], self._moves[None], self.params
+            )[0]
+        return PredictionMessage(sender=self.index, positions=positions)
+
+    def commit(self) -> np.ndarray:
+        """Ends the step: the first move of the current iterate becomes the applied input."""
+        self.u_prev = self._moves[0].copy()
+        return self.u_prev
+
+
+class DistributedMPC:
+    """Runs the agents' Jacobi iteration each control step.
+
+    Where the compiled solver is used (``Solver.NATIVE``, or ``AUTO`` with N_c = 1 and a C
+    compiler), the agents' independent problems of one iteration are solved in one batch
+    spread over the cores, and their messages predicted in one call; an agent whose
+    Gauss-Newton solve does not converge is finished by IPOPT, as on the per-agent path.
+
+    Args:
+        goals: (n, 3) destinations, ENU [m].
+        solver_options: options for ``casadi.nlpsol`` (IPOPT), over the quiet defaults.
+        solver: the agents' solver (default AUTO, see :class:`controllers.solvers.nlp.Solver`).
+    """
+
+    def __init__(
+        self,
+        goals: np.ndarray,
+        params: MPCParameters = MPCParameters(),
+        limits: VehicleLimits = VehicleLimits(),
+        solver_options: dict | None = None,
+        solver: Solver = Solver.AUTO,
+    ):
+        goals = np.asarray(goals, dtype=float)
+        self.params, self.limits = params, limits
+        n = len(goals)
+        self.native = gauss_newton_native.team_solver(params, solver)
+        per_agent = Solver.IPOPT if self.native is not None else solver
+        self.problems = ProblemCache(params, limits, n, solver_options, per_agent)
+        if self.native is not None and n - 1 <= SLOT_CAP:
+            self.problems.get(n - 1)  # the reference for unconverged solves, built up front
+        self.agents = [
+            DistributedAgent(i, goals[i], params, limits, n, self.problems) for i in range(n)
+        ]
+        self.radius = neighbours.pruning_radius(params, limits)
+        self._goals = goals
+        self._team: tuple[np.ndarray, ...] = ()
+
+    def _solve_all(
+        self, inbox: list[PredictionMessage], near: list[np.ndarray]
+    ) -> list[AgentSolution]:
+        """Every agent's problem of this iteration, from the messages of the last one."""
+        agents = self.agents
+        if self.native is None:
+            return [a.solve(a.request([inbox[j] for j in near[a.index]])) for a in agents]
+        nd = self.params.N_D
+        shared = np.array([m.positions[:nd] for m in inbox])  # inbox[j] is agent j's message
+        rows = [shared[near[a.index]] + a.shift if len(near[a.index]) else None for a in agents]
+        guess = np.array([a.u_prev if a.warm is None else a.warm[0] for a in agents])
+        states, u_prev, lb, ub = self._team
+        batch = self.native.solve(states, self._goals, u_prev, lb, ub, guess, rows)
+        out = []
+        for a in agents:
+            i = a.index
+            if batch.success[i]:
+                out.append(AgentSolution(batch.x[i][None], batch.outcome(i)))
+            else:
+                request = a.request([inbox[j] for j in near[i]])
+                out.append(self._finish(request, batch.x[i], batch.time_s[i]))
+        return out
+
+    def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:
+        """IPOPT finishes a compiled solve that did not converge, from its last iterate. In a
+        large team (no fixed slots) its problem gets only the neighbours the move box can
+        reach from there (``neighbours.move_box_reach`` at its pitch), so it stays small."""
+        rows = r.neighbours
+        reach = neighbours.move_box_reach(self.params, self.limits, r.state[4])
+        if r.active is None and rows is not None and np.isfinite(reach):
+            path = self.native.predict(r.state[None], start[None])[0]
+            rows = rows[neighbours.reachable(path, rows, self.params.D_eff + reach)]
+            rows = rows if len(rows) else None
+        k = 0 if rows is None else len(rows)
+        return self.problems.get(k).refine(
+            r.state, r.goal, r.u_prev, rows, start, r.active, spent_s
+        )
+
+    def _messages(self) -> list[PredictionMessage]:
+        if self.native is None:
+            return [a.message() for a in self.agents]
+        moves = np.array([a.moves[0] for a in self.agents])
+        positions = self.native.predict(self._team[0], moves)
+        return [a.message(positions[a.index]) for a in self.agents]
+
+    def _begin(self, state: np.ndarray) -> list[PredictionMessage]:
+        if self.native is None:
+            return [a.begin_step(state[a.index]) for a in self.agents]
+        u_prev = np.array([a.u_prev for a in self.agents])
+        lb, ub = formulation.move_bounds(u_prev, self.params, self.limits)
+        self._team = (state, u_prev, lb, ub)  # what the batches of this step share
+        positions = self.native.predict(state, u_prev)
+        return [a.begin_step(state[a.index], positions[a.index]) for a in self.agents]
+
+    def step(self, state: np.ndarray) -> ControllerStep:
+        """One control step from the measured (n, 6) states."""
+        t0 = time.perf_counter()
+        p = self.params
+        inbox = self._begin(np.asarray(state, dtype=float))
+        k = np.full(len(self.agents), p.K_i)
+        iteration = 0
+        solve_times = []
+        while np.max(k) > p.eps and iteration < p.P_max:
+            near = neighbours.neighbours_within(
+                np.array([m.positions[0] for m in inbox]), self.radius
+            )
+            solutions = self._solve_all(inbox, near)
+            solve_times += [s.outcome.time_s for s in solutions]
+            k = np.array([a.conclude(s) for a, s in zip(self.agents, solutions, strict=True)])
+            inbox = self._messages()
+            iteration += 1
+        u = np.array([a.commit() for a in self.agents])
+        predictions = np.array([m.positions for m in inbox])
+        return ControllerStep(
+            u=u,
+            predictions=predictions,
+            solve_time_s=time.perf_counter() - t0,
+            agent_time_max_s=max(a.compute_time_s for a in self.agents),
+            iterations=iteration,
+            failures=sum(a.failures for a in self.agents),
+            fallback=np.array([a.fell_back for a in self.agents]),
+            agent_solve_median_s=float(np.median(solve_times)) if solve_times else None,
+        )

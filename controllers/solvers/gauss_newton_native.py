@@ -1,0 +1,261 @@
+"""The agents' projected Gauss-Newton solver compiled to C, solving many agents in one call.
+
+The same algorithm as :class:`controllers.solvers.gauss_newton.BoxGaussNewton` (``gauss_newton.c``
+says how it is split): CasADi generates the C of the prediction (positions over the horizon
+and their Jacobian with respect to the held move, from ``controllers.mpc.formulation.predict``,
+the one definition of the model), and the least-squares assembly and the iteration are
+written in C. Where Gauss-Newton stops unconverged (a collision term about to switch on), a
+finishing stage in C (semismooth Gauss-Newton) takes over before IPOPT would: in the safe
+preset's paper-5 run it finished 60 of the 66 such solves, 58 of them at the point IPOPT
+reaches from there (1e-6). One library per (T_c, horizon), built once and cached
+(``controllers.solvers.native``); the weights, D and the neighbours are arguments, so any number of
+neighbours fits.
+
+Why: in Python every Gauss-Newton iteration of a 6-variable problem costs ~150 us of CasADi
+call overhead and small numpy operations; in C it costs a few microseconds, and the
+independent agent solves of a Jacobi iteration go to all the cores (OpenMP).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import functools
+import os
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import casadi as ca
+import numpy as np
+
+from controllers import kinematics
+from controllers.mpc import formulation
+from controllers.parameters import MPCParameters
+from controllers.solvers import gauss_newton, native
+from controllers.solvers.nlp import SolveOutcome, Solver
+
+FINISH_MAX_ITER = 100
+"""Iterations of the C-only finishing stage (semismooth Gauss-Newton, ``gauss_newton.c``)
+where Gauss-Newton stops unconverged; 0 leaves those solves to IPOPT, as the Python path."""
+PARALLEL_MIN_AGENTS = 8
+"""Below this many agents one thread solves them all (starting threads costs more)."""
+
+_SOURCE = Path(__file__).with_name("gauss_newton.c")
+
+
+class _Settings(ctypes.Structure):
+    _fields_ = [
+        ("n_p", ctypes.c_int),
+        ("n_d", ctypes.c_int),
+        ("horizon", ctypes.c_int),
+        ("sqrt_w", ctypes.c_double * 3),
+        ("sqrt_wu", ctypes.c_double),
+        ("sqrt_wij", ctypes.c_double),
+        ("d_eff", ctypes.c_double),
+        ("distance_eps", ctypes.c_double),
+        ("tol", ctypes.c_double),
+        ("ftol", ctypes.c_double),
+        ("armijo", ctypes.c_double),
+        ("regularisation", ctypes.c_double),
+        ("newton_min_step", ctypes.c_double),
+        ("cauchy_min_step", ctypes.c_double),
+        ("max_iter", ctypes.c_int),
+        ("max_cauchy_steps", ctypes.c_int),
+        ("finish_max_iter", ctypes.c_int),
+    ]
+
+
+@dataclass(frozen=True)
+class BatchSolution:
+    """Solutions of n agent problems.
+
+    Attributes:
+        x: (n, 6) moves (the last iterate where unconverged).
+        success: (n,) converged.
+        iterations: (n,) Gauss-Newton iterations.
+        cost: (n,) ||r||^2 at x.
+        time_s: (n,) wall time of each agent's solve [s] (what its own computer would spend).
+    """
+
+    x: np.ndarray
+    success: np.ndarray
+    iterations: np.ndarray
+    cost: np.ndarray
+    time_s: np.ndarray
+
+    def outcome(self, i: int) -> SolveOutcome:
+        """Agent i's solve as the other solvers report theirs."""
+        status = "converged" if self.success[i] else "max iterations"
+        return SolveOutcome(
+            self.x[i], bool(self.success[i]), status, int(self.iterations[i]), self.time_s[i]
+        )
+
+
+@functools.lru_cache(maxsize=8)
+def _library(T_c: float, horizon: int) -> ctypes.CDLL:
+    """The compiled solver for a prediction of ``horizon`` RK4 steps of T_c."""
+    x0 = ca.SX.sym("x0", kinematics.NX)
+    u = ca.SX.sym("u", kinematics.NU)
+    params = MPCParameters(T_c=T_c, N_p=horizon, N_D=horizon)
+    pos = ca.vertcat(*[s[0:3] for s in formulation.predict(x0, [u], params)])
+    functions = [
+        ca.Function("mjd_pred", [x0, u], [pos]),
+        ca.Function("mjd_pred_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]),
+    ]
+    lib = native.load_generated(
+        f"mjdmpc_gn_h{horizon}",
+        functions,
+        _SOURCE.read_text(),
+        generator="mjd_pred",
+        preamble="#define _POSIX_C_SOURCE 199309L /* clock_gettime */\n",
+    )
+    dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
+    lib.mjd_solve.argtypes = [ctypes.c_int, ctypes.POINTER(_Settings)] + [dp] * 6 + [ip, dp]
+    lib.mjd_solve.argtypes += [dp, ip, ip, dp, dp, ctypes.c_int]
+    lib.mjd_solve.restype = ctypes.c_int
+    lib.mjd_predict.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp]
+    lib.mjd_predict.restype = ctypes.c_int
+    return lib
+
+
+def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
+    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape))
+
+
+def available_cores() -> int:
+    """The cores this process may run on."""
+    affinity = getattr(os, "sched_getaffinity", None)  # Linux
+    return len(affinity(0)) if affinity else os.cpu_count() or 1
+
+
+class NativeGaussNewton:
+    """Solves the agent problems (N_c = 1) of many agents at once.
+
+    Args:
+        params: the agents' MPC parameters (N_c must be 1).
+        threads: worker threads (default: the cores this process may use).
+        finish_max_iter: iterations of the finishing stage (default FINISH_MAX_ITER; 0: none,
+            exactly the Python solver's algorithm).
+
+    Raises:
+        ValueError: N_c > 1.
+        controllers.solvers.native.CompilerError: no C compiler, or the build failed.
+    """
+
+    def __init__(
+        self,
+        params: MPCParameters,
+        threads: int | None = None,
+        finish_max_iter: int | None = None,
+    ):
+        if params.N_c != 1:
+            raise ValueError(
+                f"the Gauss-Newton solver takes box bounds only: N_c must be 1, got {params.N_c!r}"
+            )
+        self.params = params
+        self.threads = threads or available_cores()
+        self._lib = _library(params.T_c, params.horizon)
+        g = gauss_newton
+        self._settings = _Settings(
+            params.N_p,
+            params.N_D,
+            params.horizon,
+            (ctypes.c_double * 3)(*np.sqrt(params.tracking_weights)),
+            np.sqrt(params.w_u),
+            np.sqrt(params.w_ij),
+            params.D_eff,
+            formulation.DISTANCE_EPS,
+            g.TOL,
+            g.FTOL,
+            g.ARMIJO,
+            g.REGULARISATION,
+            g.NEWTON_MIN_STEP,
+            g.CAUCHY_MIN_STEP,
+            g.MAX_ITER,
+            g.MAX_CAUCHY_STEPS,
+            FINISH_MAX_ITER if finish_max_iter is None else finish_max_iter,
+        )
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        goal: np.ndarray,
+        u_prev: np.ndarray,
+        lb: np.ndarray,
+        ub: np.ndarray,
+        guess: np.ndarray,
+        neighbours: list[np.ndarray | None],
+    ) -> BatchSolution:
+        """Solves n agents' problems.
+
+        Args:
+            x0, u_prev, lb, ub, guess: (n, 6) states, previous inputs, move bounds and
+                initial guesses.
+            goal: (n, 3) destinations [m].
+            neighbours: per agent, the (k_i, >= N_D, 3) positions its neighbours shared
+                (already shifted by the right-hand rule), or None.
+        """
+        n, nd = len(x0), self.params.N_D
+        x0, u_prev = _c_array(x0, (n, 6)), _c_array(u_prev, (n, 6))
+        lb, ub, guess = _c_array(lb, (n, 6)), _c_array(ub, (n, 6)), _c_array(guess, (n, 6))
+        goal = _c_array(goal, (n, 3))
+        rows = [np.zeros((0, nd, 3)) if o is None else np.asarray(o)[:, :nd] for o in neighbours]
+        counts = np.array([len(r) for r in rows], dtype=np.intc)
+        offsets = np.zeros(n + 1, dtype=np.intc)
+        np.cumsum(counts, out=offsets[1:])
+        others = np.ascontiguousarray(np.concatenate(rows + [np.zeros((1, nd, 3))]), dtype=float)
+        x = np.empty((n, 6))
+        success, iterations = np.empty(n, dtype=np.intc), np.empty(n, dtype=np.intc)
+        cost, time_s = np.empty(n), np.empty(n)
+        threads = self.threads if n >= PARALLEL_MIN_AGENTS else 1
+        rc = self._lib.mjd_solve(
+            n,
+            ctypes.byref(self._settings),
+            native.pointer(x0),
+            native.pointer(goal),
+            native.pointer(u_prev),
+            native.pointer(lb),
+            native.pointer(ub),
+            native.pointer(guess),
+            native.pointer(offsets, ctypes.c_int),
+            native.pointer(others),
+            native.pointer(x),
+            native.pointer(success, ctypes.c_int),
+            native.pointer(iterations, ctypes.c_int),
+            native.pointer(cost),
+            native.pointer(time_s),
+            threads,
+        )
+        if rc != 0:
+            raise MemoryError(f"the native Gauss-Newton solver ran out of memory for {n} agents")
+        return BatchSolution(x, success.astype(bool), iterations.astype(int), cost, time_s)
+
+    def predict(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """(n, H, 3) positions predicted under the held (n, 6) moves (as
+        :func:`controllers.mpc.formulation.predict_positions`)."""
+        n, h = len(x0), self.params.horizon
+        x0, u = _c_array(x0, (n, 6)), _c_array(u, (n, 6))
+        out = np.empty((n, h, 3))
+        if (
+            self._lib.mjd_predict(n, h, native.pointer(x0), native.pointer(u), native.pointer(out))
+            != 0
+        ):
+            raise MemoryError(f"the native prediction ran out of memory for {n} agents")
+        return out
+
+
+def team_solver(params: MPCParameters, solver: Solver) -> NativeGaussNewton | None:
+    """The batched solver a team of agents uses, or None for per-agent solves.
+
+    NATIVE: the compiled solver (errors propagate). AUTO: the compiled solver where N_c = 1
+    and it builds; otherwise, with a warning that says why, None (per-agent Gauss-Newton).
+    """
+    if solver is Solver.NATIVE:
+        return NativeGaussNewton(params)
+    if solver is not Solver.AUTO or params.N_c != 1:
+        return None
+    try:
+        return NativeGaussNewton(params)
+    except native.CompilerError as e:
+        warnings.warn(f"the compiled solver is unavailable, using Python: {e}", stacklevel=2)
+        return None

@@ -1,0 +1,108 @@
+"""A CasADi NLP solver built once and called every control step, with its outcome."""
+
+from __future__ import annotations
+
+import enum
+import time
+from dataclasses import dataclass
+
+import casadi as ca
+import numpy as np
+
+IPOPT_OPTIONS = {
+    "print_time": False,
+    "ipopt.print_level": 0,
+    "ipopt.sb": "yes",
+    "ipopt.max_iter": 200,
+    "ipopt.tol": 1e-8,
+    "ipopt.mu_strategy": "adaptive",
+}
+"""Quiet IPOPT; the tolerance is tight enough for inputs to agree to ~1e-6 across runs. The
+adaptive barrier update takes ~15 % fewer iterations on the centralized problem here."""
+
+
+class Solver(enum.Enum):
+    """Which solver an agent problem uses.
+
+    IPOPT: the reference (any N_c). GAUSS_NEWTON: the projected Gauss-Newton in Python
+    (``controllers.solvers.gauss_newton``, N_c = 1 only). NATIVE: the same Gauss-Newton compiled
+    to C, all the agents of a Jacobi iteration in one call
+    (``controllers.solvers.gauss_newton_native``, N_c = 1, needs a C compiler). AUTO: NATIVE
+    where it applies and a compiler works, else GAUSS_NEWTON where N_c = 1, else IPOPT.
+    """
+
+    AUTO = "auto"
+    IPOPT = "ipopt"
+    GAUSS_NEWTON = "gauss-newton"
+    NATIVE = "native"
+
+
+@dataclass(frozen=True)
+class SolveOutcome:
+    """One NLP solve.
+
+    Attributes:
+        x: (nx,) primal solution (the solver's last iterate when it failed).
+        success: whether the solver reported convergence.
+        status: the solver's return status text.
+        iterations: solver iterations.
+        time_s: wall time of the call [s].
+    """
+
+    x: np.ndarray
+    success: bool
+    status: str
+    iterations: int
+    time_s: float
+
+
+class NlpSolver:
+    """``ca.nlpsol`` around a problem {x, p, f, g}, built once.
+
+    Args:
+        name: solver name for messages.
+        x, p, f, g: CasADi decision vector, parameter vector, objective and constraints.
+        options: CasADi/IPOPT options (default: :data:`IPOPT_OPTIONS`).
+    """
+
+    def __init__(
+        self,
+        name: str,
+        x: ca.SX,
+        p: ca.SX,
+        f: ca.SX,
+        g: ca.SX | None = None,
+        options: dict | None = None,
+    ):
+        nlp = {"x": x, "p": p, "f": f}
+        if g is not None and g.numel() > 0:
+            nlp["g"] = g
+        self.name = name
+        self.nx = x.numel()
+        self.ng = 0 if g is None else g.numel()
+        self._solver = ca.nlpsol(name, "ipopt", nlp, dict(IPOPT_OPTIONS, **(options or {})))
+
+    def solve(
+        self,
+        x0: np.ndarray,
+        p: np.ndarray,
+        lbx: np.ndarray,
+        ubx: np.ndarray,
+        lbg: np.ndarray | None = None,
+        ubg: np.ndarray | None = None,
+    ) -> SolveOutcome:
+        """Solves from the initial guess x0 (a warm start: pass the last solution)."""
+        args = {"x0": x0, "p": p, "lbx": lbx, "ubx": ubx}
+        if self.ng:
+            args["lbg"], args["ubg"] = lbg, ubg
+        t0 = time.perf_counter()
+        sol = self._solver(**args)
+        elapsed = time.perf_counter() - t0
+        stats = self._solver.stats()
+        return SolveOutcome(
+            x=np.asarray(sol["x"], dtype=float).ravel(),
+            success=bool(stats["success"]),
+            status=str(stats["return_status"]),
+            iterations=int(stats.get("iter_count", 0)),
+            time_s=elapsed,
+        )

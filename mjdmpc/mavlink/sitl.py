@@ -1,0 +1,541 @@
+"""SITL-style MAVLink endpoint: a scenario's UAVs in MuJoCo, flown by setpoints over MAVLink.
+
+What a PX4 SITL offers an offboard controller, for n vehicles behind one link:
+
+* UAV ``i`` answers to system id ``i + 1`` and speaks as (``i + 1``, component 1, the autopilot).
+* It accepts SET_POSITION_TARGET_LOCAL_NED addressed to its system id (component 0 or 1) in the
+  bridge's three (frame, mask) pairs (:class:`bridge.SetpointMode`), decoded by
+  :func:`bridge.decode_setpoint` into a world ENU velocity and yaw rate and clamped to
+  :attr:`SitlSettings.limits`. A position + velocity setpoint adds ``K_p (p_sp - p)`` to the
+  velocity feed-forward (then limited again), re-evaluated every inner-loop period.
+* It publishes, per UAV: HEARTBEAT at ``heartbeat_hz`` (1 Hz), LOCAL_POSITION_NED and ATTITUDE at
+  ``telemetry_hz`` (50 Hz each). LOCAL_POSITION_NED is relative to the scene's world origin,
+  shared by all UAVs (not each vehicle's own start, as in PX4's multi-vehicle SITL); ATTITUDE is
+  NED/FRD with FRD body rates. ``time_boot_ms`` is the simulated time.
+* TIMESYNC requests (``tc1 = 0``) are answered once for all vehicles (they share one clock, in
+  ns of simulated time), as system 1, so a controller can measure the round trip.
+* Offboard failsafe as PX4's: a UAV that has had setpoints and gets none for ``failsafe_s``
+  (0.5 s) brakes and hovers (velocity and yaw-rate targets zero), says so in a log line and a
+  STATUSTEXT and counts it; it resumes when setpoints come back. Before its first setpoint a UAV
+  holds zero velocity (on the ground at the start).
+
+Bad input never stops it: the link counts garbage, truncated frames and bad CRCs; here unknown
+system ids, wrong components, unsupported frames/masks, NaN/inf fields, clamped velocities and
+unhandled message types are counted (:class:`SitlStats`) and each kind logged once.
+
+Time: the physics runs one inner-loop period (``1 / f_inner``, 10 ms) per period of wall-clock
+time; input is read between periods. When it falls more than ``MAX_LAG_S`` behind it drops the
+lost time (an overrun) rather than running fast.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import enum
+import logging
+import math
+import threading
+import time
+from collections import Counter
+from collections.abc import Mapping
+from pathlib import Path
+from types import TracebackType
+from typing import Any, Final
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bridge import (
+    InvalidSetpointError,
+    LinkError,
+    LinkStats,
+    MavIdentity,
+    MavLink,
+    SetpointLimits,
+    UnsupportedSetpointError,
+    VehicleCommand,
+    decode_setpoint,
+    vehicle_heartbeat,
+)
+from bridge.frames import attitude_enu_to_ned, enu_to_ned, flu_to_frd
+from controllers.vehicle.velocity_loops import LoopRates
+from mjdmpc.sim.mujoco_plant import MujocoVehicles, quat_to_euler_zyx
+
+__all__ = ["SitlSettings", "SitlStats", "SitlVehicles", "VehicleMode", "limits_for"]
+
+logger = logging.getLogger(__name__)
+
+PAPER_V_MAX: Final = 2.5
+"""The paper's bound on each body velocity component |U|, |V|, |W| (m/s)."""
+
+MAX_LAG_S: Final = 0.1
+"""Largest lag of the simulation behind wall-clock time before it drops the lost time (s)."""
+
+_UINT32_MODULUS: Final = 2**32
+_STATUSTEXT_LEN: Final = 50
+
+
+def limits_for(v_max: float, yaw_rate_max: float = 1.0) -> SetpointLimits:
+    """World-frame setpoint limits that pass every body command with ``|U|, |V|, |W| <= v_max``.
+
+    A body vector bounded per axis by ``v_max`` has a norm up to ``sqrt(3) v_max`` whatever the
+    attitude, so both the horizontal and the vertical world speed are bounded by that.
+
+    Args:
+        v_max: Per-axis body velocity bound (m/s), > 0.
+        yaw_rate_max: Yaw-rate bound (rad/s), > 0.
+    """
+    return SetpointLimits(
+        v_xy_max=math.sqrt(3.0) * v_max, v_z_max=math.sqrt(3.0) * v_max, yaw_rate_max=yaw_rate_max
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class SitlSettings:
+    """What the simulated vehicles accept and publish, and how fast."""
+
+    limits: SetpointLimits = dataclasses.field(default_factory=lambda: limits_for(PAPER_V_MAX))
+    """Bounds on the commanded world velocity and yaw rate (ENU); beyond them setpoints are
+    clamped and counted. Default :func:`limits_for` the paper's 2.5 m/s per body axis."""
+
+    K_p: float = 1.0
+    """Position gain of position + velocity setpoints, velocity per position error (1/s), > 0."""
+
+    failsafe_s: float = 0.5
+    """Setpoint silence after which a UAV brakes and hovers (s), > 0 (PX4: COM_OF_LOSS_T)."""
+
+    telemetry_hz: float = 50.0
+    """LOCAL_POSITION_NED and ATTITUDE rate per UAV (Hz); must divide ``f_inner``."""
+
+    heartbeat_hz: float = 1.0
+    """HEARTBEAT rate per UAV (Hz); must divide ``f_inner``."""
+
+    dt: float = 0.0025
+    """Physics time step (s)."""
+
+    f_inner: float = 100.0
+    """Velocity-loop rate (Hz); its period is a whole number of ``dt``."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.limits, SetpointLimits):
+            raise ValueError(f"limits must be a SetpointLimits, got {self.limits!r}")
+        for name in ("K_p", "failsafe_s", "telemetry_hz", "heartbeat_hz", "dt", "f_inner"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        LoopRates(dt=self.dt, f_inner=self.f_inner, T_c=1.0 / self.f_inner)
+        for name in ("telemetry_hz", "heartbeat_hz"):
+            ratio = self.f_inner / getattr(self, name)
+            if ratio < 1.0 - 1e-9 or abs(ratio - round(ratio)) > 1e-9 * ratio:
+                raise ValueError(
+                    f"{name} must divide f_inner = {self.f_inner} Hz (a whole number of "
+                    f"inner-loop periods), got {getattr(self, name)!r}"
+                )
+
+    def periods(self, rate_hz: float) -> int:
+        """Inner-loop periods per period of ``rate_hz``."""
+        return round(self.f_inner / rate_hz)
+
+
+class VehicleMode(enum.Enum):
+    """What a simulated UAV is flying."""
+
+    WAITING = "waiting"
+    """No setpoint yet: zero velocity and yaw rate."""
+    OFFBOARD = "offboard"
+    """Tracking the latest setpoint."""
+    FAILSAFE = "failsafe"
+    """Setpoints lost: braking to zero velocity and hovering."""
+
+
+@dataclasses.dataclass(frozen=True)
+class SitlStats:
+    """Counters of a :class:`SitlVehicles` (a snapshot); per-UAV maps are keyed by system id."""
+
+    sim_time_s: float
+    """Simulated time (s)."""
+    modes: Mapping[int, VehicleMode]
+    """What each UAV is flying now."""
+    setpoints: Mapping[int, int]
+    """Setpoints accepted."""
+    clamped: Mapping[int, int]
+    """Accepted setpoints that the limits cut."""
+    rejected: Mapping[str, int]
+    """Setpoints ignored, by kind: unknown_system, wrong_component, unsupported_setpoint (frame
+    or mask), invalid_setpoint (NaN/inf in a used field)."""
+    ignored: Mapping[str, int]
+    """Other messages ignored, by type."""
+    failsafes: Mapping[int, int]
+    """Times the failsafe engaged."""
+    releases: Mapping[int, int]
+    """Times setpoints came back after a failsafe."""
+    timesync_replies: int
+    """TIMESYNC requests answered."""
+    overruns: int
+    """Times the simulation fell more than MAX_LAG_S behind wall-clock time."""
+    link: LinkStats | None
+    """The link's counters: frames sent per system id, garbage by kind (bad_crc, truncated...);
+    None before the link was first opened."""
+    vehicles: Mapping[str, Any]
+    """MuJoCo summary: saturation, UAV-UAV contacts, rates."""
+
+    def as_dict(self) -> dict[str, Any]:
+        """The counters as JSON-ready values (string keys, enum values)."""
+        return _plain(self)
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(key): _plain(item) for key, item in value.items()}
+    if isinstance(value, enum.Enum):
+        return value.value
+    return value
+
+
+def _limit(velocity: np.ndarray, limits: SetpointLimits) -> np.ndarray:
+    """A world ENU velocity (3,) within the limits: horizontal norm scaled, vertical clipped."""
+    out = velocity.copy()
+    speed_xy = math.hypot(out[0], out[1])
+    if speed_xy > limits.v_xy_max:
+        out[:2] *= limits.v_xy_max / speed_xy
+    out[2] = min(max(out[2], -limits.v_z_max), limits.v_z_max)
+    return out
+
+
+class SitlVehicles:
+    """The UAVs of one scene behind one MAVLink link, paced to wall-clock time.
+
+    Use as a context manager (opens and closes the link), then either :meth:`run_for` in the
+    calling thread or :meth:`start` / :meth:`stop` a background thread.
+
+    Args:
+        url: Where to listen, a mavutil connection string, e.g. ``"udpin:127.0.0.1:14540"``
+            (port 0 picks a free one, see :attr:`local_address`).
+        starts: Start positions, world ENU, (n, 3) (m).
+        yaws: Start yaws, ENU, (n,) (rad).
+        settings: Limits, gains and rates.
+        tlog_path: Where to record every frame sent and received; None records nothing.
+    """
+
+    def __init__(
+        self,
+        url: str,
+        starts: np.ndarray,
+        yaws: np.ndarray,
+        settings: SitlSettings | None = None,
+        *,
+        tlog_path: str | Path | None = None,
+    ) -> None:
+        self.settings = SitlSettings() if settings is None else settings
+        s = self.settings
+        rates = LoopRates(dt=s.dt, f_inner=s.f_inner, T_c=1.0 / s.f_inner)
+        self._vehicles = MujocoVehicles(starts, yaws, rates)
+        self.n = self._vehicles.n
+        if self.n > 255:
+            raise ValueError(f"starts must hold at most 255 vehicles (MAVLink ids), got {self.n}")
+        self._ids = [MavIdentity(i + 1, mavlink2.MAV_COMP_ID_AUTOPILOT1) for i in range(self.n)]
+        self._link = MavLink(url, self._ids[0], tlog_path=tlog_path)
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self._error: BaseException | None = None
+        self._warned: set[str] = set()
+        self._last_link_stats: LinkStats | None = None
+        self._reset()
+
+    def _reset(self) -> None:
+        self._vehicles.reset()
+        self._ticks = 0
+        self._modes = [VehicleMode.WAITING] * self.n
+        self._commands: list[VehicleCommand | None] = [None] * self.n
+        self._last_setpoint_t = np.full(self.n, -math.inf)
+        self._euler = quat_to_euler_zyx(self._vehicles.quats)
+        self._setpoints: Counter[int] = Counter()
+        self._clamped: Counter[int] = Counter()
+        self._rejected: Counter[str] = Counter()
+        self._ignored: Counter[str] = Counter()
+        self._failsafes: Counter[int] = Counter()
+        self._releases: Counter[int] = Counter()
+        self._timesync_replies = 0
+        self._overruns = 0
+
+    @property
+    def url(self) -> str:
+        """The connection string listened on."""
+        return self._link.url
+
+    @property
+    def local_address(self) -> tuple[str, int] | None:
+        """(host, port) of the open socket; None for other links or when closed."""
+        return self._link.local_address
+
+    def open(self) -> SitlVehicles:
+        """Open the link; the vehicles stand at their starts with t = 0.
+
+        Raises:
+            LinkError: The link cannot be opened (or is open).
+        """
+        self._link.open()
+        with self._lock:
+            self._reset()
+        return self
+
+    def close(self) -> None:
+        """Stop the thread (if any) and close the link; counters stay readable."""
+        try:
+            self.stop()
+        finally:
+            if self._link.is_open:
+                self._last_link_stats = self._link.stats()
+            self._link.close()
+
+    def __enter__(self) -> SitlVehicles:
+        return self.open()
+
+    def __exit__(
+        self,
+        exc_type: type[BaseException] | None,
+        exc: BaseException | None,
+        traceback: TracebackType | None,
+    ) -> None:
+        self.close()
+
+    def start(self) -> None:
+        """Fly in a background thread until :meth:`stop`.
+
+        Raises:
+            LinkError: The link is not open.
+            RuntimeError: Already running.
+        """
+        if not self._link.is_open:
+            raise LinkError(f"link url={self.url!r} is not open; open() the vehicles first")
+        if self._thread is not None and self._thread.is_alive():
+            raise RuntimeError("SitlVehicles is already running")
+        self._stop.clear()
+        self._error = None
+        self._thread = threading.Thread(target=self._run_thread, name="mjdmpc-sitl", daemon=True)
+        self._thread.start()
+
+    def stop(self, timeout: float = 2.0) -> None:
+        """Stop the background thread and wait for it; re-raises what stopped it, if anything.
+
+        Args:
+            timeout: Longest wait for the thread (s).
+        """
+        self._stop.set()
+        thread, self._thread = self._thread, None
+        if thread is None:
+            return
+        thread.join(timeout)
+        if thread.is_alive():
+            logger.warning("SITL thread did not stop within %.1f s", timeout)
+        error, self._error = self._error, None
+        if error is not None:
+            raise error
+
+    def request_stop(self) -> None:
+        """Ask :meth:`run_for` (or the thread) to return at its next period; safe in a signal
+        handler."""
+        self._stop.set()
+
+    def _run_thread(self) -> None:
+        try:
+            self._fly(math.inf)
+        except Exception as exc:  # thread boundary: kept for stop() to raise
+            self._error = exc
+            logger.exception("SITL stopped on an error")
+
+    def run_for(self, seconds: float = math.inf) -> None:
+        """Fly in the calling thread for ``seconds`` of wall-clock time, or until
+        :meth:`request_stop`.
+
+        Raises:
+            ValueError: ``seconds`` is not a number > 0.
+            LinkError: The link is not open.
+            SimulationUnstableError: A vehicle diverged.
+        """
+        if not (isinstance(seconds, int | float) and seconds > 0.0):
+            raise ValueError(f"seconds must be a number > 0, got {seconds!r}")
+        if not self._link.is_open:
+            raise LinkError(f"link url={self.url!r} is not open; open() the vehicles first")
+        self._stop.clear()
+        self._fly(seconds)
+
+    def _fly(self, seconds: float) -> None:
+        period = self._vehicles.rates.T_inner
+        now = time.monotonic()
+        end, next_tick = now + seconds, now
+        while not self._stop.is_set() and now < end:
+            if now >= next_tick:
+                with self._lock:
+                    self._tick()
+                next_tick += period
+                if now - next_tick > MAX_LAG_S:
+                    with self._lock:
+                        self._overruns += 1
+                    self._warn_once("overrun", "SITL fell %.2f s behind real time", now - next_tick)
+                    next_tick = now + period
+            wait = max(0.0, min(next_tick, end) - time.monotonic())
+            messages = self._link.receive(timeout=wait)
+            if messages:
+                with self._lock:
+                    for msg in messages:
+                        self._handle(msg)
+            now = time.monotonic()
+
+    def _warn_once(self, key: str, message: str, *args: object) -> None:
+        if key in self._warned:
+            logger.debug(message, *args)
+        else:
+            self._warned.add(key)
+            logger.warning(message + " (further occurrences logged at DEBUG)", *args)
+
+    def _time_boot_ms(self) -> int:
+        return int(self._vehicles.t * 1000.0) % _UINT32_MODULUS
+
+    def _tick(self) -> None:
+        """One inner-loop period: failsafe checks, targets, physics, telemetry when due."""
+        vehicles, t = self._vehicles, self._vehicles.t
+        for i in range(self.n):
+            silent = t - self._last_setpoint_t[i]
+            if self._modes[i] is VehicleMode.OFFBOARD and silent > self.settings.failsafe_s:
+                self._modes[i] = VehicleMode.FAILSAFE
+                self._failsafes[i + 1] += 1
+                logger.warning(
+                    "uav%d (system %d): no setpoint for %.2f s, failsafe: braking to hover",
+                    i,
+                    i + 1,
+                    silent,
+                )
+                self._status(i, mavlink2.MAV_SEVERITY_WARNING, "Failsafe: no offboard setpoint")
+        v_cmd, psi_dot_cmd = np.zeros((self.n, 3)), np.zeros(self.n)
+        positions = vehicles.positions
+        for i, command in enumerate(self._commands):
+            if self._modes[i] is not VehicleMode.OFFBOARD or command is None:
+                continue
+            v_cmd[i] = command.velocity_enu
+            psi_dot_cmd[i] = command.yaw_rate_enu
+            if command.position_enu is not None:
+                error = np.asarray(command.position_enu) - positions[i]
+                v_cmd[i] = _limit(v_cmd[i] + self.settings.K_p * error, self.settings.limits)
+        vehicles.step(v_cmd, psi_dot_cmd)
+        self._euler = quat_to_euler_zyx(vehicles.quats)
+        self._ticks += 1
+        if self._ticks % self.settings.periods(self.settings.telemetry_hz) == 0:
+            self._send_telemetry()
+        if (self._ticks - 1) % self.settings.periods(self.settings.heartbeat_hz) == 0:
+            for i, identity in enumerate(self._ids):
+                status = (
+                    mavlink2.MAV_STATE_CRITICAL
+                    if self._modes[i] is VehicleMode.FAILSAFE
+                    else mavlink2.MAV_STATE_ACTIVE
+                )
+                self._link.send(vehicle_heartbeat(armed=True, system_status=status), identity)
+
+    def _send_telemetry(self) -> None:
+        vehicles, stamp = self._vehicles, self._time_boot_ms()
+        position = enu_to_ned(vehicles.positions)
+        velocity = enu_to_ned(vehicles.twist[:, :3])
+        attitude = attitude_enu_to_ned(self._euler)
+        body_rates = flu_to_frd(vehicles.twist[:, 3:])
+        for i, identity in enumerate(self._ids):
+            self._link.send(
+                mavlink2.MAVLink_local_position_ned_message(stamp, *position[i], *velocity[i]),
+                identity,
+            )
+            self._link.send(
+                mavlink2.MAVLink_attitude_message(stamp, *attitude[i], *body_rates[i]), identity
+            )
+
+    def _status(self, i: int, severity: int, text: str) -> None:
+        message = mavlink2.MAVLink_statustext_message(severity, text[:_STATUSTEXT_LEN].encode())
+        self._link.send(message, self._ids[i])
+
+    def _handle(self, msg: mavlink2.MAVLink_message) -> None:
+        kind = msg.get_type()
+        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+            self._on_setpoint(msg)
+        elif kind == "TIMESYNC":
+            if msg.tc1 == 0:
+                now_ns = int(self._vehicles.t * 1e9)
+                self._link.send(mavlink2.MAVLink_timesync_message(now_ns, msg.ts1), self._ids[0])
+                self._timesync_replies += 1
+        elif kind != "HEARTBEAT":
+            self._ignored[kind] += 1
+            self._warn_once(
+                f"ignored:{kind}", "ignoring %s from system %d", kind, msg.get_srcSystem()
+            )
+
+    def _reject(self, kind: str, message: str, *args: object) -> None:
+        self._rejected[kind] += 1
+        self._warn_once(f"rejected:{kind}", "ignoring a setpoint: " + message, *args)
+
+    def _on_setpoint(self, msg: mavlink2.MAVLink_message) -> None:
+        system_id, component = msg.target_system, msg.target_component
+        if not 1 <= system_id <= self.n:
+            self._reject(
+                "unknown_system",
+                "target_system=%d is no vehicle here (system ids 1..%d)",
+                system_id,
+                self.n,
+            )
+            return
+        if component not in (0, mavlink2.MAV_COMP_ID_AUTOPILOT1):
+            self._reject("wrong_component", "target_component=%d is not 0 or 1", component)
+            return
+        i = system_id - 1
+        try:
+            command = decode_setpoint(msg, attitude=self._euler[i], limits=self.settings.limits)
+        except UnsupportedSetpointError as exc:
+            self._reject("unsupported_setpoint", "%s", exc)
+            return
+        except InvalidSetpointError as exc:
+            self._reject("invalid_setpoint", "%s", exc)
+            return
+        if command.clamped:
+            self._clamped[system_id] += 1
+            self._warn_once(
+                "clamped", "clamped a setpoint for system %d to %s", system_id, self.settings.limits
+            )
+        self._setpoints[system_id] += 1
+        self._commands[i] = command
+        self._last_setpoint_t[i] = self._vehicles.t
+        if self._modes[i] is VehicleMode.FAILSAFE:
+            self._releases[system_id] += 1
+            logger.warning("uav%d (system %d): setpoints back, failsafe released", i, system_id)
+            self._status(i, mavlink2.MAV_SEVERITY_NOTICE, "Failsafe released: offboard")
+        elif self._modes[i] is VehicleMode.WAITING:
+            logger.info("uav%d (system %d): offboard", i, system_id)
+        self._modes[i] = VehicleMode.OFFBOARD
+
+    def positions(self) -> np.ndarray:
+        """Vehicle origins now, world ENU, (n, 3) (m)."""
+        with self._lock:
+            return self._vehicles.positions
+
+    def velocities(self) -> np.ndarray:
+        """Vehicle velocities now, world ENU, (n, 3) (m/s)."""
+        with self._lock:
+            return self._vehicles.twist[:, :3].copy()
+
+    def stats(self) -> SitlStats:
+        """A snapshot of the counters."""
+        link = self._link.stats() if self._link.is_open else self._last_link_stats
+        with self._lock:
+            ids = range(1, self.n + 1)
+            return SitlStats(
+                sim_time_s=self._vehicles.t,
+                modes={i: self._modes[i - 1] for i in ids},
+                setpoints={i: self._setpoints[i] for i in ids},
+                clamped={i: self._clamped[i] for i in ids},
+                rejected=dict(self._rejected),
+                ignored=dict(self._ignored),
+                failsafes={i: self._failsafes[i] for i in ids},
+                releases={i: self._releases[i] for i in ids},
+                timesync_replies=self._timesync_replies,
+                overruns=self._overruns,
+                link=link,
+                vehicles=self._vehicles.summary(),
+            )

@@ -1,0 +1,534 @@
+"""MuJoCo plant: n multirotors in one scene, flown by velocity loops under the MPC's commands.
+
+How the MPC's body-velocity input becomes something a multirotor can track: the MPC's model is
+kinematic, X' = f(X, u) with X = [x, y, z, phi, theta, psi] and u = [U, V, W, P, Q, R]. A
+multirotor accelerates by tilting, so its real roll and pitch are set by the acceleration it
+needs and cannot follow an independent roll/pitch command. The plant therefore keeps *virtual*
+roll and pitch angles phi_c, theta_c, integrated from the commanded P, Q, R through T(phi, theta),
+and the velocity loops track what the kinematic model asks of position and yaw at the state
+X_c = [x, y, z, phi_c, theta_c, psi] (measured position and yaw, virtual roll and pitch):
+
+    v_w     = R(phi_c, theta_c, psi) [U, V, W]            world velocity command
+    psi_dot = (sin(phi_c) Q + cos(phi_c) R) / cos(theta_c)  yaw-rate command
+
+The MPC is given X_c back, so its roll/pitch states evolve as it predicts while position and yaw
+are measured. The command is re-evaluated at every inner-loop step as psi and phi_c, theta_c move.
+
+The scene, loops and physics are :class:`MujocoVehicles`, which flies world-velocity and yaw-rate
+targets; the SITL endpoint (``mjdmpc.mavlink.sitl``) flies it with targets received over MAVLink.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from controllers import kinematics
+from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.velocity_loops import (
+    LoopOutput,
+    LoopRates,
+    VelocityLoopController,
+    VelocityLoopGains,
+)
+from mjdmpc.sim.plant import PlantStep
+from mjdmpc.sim.scene import MODEL_PATH, build_scene, uav_prefix, uav_root_bodies
+
+logger = logging.getLogger(__name__)
+
+
+class SimulationUnstableError(RuntimeError):
+    """The simulation diverged: NaN, a runaway vehicle, or a MuJoCo warning."""
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """What the simulated world does that the velocity loops do not model."""
+
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Constant wind velocity, world ENU (m/s)."""
+    gust_std: float = 0.0
+    """Stationary standard deviation of each gust component, per vehicle and axis (m/s)."""
+    gust_tau: float = 2.0
+    """Correlation time of the gusts (first-order Gauss-Markov process) (s)."""
+    c_d: float = 0.25
+    """Linear drag coefficient on the air-relative velocity, F = c_d (w - v), applied at the
+    centre of mass in still air too; 0 gives a vacuum (N s/m)."""
+    mass_scale: float = 1.0
+    """Simulated mass and inertia over the MJCF's (the loops keep the MJCF's values)."""
+    motor_tau: float = 0.0
+    """Time constant of a first-order lag on every actuator control; 0 for none (s)."""
+
+    def __post_init__(self) -> None:
+        if len(self.wind) != 3 or not all(math.isfinite(w) for w in self.wind):
+            raise ValueError(f"wind must be three finite components, got {self.wind}")
+        for name in ("gust_std", "c_d", "motor_tau"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and non-negative, got {value}")
+        for name in ("gust_tau", "mass_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be positive, got {value}")
+        if self.c_d == 0.0 and (any(self.wind) or self.gust_std > 0.0):
+            raise ValueError(f"wind {self.wind} and gusts {self.gust_std} need c_d > 0, got 0")
+
+
+@dataclass(frozen=True)
+class SafetyBounds:
+    """Beyond these the simulation counts as diverged."""
+
+    p_max: float = 1000.0
+    """Bound on each position coordinate of a vehicle (m)."""
+    v_max: float = 50.0
+    """Bound on the speed of a vehicle (m/s)."""
+    omega_max: float = 100.0
+    """Bound on the angular speed of a vehicle (rad/s)."""
+    tilt_max: float = math.pi / 2.0
+    """Bound on the angle between body z and world z (rad); beyond it the loops have lost the
+    vehicle."""
+
+    def __post_init__(self) -> None:
+        for name in ("p_max", "v_max", "omega_max", "tilt_max"):
+            value = getattr(self, name)
+            if not value > 0.0:
+                raise ValueError(f"{name} must be positive, got {value}")
+
+
+def quat_to_euler_zyx(quat: np.ndarray) -> np.ndarray:
+    """Z-Y-X Euler angles of unit quaternions.
+
+    Args:
+        quat: (..., 4) quaternions [w, x, y, z] (MuJoCo's order), body to world.
+
+    Returns:
+        (..., 3) [phi, theta, psi] with R = Rz(psi) Ry(theta) Rx(phi); phi, psi in (-pi, pi],
+        theta in [-pi/2, pi/2] (rad). At theta = +-pi/2 only phi -+ psi is defined; phi is
+        then 0.
+    """
+    w, x, y, z = np.moveaxis(np.asarray(quat, dtype=float), -1, 0)
+    sin_theta = np.clip(2.0 * (w * y - z * x), -1.0, 1.0)
+    locked = np.abs(sin_theta) > 1.0 - 1e-10
+    phi = np.where(locked, 0.0, np.arctan2(2.0 * (w * x + y * z), 1.0 - 2.0 * (x * x + y * y)))
+    psi = np.where(
+        locked,
+        np.arctan2(2.0 * (w * z - x * y), 1.0 - 2.0 * (x * x + z * z)),
+        np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
+    )
+    return np.stack([phi, np.arcsin(sin_theta), psi], axis=-1)
+
+
+class MujocoVehicles:
+    """n multirotors in one MuJoCo scene, flown by velocity loops toward world-frame targets.
+
+    The core shared by :class:`MujocoPlant` and the SITL endpoint (``mavlink.sitl``): it owns the
+    scene, the nominal vehicle model, the velocity loops and the simulated air. One :meth:`step`
+    is one inner-loop period ``rates.T_inner``: run the loops on the last measurement, apply
+    controls and air forces, ``mj_step`` the physics ``rates.n_physics`` times, measure, check
+    for divergence and contacts.
+
+    Args:
+        starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
+        yaws: Start yaws, (n,) (rad).
+        rates: Physics step and inner-loop rate (its ``T_c`` is the caller's business).
+        model_path: Vehicle MJCF.
+        gains: Velocity-loop gains.
+        disturbances: Wind, gusts, drag, mass mismatch, motor lag.
+        bounds: Divergence bounds.
+        rng: Source of the gusts; a fixed seed when not given.
+        colors: RGBA per vehicle, (n, 4).
+
+    Raises:
+        ValueError: bad shapes, or vehicles that differ.
+        UnflyableModelError: the model cannot fly.
+    """
+
+    def __init__(
+        self,
+        starts: np.ndarray,
+        yaws: np.ndarray,
+        rates: LoopRates,
+        *,
+        model_path: Path | str = MODEL_PATH,
+        gains: VelocityLoopGains | None = None,
+        disturbances: Disturbances | None = None,
+        bounds: SafetyBounds | None = None,
+        rng: np.random.Generator | None = None,
+        colors: np.ndarray | None = None,
+    ) -> None:
+        self.rates = rates
+        self.disturbances = Disturbances() if disturbances is None else disturbances
+        self.bounds = SafetyBounds() if bounds is None else bounds
+        self._cos_tilt_bound = math.cos(self.bounds.tilt_max)
+        self._rng = np.random.default_rng(0) if rng is None else rng
+        spec = build_scene(model_path, starts, yaws, colors, timestep=rates.dt)
+        self.n = len(starts)
+
+        nominal = spec.compile()
+        roots = uav_root_bodies(nominal, self.n)
+        vehicles = [VehicleModel.from_mujoco(nominal, nominal.body(b).name) for b in roots]
+        self.vehicle = vehicles[0]
+        for other in vehicles[1:]:
+            same = all(
+                np.allclose(getattr(other, f), getattr(self.vehicle, f))
+                for f in ("m", "J", "r_com", "B", "ctrl_min", "ctrl_max")
+            )
+            if not same:
+                raise ValueError(f"the loops assume identical vehicles; {other.name} differs")
+        self._apply_disturbances(spec)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.controller = VelocityLoopController(self.vehicle, self.n, gains, rates)
+
+        m = self.model
+        joints = m.body_jntadr[roots]
+        qadr, vadr = m.jnt_qposadr[joints], m.jnt_dofadr[joints]
+        self._roots = roots
+        self._i_pos = qadr[:, None] + np.arange(3)
+        self._i_quat = qadr[:, None] + np.arange(3, 7)
+        self._i_twist = vadr[:, None] + np.arange(6)
+        self._i_ctrl = np.array([v.actuator_ids for v in vehicles])
+        uav_of_root = np.full(m.nbody, -1)
+        uav_of_root[roots] = np.arange(self.n)
+        self._geom_uav = uav_of_root[m.body_rootid[m.geom_bodyid]]
+        self.reset()
+
+    def _apply_disturbances(self, spec: mujoco.MjSpec) -> None:
+        """Edit the simulated spec (never the nominal model): inertial scale, actuator lag."""
+        dist = self.disturbances
+        if dist.mass_scale != 1.0:
+            for body in spec.bodies:
+                if body.name.startswith(tuple(uav_prefix(i) for i in range(self.n))):
+                    spec.adopt_inertial(body)
+                    body.mass *= dist.mass_scale
+                    body.inertia = body.inertia * dist.mass_scale
+        if dist.motor_tau > 0.0:
+            for actuator in spec.actuators:
+                actuator.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
+                actuator.dynprm[0] = dist.motor_tau
+
+    def reset(self) -> None:
+        """Vehicles at rest at their start poses, loops and counters cleared, t = 0."""
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+        self._R, self._twist = self._measure()
+        self.controller.reset(self._R)
+        self.t = 0.0
+        dist = self.disturbances
+        self._wind = np.asarray(dist.wind, dtype=float)
+        self._gust = dist.gust_std * self._rng.standard_normal((self.n, 3))
+        self._saturation_time = np.zeros(self.n)
+        self._contact_samples = 0
+        self._first_contact: tuple[float, int, int] | None = None
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Vehicle origins, world ENU, (n, 3) (m); a copy."""
+        return self.data.qpos[self._i_pos]
+
+    @property
+    def quats(self) -> np.ndarray:
+        """Attitudes as quaternions [w, x, y, z], body FLU to world ENU, (n, 4); a copy."""
+        return self.data.qpos[self._i_quat]
+
+    @property
+    def rotations(self) -> np.ndarray:
+        """Body-to-world rotations at the last measurement, (n, 3, 3); do not modify."""
+        return self._R
+
+    @property
+    def twist(self) -> np.ndarray:
+        """[world ENU linear velocity (m/s), body FLU angular velocity (rad/s)] at the last
+        measurement, (n, 6); do not modify."""
+        return self._twist
+
+    def step(self, v_cmd: np.ndarray, psi_dot_cmd: np.ndarray) -> LoopOutput:
+        """Fly one inner-loop period toward a world velocity and a yaw rate.
+
+        Args:
+            v_cmd: Commanded velocities, world ENU, (n, 3) (m/s).
+            psi_dot_cmd: Commanded yaw rates (Z-Y-X Euler rate, ENU), (n,) (rad/s).
+
+        Returns:
+            The loops' output for the period.
+
+        Raises:
+            SimulationUnstableError: the simulation diverged (the vehicle, what, when).
+        """
+        R, twist, d = self._R, self._twist, self.data
+        T, v, c_d = self.rates.T_inner, twist[:, :3], self.disturbances.c_d
+        out = self.controller.update(R, v, twist[:, 3:], v_cmd, psi_dot_cmd)
+        d.ctrl[self._i_ctrl] = out.ctrl
+        if c_d > 0.0:
+            d.xfrc_applied[self._roots, :3] = c_d * (self._air(T) - v)
+        mujoco.mj_step(self.model, d, self.rates.n_physics)
+        mujoco.mj_kinematics(self.model, d)
+        self.t += T
+        self._saturation_time += T * out.allocation.saturated
+        self._R, self._twist = self._measure()
+        self._check_stable(self.positions, self._R, self._twist)
+        if d.ncon:
+            self._record_contacts()
+        return out
+
+    def _measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body-to-world rotations (n, 3, 3) and [world linear velocity, body angular velocity]
+        (n, 6) of the vehicles (m/s, rad/s)."""
+        return self.data.xmat[self._roots].reshape(-1, 3, 3), self.data.qvel[self._i_twist]
+
+    def _air(self, T: float) -> np.ndarray:
+        """Air velocity at each vehicle, world frame, (n, 3) (m/s); advances the gusts by T."""
+        dist = self.disturbances
+        if dist.gust_std > 0.0:
+            rho = math.exp(-T / dist.gust_tau)
+            noise = self._rng.standard_normal((self.n, 3))
+            self._gust = rho * self._gust + dist.gust_std * math.sqrt(1.0 - rho * rho) * noise
+        return self._wind + self._gust
+
+    def _check_stable(self, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> None:
+        """Raise :class:`SimulationUnstableError` on a MuJoCo warning, NaN or a runaway."""
+        b, warnings = self.bounds, self.data.warning.number
+        sq = twist * twist
+        v_sq, w_sq = sq[:, :3].sum(axis=1), sq[:, 3:].sum(axis=1)
+        fine = np.abs(p).max() <= b.p_max and v_sq.max() <= b.v_max**2
+        upright = R[:, 2, 2].min() >= self._cos_tilt_bound
+        if fine and upright and w_sq.max() <= b.omega_max**2 and not warnings.any():
+            return
+        at = f"at t = {self.t:.3f} s"
+        for kind in np.flatnonzero(warnings):
+            info = int(self.data.warning[kind].lastinfo)
+            raise SimulationUnstableError(
+                f"MuJoCo warning {mujoco.mjtWarning(kind).name} {at} "
+                f"({self._warning_subject(kind, info)})"
+            )
+        speed, omega = np.sqrt(v_sq), np.sqrt(w_sq)
+        for i in range(self.n):
+            if not np.all(np.isfinite(p[i])) or not np.isfinite(speed[i] + omega[i]):
+                raise SimulationUnstableError(f"uav{i} state is not finite {at}")
+            if np.abs(p[i]).max() > b.p_max:
+                raise SimulationUnstableError(
+                    f"uav{i} ran away {at}: position {np.round(p[i], 2)} m beyond +-{b.p_max} m"
+                )
+            if speed[i] > b.v_max:
+                raise SimulationUnstableError(
+                    f"uav{i} ran away {at}: speed {speed[i]:.1f} m/s above {b.v_max} m/s"
+                )
+            if omega[i] > b.omega_max:
+                raise SimulationUnstableError(
+                    f"uav{i} ran away {at}: angular speed {omega[i]:.1f} rad/s above "
+                    f"{b.omega_max} rad/s"
+                )
+            if R[i, 2, 2] < self._cos_tilt_bound:
+                tilt = math.degrees(math.acos(max(-1.0, min(1.0, R[i, 2, 2]))))
+                raise SimulationUnstableError(
+                    f"uav{i} lost attitude control {at}: tilt {tilt:.0f} deg above "
+                    f"{math.degrees(b.tilt_max):.0f} deg"
+                )
+
+    def _warning_subject(self, kind: int, info: int) -> str:
+        """Which vehicle a MuJoCo warning's ``lastinfo`` (a dof index for bad qpos/qvel/qacc)
+        points at."""
+        dof_warnings = (
+            mujoco.mjtWarning.mjWARN_BADQPOS,
+            mujoco.mjtWarning.mjWARN_BADQVEL,
+            mujoco.mjtWarning.mjWARN_BADQACC,
+        )
+        if kind in {int(w) for w in dof_warnings} and 0 <= info < self.model.nv:
+            uav = self._uav_of_body(self.model.dof_bodyid[info])
+            return f"dof {info}, uav{uav}" if uav >= 0 else f"dof {info}"
+        return f"info {info}"
+
+    def _uav_of_body(self, body: int) -> int:
+        matches = np.flatnonzero(self._roots == self.model.body_rootid[body])
+        return int(matches[0]) if matches.size else -1
+
+    def _record_contacts(self) -> None:
+        pairs = self._geom_uav[self.data.contact.geom]
+        between = (pairs[:, 0] >= 0) & (pairs[:, 1] >= 0) & (pairs[:, 0] != pairs[:, 1])
+        if between.any():
+            self._contact_samples += 1
+            if self._first_contact is None:
+                i, j = sorted(pairs[np.argmax(between)].tolist())
+                self._first_contact = (self.t, i, j)
+                logger.warning("uav%d and uav%d touched at t = %.3f s", i, j, self.t)
+
+    def summary(self) -> dict:
+        """Saturation, UAV-UAV contacts and rates (JSON-ready)."""
+        first = self._first_contact
+        return {
+            "saturation_time_s": float(self._saturation_time.sum()),
+            "saturation_time_max_uav_s": float(self._saturation_time.max()),
+            "uav_collision": first is not None,
+            "uav_contact_samples": self._contact_samples,
+            "first_uav_contact_time_s": None if first is None else first[0],
+            "first_uav_contact_pair": None if first is None else [first[1], first[2]],
+            "physics_dt_s": self.rates.dt,
+            "inner_loop_hz": self.rates.f_inner,
+        }
+
+
+class MujocoPlant:
+    """n multirotors in MuJoCo behind the :class:`mjdmpc.sim.plant.Plant` interface.
+
+    Per inner-loop period (``1 / f_inner``): evaluate the velocity command at the virtual state
+    and fly one :meth:`MujocoVehicles.step`. ``T_c`` holds a whole number of inner-loop periods
+    and ``fine_positions`` has one row per period.
+    """
+
+    def __init__(
+        self,
+        starts: np.ndarray,
+        yaws: np.ndarray,
+        T_c: float,
+        *,
+        model_path: Path | str = MODEL_PATH,
+        gains: VelocityLoopGains | None = None,
+        dt: float = 0.0025,
+        f_inner: float = 100.0,
+        disturbances: Disturbances | None = None,
+        bounds: SafetyBounds | None = None,
+        rng: np.random.Generator | None = None,
+        colors: np.ndarray | None = None,
+    ) -> None:
+        """Build the scene, the nominal vehicle model and the loops.
+
+        Args:
+            starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
+            yaws: Start yaws, (n,) (rad).
+            T_c: MPC sampling time (s).
+            model_path: Vehicle MJCF.
+            gains: Velocity-loop gains.
+            dt: Physics time step (s).
+            f_inner: Velocity-loop rate (Hz).
+            disturbances: Wind, gusts, drag, mass mismatch, motor lag.
+            bounds: Divergence bounds.
+            rng: Source of the gusts; a fixed seed when not given.
+            colors: RGBA per vehicle, (n, 4).
+
+        Raises:
+            ValueError: rates that do not divide, bad shapes, or vehicles that differ.
+            UnflyableModelError: the model cannot fly.
+        """
+        self.rates = LoopRates(dt=dt, f_inner=f_inner, T_c=T_c)
+        self.T_c = self.rates.T_c
+        self.vehicles = MujocoVehicles(
+            starts,
+            yaws,
+            self.rates,
+            model_path=model_path,
+            gains=gains,
+            disturbances=disturbances,
+            bounds=bounds,
+            rng=rng,
+            colors=colors,
+        )
+        self.n = self.vehicles.n
+        self.disturbances = self.vehicles.disturbances
+        self.bounds = self.vehicles.bounds
+        self.vehicle = self.vehicles.vehicle
+        self.model = self.vehicles.model
+        self.data = self.vehicles.data
+        self.controller = self.vehicles.controller
+        self.reset()
+
+    @property
+    def t(self) -> float:
+        """Simulated time since :meth:`reset` (s)."""
+        return self.vehicles.t
+
+    def reset(self) -> np.ndarray:
+        """Vehicles at rest at their start poses; returns the (n, 6) MPC state."""
+        self.vehicles.reset()
+        self._virtual = np.zeros((self.n, 2))
+        self._psi = quat_to_euler_zyx(self.vehicles.quats)[:, 2]
+        self._err_sq_sum = 0.0
+        self._err_max = 0.0
+        self._samples = 0
+        self._tilt_max = 0.0
+        self._wall_time = 0.0
+        return self._state()
+
+    def _state(self) -> np.ndarray:
+        state = np.empty((self.n, kinematics.NX))
+        state[:, : kinematics.PHI] = self.vehicles.positions
+        state[:, kinematics.PHI : kinematics.PSI] = self._virtual
+        state[:, kinematics.PSI] = self._psi
+        return state
+
+    def step(self, u: np.ndarray) -> PlantStep:
+        """Hold the body-velocity command ``u`` (n, 6) for ``T_c``.
+
+        Raises:
+            ValueError: ``u`` of the wrong shape or not finite.
+            SimulationUnstableError: the simulation diverged (the vehicle, what, when).
+            kinematics.SingularPitchError: the virtual pitch reached +-90 deg.
+        """
+        u = np.asarray(u, dtype=float)
+        if u.shape != (self.n, kinematics.NU) or not np.all(np.isfinite(u)):
+            raise ValueError(f"u must be finite with shape ({self.n}, 6), got {u.shape}")
+        wall_start = time.perf_counter()
+        vehicles, T, n_inner = self.vehicles, self.rates.T_inner, self.rates.n_inner
+        fine = np.empty((n_inner, self.n, 3))
+        fine_quat = np.empty((n_inner, self.n, 4))
+        err_sq = np.zeros(self.n)
+        err_peak = np.zeros(self.n)
+        cos_tilt_min = np.ones(self.n)
+        saturated = np.zeros(self.n, dtype=bool)
+        u_cols = tuple(u.T)
+        for k in range(n_inner):
+            R, v = vehicles.rotations, vehicles.twist[:, :3]
+            psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+            virtual_state = (None, None, None, self._virtual[:, 0], self._virtual[:, 1], psi)
+            rates_c = kinematics.derivative_entries(virtual_state, u_cols, np.sin, np.cos)
+            v_cmd = np.empty((self.n, 3))
+            v_cmd[:, 0], v_cmd[:, 1], v_cmd[:, 2] = rates_c[: kinematics.PHI]
+            out = vehicles.step(v_cmd, rates_c[kinematics.PSI])
+            self._virtual[:, 0] += T * rates_c[kinematics.PHI]
+            self._virtual[:, 1] += T * rates_c[kinematics.THETA]
+
+            e = v_cmd - v
+            e_sq = (e * e).sum(axis=1)
+            err_sq += e_sq
+            np.maximum(err_peak, e_sq, out=err_peak)
+            np.minimum(cos_tilt_min, R[:, 2, 2], out=cos_tilt_min)
+            saturated |= out.allocation.saturated
+            fine[k] = vehicles.positions
+            fine_quat[k] = vehicles.quats
+        kinematics.check_pitch(self._virtual[:, 1])
+        euler = quat_to_euler_zyx(vehicles.quats)
+        self._psi = self._psi + (euler[:, 2] - self._psi + np.pi) % (2.0 * np.pi) - np.pi
+        self._err_sq_sum += float(err_sq.sum())
+        self._err_max = max(self._err_max, math.sqrt(float(err_peak.max())))
+        self._samples += n_inner * self.n
+        tilt_max = np.arccos(np.clip(cos_tilt_min, -1.0, 1.0))
+        self._tilt_max = max(self._tilt_max, float(tilt_max.max()))
+        self._wall_time += time.perf_counter() - wall_start
+        info = {
+            "v_cmd_w": v_cmd,
+            "v_w": vehicles.twist[:, :3],
+            "v_err_rms": np.sqrt(err_sq / n_inner),
+            "tilt_max": tilt_max,
+            "euler_measured": euler,
+            "saturated": saturated,
+            "fine_quat": fine_quat,
+        }
+        return PlantStep(state=self._state(), fine_positions=fine, info=info)
+
+    def summary(self) -> dict:
+        """Run metrics: tracking, tilt, saturation, UAV-UAV contacts, speed (JSON-ready)."""
+        samples = max(self._samples, 1)
+        return {
+            "sim_time_s": self.t,
+            "wall_time_s": self._wall_time,
+            "real_time_factor": self.t / self._wall_time if self._wall_time > 0.0 else None,
+            "v_err_rms_mps": math.sqrt(self._err_sq_sum / samples),
+            "v_err_max_mps": self._err_max,
+            "tilt_max_deg": math.degrees(self._tilt_max),
+            **self.vehicles.summary(),
+        }
