@@ -16,6 +16,7 @@ from controllers.solvers.native import CompilerError
 from controllers.solvers.nlp import Solver
 from mjdmpc import families, plots, presets, runner, scenario
 from mjdmpc.experiments import bench, paper, validate
+from mjdmpc.mavlink import plant as mavlink_plant
 from mjdmpc.mavlink import sitl_cli, stream
 from mjdmpc.render import frames
 from mjdmpc.render.gl import RenderSetupError
@@ -156,6 +157,9 @@ def cmd_run(args: argparse.Namespace) -> int:
         _disturbances(args),
         args.seed,
         Solver(args.solver),
+        plant_settings=(
+            mavlink_plant.settings_from_args(args) if args.plant.startswith("mavlink:") else None
+        ),
     )
     req.parameters()  # overrides checked before any work
     out = _writable_dir(args.out)
@@ -352,6 +356,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     _add_output_arguments(run, "runs", "also write the JSON summary here")
     _add_plant_arguments(run)
+    mavlink_plant.add_arguments(run)
     stream.add_arguments(run)
     frames.add_video_arguments(run)
     run.set_defaults(func=cmd_run)

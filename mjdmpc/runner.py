@@ -7,6 +7,7 @@ import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from tqdm import tqdm
@@ -58,6 +59,8 @@ class RunRequest:
     """The solver: for the distributed and decentralized MPC the agents' (native, gauss-newton,
     ipopt), for the centralized MPC native (its compiled interior-point method, IPOPT where
     it does not converge) or ipopt."""
+    plant_settings: Any = None
+    """Settings of the plant (``mavlink:`` plants: a MavlinkPlantSettings; None: defaults)."""
 
     def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
         p = presets.get(self.preset)
@@ -95,7 +98,9 @@ def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
     if request.plant.startswith("mavlink:") and len(request.plant) > len("mavlink:"):
         from mjdmpc.mavlink.plant import MavlinkPlant
 
-        return MavlinkPlant(request.plant.removeprefix("mavlink:"), scn.n, params.T_c)
+        return MavlinkPlant(
+            request.plant.removeprefix("mavlink:"), scn.n, params.T_c, request.plant_settings
+        )
     raise ValueError(f"unknown plant {request.plant!r}: expected one of {list(PLANTS)}")
 
 

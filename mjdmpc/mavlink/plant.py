@@ -22,6 +22,8 @@ Latency: TIMESYNC requests (1 Hz) measure the round trip to the vehicle; the sum
 
 from __future__ import annotations
 
+import argparse
+import dataclasses
 import logging
 import math
 import time
@@ -67,7 +69,7 @@ class MavlinkPlantSettings:
     fine_steps: int = 20
     """Samples per control interval of ``fine_positions`` and of the virtual-attitude
     integration (20 at T_c = 0.2 s: MujocoPlant's 100 Hz), >= 1."""
-    connect_timeout_s: float = 10.0
+    connect_timeout_s: float = 5.0
     """Longest wait in :meth:`MavlinkPlant.reset` for every UAV's first position and attitude
     (s), > 0."""
     telemetry_timeout_s: float = 1.0
@@ -337,3 +339,24 @@ class MavlinkPlant:
             "rtt_median_ms": float(np.median(rtt) * 1e3) if len(rtt) else None,
             "rtt_max_ms": float(rtt.max() * 1e3) if len(rtt) else None,
         }
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """The flags of ``mjdmpc run --plant mavlink:URL``."""
+    g = parser.add_argument_group("MAVLink plant (with --plant mavlink:URL)")
+    g.add_argument(
+        "--connect-timeout",
+        type=float,
+        default=MavlinkPlantSettings.connect_timeout_s,
+        metavar="S",
+        help="longest wait for every vehicle's first position and attitude [s] "
+        f"(default: {MavlinkPlantSettings.connect_timeout_s:g})",
+    )
+
+
+def settings_from_args(args: argparse.Namespace) -> MavlinkPlantSettings:
+    """The plant settings the flags ask for; ValueError names the flag and the value."""
+    try:
+        return dataclasses.replace(MavlinkPlantSettings(), connect_timeout_s=args.connect_timeout)
+    except ValueError as e:
+        raise ValueError(f"--connect-timeout: {e}") from None
