@@ -1,4 +1,10 @@
-"""The ``mjdmpc`` command."""
+"""The ``mjdmpc`` command.
+
+Exit status: 0 when every UAV arrived and settled, 1 when a run ends on a time or wall limit,
+fails, or cannot start (no vehicle answers), 2 for a usage error (a bad flag, scenario file or
+model), 128 + the signal number when interrupted (130 for Ctrl-C, 143 for SIGTERM): an
+interrupted run ends after the step in progress and saves what it recorded.
+"""
 
 from __future__ import annotations
 
@@ -14,7 +20,7 @@ from pathlib import Path
 from bridge import BridgeError
 from controllers.solvers.native import CompilerError
 from controllers.solvers.nlp import Solver
-from mjdmpc import families, plots, presets, runner, scenario
+from mjdmpc import families, interrupt, plots, presets, runner, scenario
 from mjdmpc.experiments import bench, paper, validate
 from mjdmpc.mavlink import plant as mavlink_plant
 from mjdmpc.mavlink import sitl_cli, stream
@@ -69,8 +75,8 @@ def _non_negative_float(text: str) -> float:
     return value
 
 
-def _add_plant_arguments(parser: argparse.ArgumentParser) -> None:
-    g = parser.add_argument_group("MuJoCo plant disturbances (with --plant mujoco)")
+def _add_plant_arguments(parser: argparse.ArgumentParser, title: str) -> None:
+    g = parser.add_argument_group(title)
     g.add_argument(
         "--wind", type=_vector3, metavar="VX,VY,VZ", help="constant wind, world ENU [m/s]"
     )
@@ -161,27 +167,52 @@ def cmd_run(args: argparse.Namespace) -> int:
             mavlink_plant.settings_from_args(args) if args.plant.startswith("mavlink:") else None
         ),
     )
-    req.parameters()  # overrides checked before any work
+    for warning in req.preflight():  # and the overrides, before any work
+        log.warning("%s", warning)
     out = _writable_dir(args.out)
     _check_json_path(args.json)
     video = frames.video_request_from_args(args, n_uavs=scn.n)  # and the GL, before the run
     observer = stream.observer_from_args(args, scn.n)
-    with observer if observer is not None else contextlib.nullcontext():
+    with (
+        interrupt.StopRequest() as stop,
+        observer if observer is not None else contextlib.nullcontext(),
+    ):
         observers = [observer] if observer is not None else []
-        run = runner.execute(req, progress=not args.quiet, observers=observers)
-    npz, js = runner.save_run(run, out, req.stem)
-    arrays = run.recorder.arrays()
-    title = f"{scn.name}, {req.controller.value} MPC ({req.preset}, {req.plant})"
-    plots.trajectories(arrays, out / f"{req.stem}-trajectories.png", title)
-    plots.distances(arrays, run.params.D, out / f"{req.stem}-distances.png", title)
-    summary = run.summary()
-    if args.json:
-        _write_json(args.json, summary)
-    print(runner.summary_line(summary))
-    print(f"saved {npz} and {js}")
+        run = runner.execute(req, progress=not args.quiet, observers=observers, stop=stop)
+        saved = _save(run, out, req.stem, args.json)
+        print(runner.summary_line(run.summary()))
+        print("saved " + ", ".join(str(p) for p in saved))
+        if stop.is_set():
+            return stop.exit_status or 130
     if video is not None:  # after the run is saved: a rendering error cannot lose it
+        arrays, summary = run.recorder.arrays(), run.summary()
         print(f"saved {frames.render_run(arrays, summary, video, progress=not args.quiet)}")
-    return 1 if run.error else 0
+    return run_status(run)
+
+
+def run_status(run) -> int:
+    """The exit status of a finished run: 0 when it settled, 130/143 when interrupted (by the
+    signal, 130 without one), 1 otherwise."""
+    if run.outcome is runner.loop.Outcome.SETTLED:
+        return 0
+    if run.outcome is runner.loop.Outcome.INTERRUPTED:
+        return 130
+    return 1
+
+
+def _save(run, out: Path, stem: str, json_path: Path | None) -> list[Path]:
+    """Writes the run's arrays, summary and plots (and the --json copy); their paths."""
+    npz, js = runner.save_run(run, out, stem)
+    arrays = run.recorder.arrays()
+    title = f"{run.scenario}, {run.controller} MPC ({run.preset}, {run.plant})"
+    saved = [npz, js]
+    if len(arrays["t"]) > 1:
+        saved.append(plots.trajectories(arrays, out / f"{stem}-trajectories.png", title))
+        saved.append(plots.distances(arrays, run.params.D, out / f"{stem}-distances.png", title))
+    if json_path:
+        _write_json(json_path, run.summary())
+        saved.append(json_path)
+    return saved
 
 
 def cmd_paper(args: argparse.Namespace) -> int:
@@ -223,18 +254,26 @@ def cmd_validate(args: argparse.Namespace) -> int:
         requests.append(
             runner.RunRequest(scn, kind, args.preset, "mujoco", args.t_max, disturbed, args.seed)
         )
-    requests[0].parameters()
-    runs, rows = {}, []
-    for req in requests:
-        run = runner.execute(req, progress=not args.quiet)
-        runner.save_run(run, out, req.stem)
-        label = req.plant + (" + disturbances" if req.disturbances is not None else "")
-        runs[label] = run.recorder.arrays()
-        row = run.summary()
-        row["label"] = label
-        rows.append(row)
-        if run.error:
-            print(f"{label}: {run.error}", file=sys.stderr)
+    for warning in requests[0].preflight():
+        log.warning("%s", warning)
+    runs, rows, status = {}, [], 0
+    with interrupt.StopRequest() as stop:
+        for req in requests:
+            run = runner.execute(req, progress=not args.quiet, stop=stop)
+            status = max(status, run_status(run))
+            runner.save_run(run, out, req.stem)
+            label = req.plant + (" + disturbances" if req.disturbances is not None else "")
+            runs[label] = run.recorder.arrays()
+            row = run.summary()
+            row["label"] = label
+            rows.append(row)
+            if run.error:
+                print(f"{label}: {run.error}", file=sys.stderr)
+            if stop.is_set():
+                break
+    if stop.is_set():
+        print(f"interrupted after the {label} run; its recording is saved", file=sys.stderr)
+        status = stop.exit_status or 130
     print(validate.format_side_by_side(rows))
     first, *others = runs
     path = plots.trajectories(
@@ -246,7 +285,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
     print(f"\nplot: {path}")
     if args.json:
         _write_json(args.json, {"rows": rows})
-    return 1 if any(r["error"] for r in rows) else 0
+    return status
 
 
 def cmd_bench(args: argparse.Namespace) -> int:
@@ -322,11 +361,21 @@ def _add_output_arguments(parser: argparse.ArgumentParser, out: str, json_help: 
     parser.add_argument("--quiet", action="store_true", help="no progress bars")
 
 
+EXIT_STATUS = """exit status:
+  0    every UAV arrived and settled
+  1    the run ended on its time or wall limit, failed, or could not start
+  2    usage error (a bad flag, scenario file or model)
+  130  interrupted by Ctrl-C (SIGINT), 143 by SIGTERM: the run stops after the step in
+       progress and saves what it recorded"""
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(
         prog="mjdmpc",
         description="Centralized and distributed MPC for multiple UAVs (Mansouri et al.), "
         "a testbed.",
+        epilog=EXIT_STATUS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     sub = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
 
@@ -335,6 +384,8 @@ def build_parser() -> argparse.ArgumentParser:
         help="fly one scenario and save the run",
         description="Fly one scenario in closed loop and save the run "
         "(.npz + .json) and its plots.",
+        epilog=EXIT_STATUS,
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_flight_arguments(run)
     run.add_argument(
@@ -355,7 +406,7 @@ def build_parser() -> argparse.ArgumentParser:
         "native where a C compiler works (default: auto)",
     )
     _add_output_arguments(run, "runs", "also write the JSON summary here")
-    _add_plant_arguments(run)
+    _add_plant_arguments(run, "MuJoCo plant disturbances (with --plant mujoco)")
     mavlink_plant.add_arguments(run)
     stream.add_arguments(run)
     frames.add_video_arguments(run)
@@ -384,16 +435,18 @@ def build_parser() -> argparse.ArgumentParser:
         description="Fly one scenario on the kinematic plant and on MuJoCo "
         "(and with disturbances when asked) and print the "
         "metrics side by side, with a plot of the trajectories.",
+        epilog=EXIT_STATUS.replace("the run", "a run"),
+        formatter_class=argparse.RawDescriptionHelpFormatter,
     )
     _add_flight_arguments(val)
     val.add_argument(
         "--disturbed",
         action="store_true",
-        help="add a disturbed MuJoCo run (default disturbances: "
-        f"{VALIDATE_DISTURBANCES}, or those the flags give)",
+        help="add a disturbed MuJoCo run (default: --wind 3,0,0 --gust-std 0.5 "
+        "--mass-scale 1.1 --motor-lag 0.03, or those the flags below give)",
     )
     _add_output_arguments(val, "runs/validate", "write {'rows': [...]} here")
-    _add_plant_arguments(val)
+    _add_plant_arguments(val, "disturbances of the disturbed MuJoCo run (imply --disturbed)")
     val.set_defaults(func=cmd_validate)
 
     ben = sub.add_parser(
@@ -433,11 +486,19 @@ def build_parser() -> argparse.ArgumentParser:
 def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
     args = build_parser().parse_args(argv)
+    if not getattr(args, "quiet", False):  # say so when a first use compiles a solver
+        logging.getLogger("controllers.solvers.native").setLevel(logging.INFO)
     try:
         return args.func(args)
     except (CliError, ValueError, BridgeError, RenderSetupError, CompilerError) as e:
         print(f"mjdmpc {args.command}: error: {e}", file=sys.stderr)
         return 2
+    except TimeoutError as e:  # a vehicle that does not answer: the run cannot start
+        print(f"mjdmpc {args.command}: error: {e}", file=sys.stderr)
+        return 1
+    except KeyboardInterrupt:
+        print(f"mjdmpc {args.command}: interrupted", file=sys.stderr)
+        return 130
 
 
 if __name__ == "__main__":

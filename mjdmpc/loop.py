@@ -1,8 +1,8 @@
 """The closed loop: controller step, plant step, recorder (do-mpc's shape).
 
 The loop runs until every UAV has stayed within r_goal of its goal for ``hold_s`` seconds, or
-until ``t_max``. A run that fails part-way keeps what it recorded: the exception is raised as
-:class:`RunFailed` carrying the partial run.
+until ``t_max``, the wall limit, or a stop request (Ctrl-C, SIGTERM: see :mod:`mjdmpc.interrupt`),
+each checked after every step. A run that fails part-way keeps what it recorded.
 """
 
 from __future__ import annotations
@@ -37,11 +37,21 @@ class Observer(Protocol):
         measured ``state``."""
 
 
+class StopSignal(Protocol):
+    """Asks the loop to stop at the next step (e.g. :class:`mjdmpc.interrupt.StopRequest`)."""
+
+    def is_set(self) -> bool:
+        """Whether a stop was asked for."""
+
+
 class Outcome(enum.Enum):
     SETTLED = "settled"
+    """Every UAV stayed within r_goal of its goal for ``hold_s``."""
     TIME_LIMIT = "time-limit"
     WALL_LIMIT = "wall-limit"
     FAILED = "failed"
+    INTERRUPTED = "interrupted"
+    """Stopped on request (SIGINT, SIGTERM) after a finished step."""
 
 
 @dataclass
@@ -145,6 +155,7 @@ def run_closed_loop(
     progress: Any = None,
     observers: Sequence[Observer] = (),
     wall_limit_s: float | None = None,
+    stop: StopSignal | None = None,
 ) -> tuple[Recorder, Outcome, str | None]:
     """Runs controller and plant until settled or t_max.
 
@@ -156,10 +167,15 @@ def run_closed_loop(
         progress: an optional tqdm-like object with ``update(n)``.
         observers: told of every control step, before the plant applies it.
         wall_limit_s: stop (``Outcome.WALL_LIMIT``) once the run has taken this long [s].
+        stop: checked after every step; once set the run ends as ``Outcome.INTERRUPTED``.
 
     Returns:
-        (recorder, outcome, error text or None). Exceptions of the controller or plant are
-        caught and reported as ``Outcome.FAILED``; the recorder keeps every finished step.
+        (recorder, outcome, error text or None). Exceptions of the controller or plant during
+        the run are caught and reported as ``Outcome.FAILED``, a KeyboardInterrupt as
+        ``Outcome.INTERRUPTED``; the recorder keeps every finished step.
+
+    Raises:
+        Exception: whatever ``plant.reset()`` raises (no step was flown: nothing to keep).
     """
     goals = np.asarray(goals, dtype=float)
     recorder = Recorder(goals=goals, T_c=plant.T_c)
@@ -167,9 +183,9 @@ def run_closed_loop(
     max_steps = int(round(t_max / plant.T_c))
     inside_for = 0
     deadline = None if wall_limit_s is None else time.perf_counter() + wall_limit_s
+    state = plant.reset()
+    recorder.start(state)
     try:
-        state = plant.reset()
-        recorder.start(state)
         for _ in range(max_steps):
             step = controller.step(state)
             for observer in observers:
@@ -185,6 +201,10 @@ def run_closed_loop(
                 return recorder, Outcome.SETTLED, None
             if deadline is not None and time.perf_counter() > deadline:
                 return recorder, Outcome.WALL_LIMIT, None
+            if stop is not None and stop.is_set():
+                return recorder, Outcome.INTERRUPTED, None
+    except KeyboardInterrupt:  # a second Ctrl-C, or no handler installed: keep the record
+        return recorder, Outcome.INTERRUPTED, None
     except Exception as e:  # noqa: BLE001 - any failure of a block ends the run, kept
         return recorder, Outcome.FAILED, f"{type(e).__name__}: {e}"
     return recorder, Outcome.TIME_LIMIT, None

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import enum
+import hashlib
 import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -17,7 +19,7 @@ from controllers.mpc.decentralized import DecentralizedMPC
 from controllers.mpc.distributed import DistributedMPC
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solvers.nlp import Solver
-from mjdmpc import loop, presets, recorder
+from mjdmpc import loop, preflight, presets, recorder
 from mjdmpc.scenario import Scenario
 from mjdmpc.sim.mujoco_plant import Disturbances
 from mjdmpc.sim.plant import KinematicPlant, Plant
@@ -68,9 +70,24 @@ class RunRequest:
 
     @property
     def stem(self) -> str:
-        tag = "-disturbed" if self.disturbances is not None else ""
+        """The run's file-name stem: ``<scenario>-<controller>-<preset>-<plant>``, then
+        ``-<solver>`` unless the solver is ``auto`` and ``-disturbed-<hash>`` (of the
+        disturbances and the seed) for a disturbed run, so different requests never share
+        files."""
         plant = self.plant.split(":", 1)[0]
-        return f"{self.scenario.name}-{self.controller.value}-{self.preset}-{plant}{tag}"
+        stem = f"{self.scenario.name}-{self.controller.value}-{self.preset}-{plant}"
+        if self.solver is not Solver.AUTO:
+            stem += f"-{self.solver.value}"
+        if self.disturbances is not None:
+            key = repr((dataclasses.astuple(self.disturbances), self.seed)).encode()
+            stem += f"-disturbed-{hashlib.sha1(key).hexdigest()[:6]}"
+        return stem
+
+    def preflight(self) -> list[str]:
+        """Checks before any work (:mod:`mjdmpc.preflight`): raises for a request that cannot
+        settle, returns warnings for one that will fly badly."""
+        params, limits = self.parameters()
+        return preflight.check(self.scenario, params, limits, self.t_max)
 
 
 def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
@@ -110,11 +127,14 @@ def execute(
     progress: bool = True,
     observers: Sequence[loop.Observer] = (),
     wall_limit_s: float | None = None,
+    stop: loop.StopSignal | None = None,
 ) -> loop.Run:
     """Builds controller and plant, runs the closed loop, returns the run (even a failed one).
 
-    Errors building the plant or controller (a bad model, bad parameters) are raised before
-    any work; errors during the run end it and are kept in the run (``Run.error``).
+    Errors building the plant or controller (a bad model, bad parameters) and starting the
+    plant (no vehicle answers) are raised before any step; errors during the run end it and
+    are kept in the run (``Run.error``). ``stop`` (e.g. a :class:`mjdmpc.interrupt.StopRequest`)
+    ends the run after the step in progress.
     """
     params, limits = request.parameters()
     kind = request.controller
@@ -142,7 +162,11 @@ def execute(
                 progress=bar,
                 observers=observers,
                 wall_limit_s=wall_limit_s,
+                stop=stop,
             )
+            bar.total = bar.n  # a run that settles early ends its bar at 100 %
+            bar.set_postfix_str(outcome.value)
+            bar.refresh()
         summary = plant.summary()
     finally:
         close = getattr(plant, "close", None)

@@ -20,6 +20,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import re
 import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -32,6 +33,13 @@ from controllers.parameters import MPCParameters, RateReading, VehicleLimits
 
 class ScenarioError(ValueError):
     """A scenario (file) is malformed; the message names the file, the field and the value."""
+
+
+COORDINATE_LIMIT_M = 1e5
+"""Largest |coordinate| of a start or goal [m]: 100 km, far beyond any flight of a testbed."""
+
+NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
+"""A scenario name is a plain file-name stem: it names the run's files in the output folder."""
 
 
 PAPER_STARTS = np.array([[0, 0, 0], [20, 0, 0], [20, 20, 0], [0, 20, 0], [10, 10, 0]], float)
@@ -136,9 +144,15 @@ def load_file(path: str | Path) -> Scenario:
     unknown = sorted(set(data) - _TOP_KEYS)
     if unknown:
         raise fail(unknown[0], f"unknown key (expected some of {sorted(_TOP_KEYS)})")
-    name = data.get("name", path.stem)
+    name = data.get("name", _stem_name(path))
     if not isinstance(name, str) or not name:
         raise fail("name", f"must be a non-empty string, got {name!r}")
+    if not NAME_PATTERN.fullmatch(name) or len(name) > 100:
+        raise fail(
+            "name",
+            "must be a plain file-name stem (letters, digits, '.', '_', '-', at most 100, "
+            f"not starting with '.' or '-'): it names the run's files; got {name!r}",
+        )
     agents = data.get("agents")
     if agents is None:
         raise fail("agents", "no agents: give at least one [[agents]] table")
@@ -155,8 +169,8 @@ def load_file(path: str | Path) -> Scenario:
         for key in ("start", "goal"):
             if key not in agent:
                 raise fail(f"{where}.{key}", "missing")
-        starts.append(_vector(agent["start"], f"{where}.start", fail))
-        goals.append(_vector(agent["goal"], f"{where}.goal", fail))
+        starts.append(_position(agent["start"], f"{where}.start", fail))
+        goals.append(_position(agent["goal"], f"{where}.goal", fail))
         attitudes.append(_vector(agent.get("attitude", [0.0, 0.0, 0.0]), f"{where}.attitude", fail))
     mpc = _overrides(data.get("mpc", {}), "mpc", MPCParameters, fail)
     limits = _overrides(data.get("limits", {}), "limits", VehicleLimits, fail)
@@ -195,6 +209,19 @@ def _vector(value: Any, where: str, fail: Any) -> list[float]:
         if not math.isfinite(v):
             raise fail(where, f"must be finite, got {value!r}")
     return [float(v) for v in value]
+
+
+def _stem_name(path: Path) -> str:
+    """The file's stem made a plain name (other characters become '-')."""
+    name = re.sub(r"[^A-Za-z0-9._-]", "-", path.stem).lstrip(".-")[:100]
+    return name or "scenario"
+
+
+def _position(value: Any, where: str, fail: Any) -> list[float]:
+    v = _vector(value, where, fail)
+    if max(abs(x) for x in v) > COORDINATE_LIMIT_M:
+        raise fail(where, f"coordinates must lie within +-{COORDINATE_LIMIT_M:g} m, got {value!r}")
+    return v
 
 
 def _overrides(section: Any, where: str, cls: type, fail: Any) -> dict[str, Any]:

@@ -84,7 +84,7 @@ def test_validate_prints_kinematic_and_mujoco_side_by_side(tmp_path, capsys):
         "--wind",
         "1,0,0",
     ]
-    assert main(argv) == 0
+    assert main(argv) == 1  # 1 s flies, but nobody arrives: the time limit's status
     text = capsys.readouterr().out
     assert "kinematic" in text and "mujoco + disturbances" in text and "max tilt" in text
     rows = json.loads(js.read_text())["rows"]
@@ -174,8 +174,9 @@ def test_paper_tables_print_the_measured_beside_the_papers(tmp_path):
 @pytest.mark.parametrize("solver", ["ipopt", "gauss-newton", "native"])
 def test_run_takes_the_agents_solver(solver, tmp_path):
     argv = ["run", "paper-2", "--solver", solver, "--t-max", "1", "--quiet"]
-    assert main(argv + ["--out", str(tmp_path), "--json", str(tmp_path / "s.json")]) == 0
-    assert json.loads((tmp_path / "s.json").read_text())["steps"] == 5
+    assert main(argv + ["--out", str(tmp_path), "--json", str(tmp_path / "s.json")]) == 1
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["steps"] == 5 and summary["outcome"] == "time-limit"
 
 
 def test_the_centralized_mpc_refuses_the_agents_gauss_newton(tmp_path, capsys):

@@ -12,6 +12,7 @@ from __future__ import annotations
 import ctypes
 import functools
 import hashlib
+import logging
 import os
 import shutil
 import subprocess
@@ -19,6 +20,8 @@ import tempfile
 from pathlib import Path
 
 import casadi as ca
+
+log = logging.getLogger(__name__)
 
 CC_FLAGS = ("-O2", "-fPIC", "-shared", "-std=c99")
 """Flags for every build; ``$CC`` chooses the compiler (default: cc, then gcc, then clang)."""
@@ -90,6 +93,7 @@ def _load(name: str, source: str) -> ctypes.CDLL:
     directory = cache_dir()
     target = directory / f"{name}-{key}.so"
     if not target.exists():
+        log.info("compiling %s with %s (first use; cached in %s)", name, cc, directory)
         directory.mkdir(parents=True, exist_ok=True)
         with tempfile.TemporaryDirectory(dir=directory) as tmp:
             src = Path(tmp) / f"{name}.c"

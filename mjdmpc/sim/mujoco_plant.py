@@ -167,6 +167,13 @@ class MujocoVehicles:
         self.bounds = SafetyBounds() if bounds is None else bounds
         self._cos_tilt_bound = math.cos(self.bounds.tilt_max)
         self._rng = np.random.default_rng(0) if rng is None else rng
+        below = np.flatnonzero(np.asarray(starts, dtype=float)[:, 2] < 0.0)
+        if below.size:
+            i = int(below[0])
+            raise ValueError(
+                f"UAV {i + 1}'s start z = {float(starts[i][2]):g} m is below the ground: the "
+                "MuJoCo vehicles stand on the ground at z = 0 (start at z >= 0)"
+            )
         spec = build_scene(model_path, starts, yaws, colors, timestep=rates.dt)
         self.n = len(starts)
 
