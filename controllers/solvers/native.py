@@ -30,6 +30,12 @@ OPENMP_FLAG = "-fopenmp"
 pragmas are then ignored)."""
 COMPILE_TIMEOUT_S = 300.0
 
+OMP_WAIT_POLICY = "passive"
+"""OpenMP's wait policy for the compiled solvers, unless the user sets ``OMP_WAIT_POLICY``:
+threads that finish a parallel region sleep instead of spinning, so a solver keeps its speed on
+a machine it shares (spinning threads fight any other busy process for the cores). libgomp reads
+it once, when the first compiled library loads it, which happens here."""
+
 
 class CompilerError(RuntimeError):
     """No C compiler was found, or it failed on a source (its output is in the message)."""
@@ -105,6 +111,7 @@ def _load(name: str, source: str) -> ctypes.CDLL:
             if run.returncode != 0:
                 raise CompilerError(f"{cc} failed on {name} ({run.returncode}):\n{run.stderr}")
             os.replace(out, target)
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
     return ctypes.CDLL(str(target))
 
 
