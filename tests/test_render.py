@@ -12,10 +12,10 @@ from PIL import Image, ImageSequence
 
 from controllers.kinematics import rotation_entries
 from mjdmpc import runner, scenario
+from mjdmpc.palette import QUALITATIVE as PALETTE
 from mjdmpc.render import frames, gl, video
 from mjdmpc.render.video import Camera, RunFileError, VideoRequest, VideoRequestError
 from mjdmpc.sim.mujoco_plant import quat_to_euler_zyx
-from mjdmpc.sim.scene import PALETTE
 
 W, H = 128, 96
 
@@ -266,7 +266,8 @@ def test_gif_delays_add_up_to_the_frame_rate(tmp_path):
         ({"fps": float("nan")}, "fps", "nan"),
         ({"speed": -1.0}, "speed", "-1.0"),
         ({"camera": "top"}, "camera", "'top'"),
-        ({"follow": -1}, "follow", "-1"),
+        ({"follow": 0}, "follow", "0"),
+        ({"spheres": 1}, "spheres", "1"),
         ({"path": "v.gif", "fps": 60.0}, "fps", "60.0"),
     ],
 )
@@ -291,8 +292,8 @@ def no_rendering(monkeypatch):
 
 def test_a_follow_index_out_of_range_fails_before_rendering(no_rendering, tmp_path):
     arrays, summary = straight_run(n=2)
-    request = VideoRequest(tmp_path / "v.gif", W, H, camera="follow", follow=2)
-    with pytest.raises(VideoRequestError, match=r"^follow: UAV index 2 is out of range for 2"):
+    request = VideoRequest(tmp_path / "v.gif", W, H, camera="follow", follow=3)
+    with pytest.raises(VideoRequestError, match=r"^follow: there is no UAV 3 in a run of 2 UAVs"):
         frames.render_run(arrays, summary, request, progress=False)
 
 
@@ -314,11 +315,13 @@ def test_run_files_that_are_missing_or_malformed_are_named(tmp_path):
         frames.render_run_file(missing, request, progress=False)
     garbage = tmp_path / "garbage.npz"
     garbage.write_text("not a zip")
-    with pytest.raises(RunFileError, match="garbage.npz: not a saved mjdmpc run"):
+    with pytest.raises(RunFileError, match="garbage.npz is not a saved mjdmpc run"):
         frames.render_run_file(garbage, request, progress=False)
     partial = tmp_path / "partial.npz"
     np.savez(partial, summary_json=np.array('{"D_m": 2.0}'), t=np.zeros(1))
-    with pytest.raises(RunFileError, match="partial.npz: no array 'states'"):
+    with pytest.raises(
+        RunFileError, match="partial.npz is not a saved mjdmpc run: no array 'states'"
+    ):
         frames.render_run_file(partial, request, progress=False)
     assert not request.path.exists()
 
@@ -405,8 +408,14 @@ def test_video_options_are_checked_before_a_run(tmp_path):
     args = parser.parse_args(["--video", str(tmp_path / "v.mp4"), "--size", "64x48"])
     request = frames.video_request_from_args(args, n_uavs=2)
     assert (request.width, request.height, request.fps, request.speed) == (64, 48, 30.0, 1.0)
-    assert request.camera is Camera.OVERVIEW and request.follow == 0
-    with pytest.raises(VideoRequestError, match="^fps"):
+    assert request.camera is Camera.OVERVIEW and request.follow == 1
+    assert request.spheres and not request.predictions
+    with pytest.raises(VideoRequestError, match="^--fps: .*-5"):
         frames.video_request_from_args(parser.parse_args(["--video", "v.mp4", "--fps", "-5"]))
-    with pytest.raises(VideoRequestError, match="^follow"):
-        frames.video_request_from_args(parser.parse_args(["--video", "v.mp4", "--follow", "3"]), 2)
+    for k, message in (("0", "a UAV number from 1, got 0"), ("3", "no UAV 3 .*expected 1 to 2")):
+        argv = ["--video", "v.mp4", "--follow", k]
+        with pytest.raises(VideoRequestError, match=f"^--follow: .*{message}"):
+            frames.video_request_from_args(parser.parse_args(argv), 2)
+    args = parser.parse_args(["--video", "v.mp4", "--follow", "2", "--no-spheres", "--predictions"])
+    request = frames.video_request_from_args(args, 2)
+    assert (request.follow, request.spheres, request.predictions) == (2, False, True)

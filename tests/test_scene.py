@@ -4,10 +4,10 @@ import mujoco
 import numpy as np
 import pytest
 
+from mjdmpc import palette
 from mjdmpc.sim.meshes import MESH_DIR, write_meshes
 from mjdmpc.sim.scene import (
     MODEL_PATH,
-    PALETTE,
     build_scene,
     compile_scene,
     ground_height,
@@ -47,7 +47,7 @@ def test_scene_has_prefixed_vehicles_with_distinct_colours(n):
             atol=1e-12,
         )
     colours = np.array([model.material(f"{uav_prefix(i)}livery").rgba for i in range(n)])
-    np.testing.assert_allclose(colours, np.array(PALETTE[:n]), atol=1e-6)
+    np.testing.assert_allclose(colours, palette.colors(n), atol=1e-6)
     assert len({tuple(c) for c in colours}) == n
     assert model.geom("ground").pos[2] == pytest.approx(ground_height())
     assert model.ntex >= 2 and model.nlight >= 1
@@ -80,7 +80,6 @@ def test_explicit_colours_are_used():
     [
         (np.zeros((2, 2)), np.zeros(2), None, r"starts must have shape \(n, 3\)"),
         (np.zeros((2, 3)), np.zeros(3), None, r"yaws must have shape \(2,\)"),
-        (np.zeros((11, 3)), np.zeros(11), None, "pass colors"),
         (np.zeros((2, 3)), np.zeros(2), np.zeros((2, 3)), r"colors must have shape \(2, 4\)"),
     ],
 )

@@ -1,14 +1,13 @@
 """Frames of a recorded run, drawn off-screen in the MuJoCo scene, and the videos made of them.
 
-A frame shows each UAV (the scene's MJCF vehicle, posed from the record, in its agent's colour)
-inside a translucent sphere of radius D/2 in the same colour, so that two spheres overlap exactly
-when a pair is closer than D; such a pair is joined by a red line and its spheres turn red. Each
-UAV's flown path up to the frame's time is a trail of unlit lines in its colour, its goal a
-translucent cube, the box around starts, goals and paths a grey wireframe. Two text lines give
-the run and the simulated time with the current minimum separation.
+A frame shows each UAV (the scene's MJCF vehicle, posed from the record, in its agent's colour,
+drawn larger in wide shots) with the markers of :mod:`mjdmpc.render.markers` (path, start pad,
+goal cube, faint D/2 sphere, optionally the predicted path; a red line joins a pair closer than
+D) and the overlay of :mod:`mjdmpc.render.overlay` (run, time, minimum separation, followed UAV,
+each UAV's number, a legend). UAVs are numbered 1..n everywhere, as in the plots.
 
 What a video shows when (frame times, poses) and its file formats: :mod:`mjdmpc.render.video`;
-the GL backend (``MUJOCO_GL``): :mod:`mjdmpc.render.gl`.
+the camera: :mod:`mjdmpc.render.camera`; the GL backend (``MUJOCO_GL``): :mod:`mjdmpc.render.gl`.
 """
 
 from __future__ import annotations
@@ -17,21 +16,23 @@ import argparse
 import logging
 import math
 from collections.abc import Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import mujoco
 import numpy as np
-from PIL import Image, ImageDraw, ImageFont
 from tqdm import tqdm
 
-from mjdmpc.metrics import pairwise_distances
+from mjdmpc import palette
+from mjdmpc.render.camera import camera_path, metres_per_pixel, project
 from mjdmpc.render.gl import OffscreenRenderer, check_gl
+from mjdmpc.render.markers import GOAL_HALF_M, MarkerSizes, SceneMarkers
+from mjdmpc.render.overlay import Overlay
 from mjdmpc.render.video import (
     Camera,
     Playback,
     VideoRequest,
+    VideoRequestError,
     VideoWriter,
     check_run,
     check_video_request,
@@ -39,212 +40,43 @@ from mjdmpc.render.video import (
     load_run_file,
     playback,
 )
-from mjdmpc.sim.scene import MODEL_PATH, PALETTE, build_scene, uav_root_bodies
+from mjdmpc.sim.scene import (
+    MODEL_PATH,
+    build_scene,
+    ground_height,
+    uav_prefix,
+    uav_root_bodies,
+)
 
 log = logging.getLogger(__name__)
 
-HALO_ALPHA = 0.3
-"""Opacity of the D/2 sphere around each UAV."""
-GOAL_HALF_M = 0.4
-"""Half the edge of a goal marker, a cube (m)."""
-GOAL_ALPHA = 0.55
-"""Opacity of a goal marker."""
-CLOSE_RGBA = (1.0, 0.0, 0.0, 1.0)
-"""Colour of a pair closer than D."""
-VOLUME_RGBA = (0.85, 0.85, 0.85, 1.0)
-"""Colour of the edges of the scenario volume."""
-OVERVIEW_AZIMUTH_DEG = 120.0
-"""Viewing direction of the overview, about world z from +x: matplotlib's default 3-D view."""
-OVERVIEW_ELEVATION_DEG = -28.0
-"""Elevation of the overview's viewing direction (negative: looking down)."""
-FRAMING_MARGIN = 1.02
-"""Overview distance over the least distance at which the volume fills the frame."""
-ORBIT_PERIOD_S = 30.0
-"""Seconds of video per revolution of the orbit camera."""
-FOLLOW_DISTANCE_M = 6.0
-"""Distance of the follow camera from its UAV (m)."""
-FOLLOW_ELEVATION_DEG = -20.0
-"""Elevation of the follow camera's viewing direction."""
-STATUS_HEIGHT = 1.0 / 30.0
-"""Text size of the status lines, in frame heights; smaller where a line would not fit."""
-STATUS_MIN_PX = 6
-"""Smallest text size of the status lines (pixels)."""
-STATUS_RGB = (255, 255, 255)
-"""Colour of the status text, drawn on a band of the frame darkened to half."""
+
+def vehicle_radius(model: mujoco.MjModel, root: int) -> float:
+    """Radius about its origin of the vehicle whose root body is ``root`` (m): the farthest
+    bounding sphere of its geoms."""
+    mine = np.flatnonzero(model.geom_bodyid == root)
+    return float(np.max(np.linalg.norm(model.geom_pos[mine], axis=1) + model.geom_rbound[mine]))
 
 
-@dataclass(frozen=True)
-class CameraPath:
-    """A free camera per frame (J frames); angles as MuJoCo's ``MjvCamera`` takes them."""
-
-    lookat: np.ndarray
-    """Point looked at, (J, 3), world ENU (m)."""
-    distance: np.ndarray
-    """Distance from the camera to ``lookat``, (J,) (m)."""
-    azimuth: np.ndarray
-    """Viewing direction about world z from +x, (J,) (deg)."""
-    elevation: np.ndarray
-    """Viewing direction above the horizontal, (J,) (deg; negative looks down)."""
-
-    def apply(self, j: int, camera: mujoco.MjvCamera) -> None:
-        """Sets ``camera`` to frame j's view."""
-        camera.type = mujoco.mjtCamera.mjCAMERA_FREE
-        camera.lookat[:] = self.lookat[j]
-        camera.distance = self.distance[j]
-        camera.azimuth = self.azimuth[j]
-        camera.elevation = self.elevation[j]
+def _scaled(spec: mujoco.MjSpec, n: int, scale: float) -> None:
+    """Scales each vehicle's geoms and meshes about its origin (a drawing aid: the render model
+    is never simulated)."""
+    prefixes = tuple(uav_prefix(i) for i in range(n))
+    for geom in spec.geoms:
+        if geom.name.startswith(prefixes) or geom.parent.name.startswith(prefixes):
+            geom.pos = scale * np.asarray(geom.pos)
+            geom.size = scale * np.asarray(geom.size)
+            if not np.isnan(geom.fromto[0]):
+                geom.fromto = scale * np.asarray(geom.fromto)
+    for mesh in spec.meshes:
+        if mesh.name.startswith(prefixes):
+            mesh.scale = scale * np.asarray(mesh.scale)
 
 
-def _fit_distance(
-    volume: np.ndarray, azimuth_deg: float, elevation_deg: float, fovy_deg: float, aspect: float
-) -> float:
-    """Least distance from the box's centre at which all its corners are in the view (m)."""
-    az, el = np.radians(azimuth_deg), np.radians(elevation_deg)
-    forward = np.array([np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)])
-    up = np.array([-np.sin(el) * np.cos(az), -np.sin(el) * np.sin(az), np.cos(el)])
-    right = np.cross(forward, up)
-    corners = np.array(np.meshgrid(*volume.T, indexing="ij")).reshape(3, -1).T
-    rel = corners - volume.mean(axis=0)
-    tan_y = math.tan(math.radians(fovy_deg) / 2.0)
-    need = np.maximum(np.abs(rel @ right) / (aspect * tan_y), np.abs(rel @ up) / tan_y)
-    return float(np.max(need - rel @ forward))
-
-
-def camera_path(play: Playback, request: VideoRequest, fovy_deg: float) -> CameraPath:
-    """The request's camera over the playback's frames."""
-    count = len(play.t)
-    aspect = request.width / request.height
-    pad = max(play.D / 2.0, math.sqrt(3.0) * GOAL_HALF_M)
-    framed = play.volume + np.array([[-pad], [pad]])
-    centre = np.tile(play.volume.mean(axis=0), (count, 1))
-    if request.camera is Camera.FOLLOW:
-        return CameraPath(
-            play.positions[:, request.follow].copy(),
-            np.full(count, FOLLOW_DISTANCE_M),
-            np.full(count, OVERVIEW_AZIMUTH_DEG),
-            np.full(count, FOLLOW_ELEVATION_DEG),
-        )
-    elevation = np.full(count, OVERVIEW_ELEVATION_DEG)
-    if request.camera is Camera.OVERVIEW:
-        d = _fit_distance(framed, OVERVIEW_AZIMUTH_DEG, OVERVIEW_ELEVATION_DEG, fovy_deg, aspect)
-        return CameraPath(
-            centre,
-            np.full(count, FRAMING_MARGIN * d),
-            np.full(count, OVERVIEW_AZIMUTH_DEG),
-            elevation,
-        )
-    azimuth = OVERVIEW_AZIMUTH_DEG + 360.0 * np.arange(count) / request.fps / ORBIT_PERIOD_S
-    d = max(
-        _fit_distance(framed, a, OVERVIEW_ELEVATION_DEG, fovy_deg, aspect)
-        for a in range(0, 360, 10)
-    )
-    return CameraPath(centre, np.full(count, FRAMING_MARGIN * d), azimuth % 360.0, elevation)
-
-
-def agent_colors(n: int) -> np.ndarray:
-    """RGBA of each agent, (n, 4): the scene palette, repeated beyond its length."""
-    return np.array([PALETTE[i % len(PALETTE)] for i in range(n)])
-
-
-class _Decorations:
-    """Appends trails, halos, goals and close pairs to a scene after ``mjv_updateScene``."""
-
-    def __init__(self, play: Playback, line_width_px: float) -> None:
-        self.play = play
-        self.colors = agent_colors(play.n).astype(np.float32)
-        self.line_width = line_width_px
-        self.pairs, self.distances = pairwise_distances(play.positions)
-        self._identity = np.eye(3).ravel()
-        self._zero = np.zeros(3)
-
-    @property
-    def budget(self) -> int:
-        """Most geoms added to one frame."""
-        n = self.play.n
-        return sum(len(trail.t) for trail in self.play.trails) + 3 * n + len(self.pairs) + 1
-
-    def _add(self, scene: mujoco.MjvScene, kind: int, rgba: np.ndarray) -> mujoco.MjvGeom:
-        geom = scene.geoms[scene.ngeom]
-        mujoco.mjv_initGeom(geom, kind, self._zero, self._zero, self._identity, rgba)
-        geom.category = mujoco.mjtCatBit.mjCAT_DECOR
-        geom.objtype, geom.objid, geom.segid = mujoco.mjtObj.mjOBJ_UNKNOWN, -1, -1
-        scene.ngeom += 1
-        return geom
-
-    def _line(self, scene: mujoco.MjvScene, a: np.ndarray, b: np.ndarray, rgba: np.ndarray) -> None:
-        geom = self._add(scene, mujoco.mjtGeom.mjGEOM_LINE, rgba)
-        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, self.line_width, a, b)
-
-    def _solid(
-        self, scene: mujoco.MjvScene, kind: int, centre: np.ndarray, size: float, rgba: np.ndarray
-    ) -> None:
-        geom = self._add(scene, kind, rgba)
-        geom.size[:] = size
-        geom.pos[:] = centre
-
-    def add(self, scene: mujoco.MjvScene, j: int) -> None:
-        """Adds frame j's decorations."""
-        play = self.play
-        close = {p for p, d in zip(self.pairs, self.distances[j], strict=True) if d < play.D}
-        red = np.array(CLOSE_RGBA, dtype=np.float32)
-        box = self._add(scene, mujoco.mjtGeom.mjGEOM_LINEBOX, np.array(VOLUME_RGBA, np.float32))
-        box.pos[:] = play.volume.mean(axis=0)
-        box.size[:] = 0.5 * (play.volume[1] - play.volume[0])
-        for i, trail in enumerate(play.trails):
-            knots = int(np.searchsorted(trail.t, play.t[j], side="right"))
-            path = np.concatenate([trail.positions[:knots], play.positions[j, i][None]])
-            for a, b in zip(path[:-1], path[1:], strict=True):
-                self._line(scene, a, b, self.colors[i])
-            goal_rgba = self.colors[i].copy()
-            goal_rgba[3] = GOAL_ALPHA
-            self._solid(scene, mujoco.mjtGeom.mjGEOM_BOX, play.goals[i], GOAL_HALF_M, goal_rgba)
-        for i in range(play.n):
-            halo = red.copy() if any(i in p for p in close) else self.colors[i].copy()
-            halo[3] = HALO_ALPHA
-            self._solid(scene, mujoco.mjtGeom.mjGEOM_SPHERE, play.positions[j, i], play.D / 2, halo)
-        for a, b in close:
-            self._line(scene, play.positions[j, a], play.positions[j, b], red)
-
-
-class _StatusText:
-    """Draws the title and the time and minimum-separation line into the top of a frame."""
-
-    def __init__(self, play: Playback, decorations: _Decorations, request: VideoRequest) -> None:
-        self.play = play
-        self.distances = decorations.distances
-        # enough decimals that successive frame times print differently (step >= 2 units)
-        self.decimals = max(1, math.ceil(math.log10(2.0 * request.fps / request.speed)))
-        widest = (play.title, f"{self.text(len(play.t) - 1)}  < D")
-        size = max(STATUS_MIN_PX, round(request.height * STATUS_HEIGHT))
-        self.font = ImageFont.load_default(size=size)
-        while size > STATUS_MIN_PX and max(map(self.font.getlength, widest)) > request.width - 4:
-            size -= 1
-            self.font = ImageFont.load_default(size=size)
-        self.line = round(1.25 * size)
-        self.margin = max(2, size // 3)
-        self.band_width = round(max(map(self.font.getlength, widest))) + 2 * self.margin
-
-    def text(self, j: int) -> str:
-        play = self.play
-        d = self.distances[j].min() if self.distances.shape[1] else math.inf
-        closest = f"{d:.2f} m" if math.isfinite(d) else "-"
-        flag = "  < D" if d < play.D else ""
-        return f"t = {play.t[j]:.{self.decimals}f} s   d_min = {closest} (D = {play.D:g} m){flag}"
-
-    def draw(self, frame: np.ndarray, j: int) -> None:
-        """Writes into ``frame`` (H, W, 3) uint8 in place, on a band darkened to half."""
-        rows = min(frame.shape[0], 2 * self.line + 2 * self.margin)
-        band = frame[:rows, : self.band_width]
-        np.right_shift(band, 1, out=band)
-        strip = Image.fromarray(frame[:rows])
-        pen = ImageDraw.Draw(strip)
-        for k, text in enumerate((self.play.title, self.text(j))):
-            pen.text((self.margin, self.margin + k * self.line), text, STATUS_RGB, self.font)
-        frame[:rows] = np.asarray(strip)
-
-
-def _scene_model(play: Playback, request: VideoRequest) -> mujoco.MjModel:
-    spec = build_scene(MODEL_PATH, play.positions[0], np.zeros(play.n), agent_colors(play.n))
+def _scene_model(play: Playback, request: VideoRequest, colors: np.ndarray, scale: float):
+    spec = build_scene(MODEL_PATH, play.positions[0], np.zeros(play.n), colors)
+    if scale != 1.0:
+        _scaled(spec, play.n, scale)
     spec.visual.global_.offwidth = request.width
     spec.visual.global_.offheight = request.height
     return spec.compile()
@@ -258,24 +90,37 @@ def frames(
     Args:
         arrays: The run's arrays (``Recorder.arrays()`` or ``recorder.load_run``).
         summary: The run's summary (``Run.summary()``).
-        request: Frame size, rate, speed and camera.
+        request: Frame size, rate, speed, camera and what is drawn.
 
     Raises:
         RunFileError: the run lacks what a video needs.
         RenderSetupError: no off-screen GL context.
     """
     play = playback(arrays, summary, request)
-    model = _scene_model(play, request)
+    colors = palette.colors(play.n)
+    true_model = _scene_model(play, request, colors, 1.0)
+    radius = vehicle_radius(true_model, uav_root_bodies(true_model, 1)[0])
+    fovy = float(true_model.vis.global_.fovy)
+    pad = max(play.D / 2.0, math.sqrt(3.0) * GOAL_HALF_M)
+    cameras = camera_path(play, request, fovy, pad)
+    mpp = metres_per_pixel(float(np.median(cameras.distance)), fovy, request.height)
+    sizes = MarkerSizes.for_view(mpp, radius, request.height)
+    model = (
+        _scene_model(play, request, colors, sizes.vehicle_scale)
+        if sizes.vehicle_scale > 1.0
+        else true_model
+    )
     data = mujoco.MjData(model)
     roots = uav_root_bodies(model, play.n)
     i_pos = model.jnt_qposadr[model.body_jntadr[roots]][:, None] + np.arange(3)
     i_quat = i_pos[:, :1] + np.arange(3, 7)
-    cameras = camera_path(play, request, float(model.vis.global_.fovy))
-    decorations = _Decorations(play, line_width_px=max(2.0, request.height / 180.0))
-    status = _StatusText(play, decorations, request)
+    markers = SceneMarkers(play, request, colors, sizes, feet_m=-ground_height(MODEL_PATH))
+    overlay = Overlay(play, markers.distances, request, colors, sizes.vehicle_scale)
+    drawn_radius = sizes.vehicle_scale * radius
+    focal_px = request.height / (2.0 * math.tan(math.radians(fovy) / 2.0))
     option, camera = mujoco.MjvOption(), mujoco.MjvCamera()
     with OffscreenRenderer(model, request.width, request.height) as renderer:
-        scene = mujoco.MjvScene(model, maxgeom=model.ngeom + decorations.budget)
+        scene = mujoco.MjvScene(model, maxgeom=model.ngeom + markers.budget)
         # a shadow pass draws unlit lines twice (doubling their colour); software GL pays for it
         scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
         for j in range(len(play.t)):
@@ -287,9 +132,12 @@ def frames(
             mujoco.mjv_updateScene(
                 model, data, option, None, camera, mujoco.mjtCatBit.mjCAT_ALL, scene
             )
-            decorations.add(scene, j)
+            markers.add(scene, j)
             frame = renderer.render(scene)
-            status.draw(frame, j)
+            pixels, depth = project(scene.camera[0], play.positions[j], *frame.shape[1::-1])
+            offset = 0.7 * drawn_radius * focal_px / np.maximum(depth, 1e-9)
+            anchors = pixels + offset[:, None] * np.array([1.0, -1.0])
+            overlay.draw(frame, j, anchors, depth > drawn_radius)
             yield frame
 
 
@@ -305,7 +153,7 @@ def render_run(
         The video's path.
 
     Raises:
-        VideoRequestError: a bad request (unwritable folder, follow index out of range).
+        VideoRequestError: a bad request (unwritable folder, no such UAV to follow).
         RunFileError: the run lacks what a video needs.
         RenderSetupError: no off-screen GL context; the message names the packages to install.
     """
@@ -351,8 +199,21 @@ def _size(text: str) -> tuple[int, int]:
     return int(width), int(height)
 
 
+_FLAGS = {
+    "path": "--video",
+    "width": "--size",
+    "height": "--size",
+    "fps": "--fps",
+    "speed": "--speed",
+    "camera": "--camera",
+    "follow": "--follow",
+}
+"""The option of :func:`add_video_arguments` that sets each field of :class:`VideoRequest`."""
+
+
 def add_video_arguments(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
-    """Adds ``--video OUT --size WxH --fps --speed --camera --follow`` to ``parser``."""
+    """Adds ``--video OUT --size WxH --fps --speed --camera --follow --spheres/--no-spheres
+    --predictions`` to ``parser``."""
     parser.add_argument(
         "--video",
         type=Path,
@@ -386,9 +247,20 @@ def add_video_arguments(parser: argparse.ArgumentParser, *, required: bool = Fal
     parser.add_argument(
         "--follow",
         type=int,
-        default=0,
-        metavar="UAV_INDEX",
-        help="the UAV the follow camera follows, from 0 (default: 0)",
+        default=1,
+        metavar="K",
+        help="the UAV the follow camera follows, 1..n as in the plots (default: 1)",
+    )
+    parser.add_argument(
+        "--spheres",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="draw each UAV's faint D/2 sphere, red when a pair is closer than D (default: on)",
+    )
+    parser.add_argument(
+        "--predictions",
+        action="store_true",
+        help="draw each agent's shared predicted positions as a dotted path ahead of it",
     )
 
 
@@ -400,24 +272,41 @@ def video_request_from_args(
     Call it before a simulation that is to be filmed: it also checks off-screen GL.
 
     Raises:
-        VideoRequestError: a bad value, an unwritable folder, a follow index out of range.
+        VideoRequestError: a bad value, an unwritable folder, no such UAV to follow; the
+            message starts with the option (``--follow: ...``).
         RenderSetupError: no off-screen GL context (the message names the packages).
     """
     if args.video is None:
         return None
     width, height = args.size
-    request = VideoRequest(
-        args.video, width, height, args.fps, args.speed, args.camera, args.follow
-    )
-    check_video_request(request, n_uavs)
+    try:
+        request = VideoRequest(
+            args.video,
+            width,
+            height,
+            args.fps,
+            args.speed,
+            args.camera,
+            args.follow,
+            args.spheres,
+            args.predictions,
+        )
+        check_video_request(request, n_uavs)
+    except VideoRequestError as e:
+        field, _, why = str(e).partition(": ")
+        raise VideoRequestError(f"{_FLAGS.get(field, field)}: {why}") from e
     check_gl()
     return request
 
 
 def cmd_render(args: argparse.Namespace) -> int:
-    """``mjdmpc render RUN_FILE --video OUT ...``: exit status 0 when the video is written."""
-    request = video_request_from_args(args)
-    path = render_run_file(args.run_file, request, progress=not args.quiet)
+    """``mjdmpc render RUN_FILE --video OUT ...``: exit status 0 when the video is written.
+
+    A follow camera's UAV is checked against the run before anything is drawn.
+    """
+    arrays, summary = load_run_file(args.run_file)
+    request = video_request_from_args(args, n_uavs=len(arrays["goals"]))
+    path = render_run(arrays, summary, request, progress=not args.quiet)
     print(f"saved {path}")
     return 0
 

@@ -10,14 +10,22 @@ Poses at the frame times: positions are interpolated linearly between the plant'
 attitudes by normalised linear interpolation (nlerp) of quaternions between the recorded ones:
 the MuJoCo plant's true quaternions at each fine sample (``info_fine_quat``), or for the
 kinematic plant the Z-Y-X Euler angles of ``states`` at each control sample.
+
+Predictions at the frame times: a frame between control samples k and k + 1 shows the positions
+the agents shared at step k (``predictions[k]``, (n, H, 3), the h-th at ``t_k + (h + 1) T_c``)
+that still lie ahead of the frame's time.
+
+UAVs are numbered 1..n here as in the plots (``VideoRequest.follow``, the labels in the frames);
+arrays index them from 0.
 """
 
 from __future__ import annotations
 
 import enum
+import json
 import math
-import pickle
 import zipfile
+import zlib
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -50,6 +58,9 @@ MP4_CRF = 20
 
 MP4_PRESET = "veryfast"
 """libx264 speed preset: the flat-shaded frames compress well without the slower searches."""
+
+SUMMARY_KEY = "summary_json"
+"""The member of a saved run's ``.npz`` that holds its summary (``recorder.save``)."""
 
 _PROBE_NAME = ".mjdmpc-video-write-test"
 
@@ -89,8 +100,12 @@ class VideoRequest:
     """Simulated seconds per second of video (1: real time)."""
     camera: Camera = Camera.OVERVIEW
     """Where the video looks from."""
-    follow: int = 0
-    """The UAV the ``follow`` camera follows (agent index, from 0)."""
+    follow: int = 1
+    """The UAV the ``follow`` camera follows: its number, 1..n, as the plots and frames label it."""
+    spheres: bool = True
+    """Draw each UAV's D/2 sphere (faint; red when a pair is closer than D)."""
+    predictions: bool = False
+    """Draw each agent's shared predicted positions as a dotted path ahead of it."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "path", Path(self.path))
@@ -129,9 +144,13 @@ class VideoRequest:
                 f"fps: a .gif plays at most {GIF_MAX_FPS:g} frames per second, got {self.fps}"
             )
         if isinstance(self.follow, bool) or not isinstance(self.follow, int | np.integer):
-            raise VideoRequestError(f"follow: expected a UAV index, got {self.follow!r}")
-        if self.follow < 0:
-            raise VideoRequestError(f"follow: expected a UAV index >= 0, got {self.follow}")
+            raise VideoRequestError(f"follow: expected a UAV number (1..n), got {self.follow!r}")
+        if self.follow < 1:
+            raise VideoRequestError(f"follow: expected a UAV number from 1, got {self.follow}")
+        for name in ("spheres", "predictions"):
+            value = getattr(self, name)
+            if not isinstance(value, bool):
+                raise VideoRequestError(f"{name}: expected True or False, got {value!r}")
 
     @property
     def suffix(self) -> str:
@@ -140,7 +159,7 @@ class VideoRequest:
 
 
 def check_video_request(request: VideoRequest, n_uavs: int | None = None) -> None:
-    """Checks what construction cannot: the output folder is writable, the follow index exists.
+    """Checks what construction cannot: the output folder is writable, the followed UAV exists.
 
     Creates the output folder if needed and writes and removes a probe file in it.
 
@@ -151,10 +170,10 @@ def check_video_request(request: VideoRequest, n_uavs: int | None = None) -> Non
     Raises:
         VideoRequestError: naming the field and the value.
     """
-    if n_uavs is not None and request.follow >= n_uavs:
+    if n_uavs is not None and request.follow > n_uavs:
         raise VideoRequestError(
-            f"follow: UAV index {request.follow} is out of range for {n_uavs} UAVs "
-            f"(expected 0 to {n_uavs - 1})"
+            f"follow: there is no UAV {request.follow} in a run of {n_uavs} UAVs "
+            f"(expected 1 to {n_uavs})"
         )
     path = request.path
     if path.is_dir():
@@ -268,7 +287,7 @@ def check_run(arrays: dict[str, np.ndarray], summary: dict[str, Any], where: str
 
     for key in ("t", "states", "fine_t", "fine_positions", "goals"):
         if key not in arrays:
-            raise fail(f"no array {key!r}: not a saved mjdmpc run")
+            raise fail(f"no array {key!r}")
     for key in ("D_m", "scenario", "controller", "preset", "plant"):
         if key not in summary:
             raise fail(f"the summary has no {key!r}")
@@ -304,25 +323,38 @@ def load_run_file(path: str | Path) -> tuple[dict[str, np.ndarray], dict[str, An
     """A saved run (``recorder.save``'s ``.npz``), checked by :func:`check_run`.
 
     Raises:
-        RunFileError: the file is missing, unreadable or not a complete run.
+        RunFileError: the file is missing, or ``<path> is not a saved mjdmpc run: <why>`` (not a
+            zip archive, truncated or damaged, no run summary, arrays of Python objects, or not a
+            complete run).
     """
     path = Path(path)
     if not path.is_file():
         raise RunFileError(f"{path}: no such run file")
+    where = f"{path} is not a saved mjdmpc run"
+    if not zipfile.is_zipfile(path):
+        raise RunFileError(f"{where}: not a .npz archive (or a truncated one)")
+    try:
+        with zipfile.ZipFile(path) as archive:
+            members = archive.namelist()
+    except (OSError, zipfile.BadZipFile) as e:
+        raise RunFileError(f"{where}: the archive is damaged ({e})") from e
+    if f"{SUMMARY_KEY}.npy" not in members:
+        raise RunFileError(f"{where}: it has no run summary ({SUMMARY_KEY!r})")
     try:
         arrays, summary = recorder.load_run(path)
-    except (
-        OSError,
-        ValueError,
-        KeyError,
-        EOFError,
-        zipfile.BadZipFile,
-        pickle.UnpicklingError,
-    ) as e:
-        raise RunFileError(f"{path}: not a saved mjdmpc run (.npz): {e}") from e
+    except json.JSONDecodeError as e:
+        raise RunFileError(f"{where}: its summary is not JSON ({e})") from e
+    except ValueError as e:
+        # numpy refuses object arrays with advice to unpickle them, which a run never needs
+        why = "it holds Python objects" if "pickle" in str(e) else f"an array is unreadable ({e})"
+        raise RunFileError(f"{where}: {why}") from e
+    except (OSError, EOFError, zipfile.BadZipFile, zlib.error) as e:
+        raise RunFileError(f"{where}: the archive is damaged ({e})") from e
     if not isinstance(summary, dict):
-        raise RunFileError(f"{path}: the summary is {type(summary).__name__}, expected a dict")
-    check_run(arrays, summary, str(path))
+        raise RunFileError(
+            f"{where}: its summary is a JSON {type(summary).__name__}, expected an object"
+        )
+    check_run(arrays, summary, where)
     return arrays, summary
 
 
@@ -354,6 +386,45 @@ def decimate_path(t: np.ndarray, positions: np.ndarray, spacing: float) -> Trail
 
 
 @dataclass(frozen=True)
+class Predictions:
+    """The positions the agents shared at each control step (K steps, n UAVs, H ahead)."""
+
+    t: np.ndarray
+    """Time of each control step, (K,) (s)."""
+    T_c: float
+    """Control period (s): prediction h of step k is for ``t[k] + (h + 1) T_c``."""
+    positions: np.ndarray
+    """Predicted positions, (K, n, H, 3), world ENU (m)."""
+
+    def ahead(self, t: float) -> tuple[np.ndarray, np.ndarray]:
+        """At time ``t``: the latest step's predictions, (n, H, 3), and which lie ahead, (H,)."""
+        k = int(np.clip(np.searchsorted(self.t, t, side="right") - 1, 0, len(self.t) - 1))
+        times = self.t[k] + self.T_c * np.arange(1, self.positions.shape[2] + 1)
+        return self.positions[k], times > t + 1e-9
+
+
+def predictions_of(arrays: dict[str, np.ndarray], where: str) -> Predictions | None:
+    """The run's shared predictions (``predictions``, (K, n, H, 3), and the times ``t``); None
+    for a run without control steps.
+
+    Raises:
+        RunFileError: the run has no predictions, or they do not match its steps and UAVs.
+    """
+    if "predictions" not in arrays:
+        raise RunFileError(f"{where}: no array 'predictions' (the agents' shared predictions)")
+    p, t = arrays["predictions"], arrays["t"]
+    n = len(arrays["goals"])
+    if p.ndim != 4 or p.shape[1:2] != (n,) or p.shape[3] != 3 or len(p) != len(t) - 1:
+        raise RunFileError(
+            f"{where}: array 'predictions' has shape {p.shape}, expected ({len(t) - 1}, {n}, H, 3)"
+        )
+    if len(p) == 0 or p.shape[2] == 0:
+        return None
+    T_c = float(t[1] - t[0])
+    return Predictions(t[:-1], T_c, np.asarray(p, dtype=float))
+
+
+@dataclass(frozen=True)
 class Playback:
     """A run sampled at a video's frame times (J frames, n UAVs)."""
 
@@ -365,8 +436,12 @@ class Playback:
     """UAV attitudes, (J, n, 4) unit [w, x, y, z], body FLU to world ENU."""
     trails: tuple[Trail, ...]
     """Each UAV's whole flown path, decimated; a frame draws the knots up to its time."""
+    starts: np.ndarray
+    """Start positions, (n, 3), world ENU (m)."""
     goals: np.ndarray
     """Goals, (n, 3), world ENU (m)."""
+    predictions: Predictions | None
+    """The agents' shared predictions where the request draws them, else None."""
     volume: np.ndarray
     """Corners [min, max] of the box around starts, goals and flown paths, (2, 3) (m)."""
     D: float
@@ -392,9 +467,10 @@ def playback(
     needed so that all trails together have at most ``trail_knots`` knots.
 
     Raises:
-        RunFileError: the run lacks what a video needs.
+        RunFileError: the run lacks what a video needs (predictions too, if requested).
     """
     n = check_run(arrays, summary, "the run")
+    predicted = predictions_of(arrays, "the run") if request.predictions else None
     fine_t, fine_p = arrays["fine_t"], arrays["fine_positions"]
     t = frame_times(float(fine_t[-1] - fine_t[0]), request.fps, request.speed) + fine_t[0]
     q_t, q = attitude_track(arrays)
@@ -415,7 +491,9 @@ def playback(
         interpolate_positions(fine_t, fine_p, t),
         interpolate_quats(q_t, q, t),
         tuple(decimate_path(fine_t, fine_p[:, i], spacing) for i in range(n)),
+        np.asarray(fine_p[0], dtype=float),
         np.asarray(arrays["goals"], dtype=float),
+        predicted,
         volume,
         float(summary["D_m"]),
         title,

@@ -1,8 +1,8 @@
 """Multi-UAV MuJoCo scene assembled in memory from the one vehicle MJCF.
 
 Each vehicle is the model file attached under a world frame at its start pose, with every name
-prefixed ``uav{i}/`` and its livery material given one colour of a fixed palette. The scene adds
-the physics options, a ground plane, lights and a skybox.
+prefixed ``uav{i}/`` and its livery material given its agent's colour (:mod:`mjdmpc.palette`).
+The scene adds the physics options, a ground plane, lights and a skybox.
 
 Take-off from the ground: the MPC position of a vehicle is its body-frame origin, and the
 scenarios start vehicles at z = 0. The ground plane is therefore placed at
@@ -19,22 +19,10 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
+from mjdmpc import palette
+
 MODEL_PATH = Path(__file__).resolve().parents[2] / "models" / "quadrotor.xml"
 """The default vehicle model."""
-
-PALETTE = (
-    (0.122, 0.467, 0.706, 1.0),
-    (1.000, 0.498, 0.055, 1.0),
-    (0.173, 0.627, 0.173, 1.0),
-    (0.839, 0.153, 0.157, 1.0),
-    (0.580, 0.404, 0.741, 1.0),
-    (0.549, 0.337, 0.294, 1.0),
-    (0.890, 0.467, 0.761, 1.0),
-    (0.498, 0.498, 0.498, 1.0),
-    (0.737, 0.741, 0.133, 1.0),
-    (0.090, 0.745, 0.812, 1.0),
-)
-"""Agent colours (RGBA), in agent order (matplotlib's tab10)."""
 
 LIVERY_MATERIAL = "livery"
 """Material of the vehicle model that takes the agent's colour."""
@@ -88,15 +76,15 @@ def build_scene(
         model_path: Vehicle MJCF with exactly one top-level body (the free-flying root).
         starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
         yaws: Start yaw angles about world z, (n,) (rad).
-        colors: RGBA per vehicle, (n, 4); defaults to :data:`PALETTE` in order.
+        colors: RGBA per vehicle, (n, 4); defaults to :func:`mjdmpc.palette.colors`.
         timestep: Physics time step (s).
 
     Returns:
         The uncompiled scene; vehicle ``i``'s names carry the prefix ``uav{i}/``.
 
     Raises:
-        ValueError: inconsistent shapes, too many vehicles for the palette without ``colors``,
-            or a model without one top-level body or without the livery material.
+        ValueError: inconsistent shapes, or a model without one top-level body or without the
+            livery material.
     """
     starts = np.asarray(starts, dtype=float)
     yaws = np.asarray(yaws, dtype=float)
@@ -105,13 +93,7 @@ def build_scene(
     n = starts.shape[0]
     if yaws.shape != (n,):
         raise ValueError(f"yaws must have shape ({n},), got {yaws.shape}")
-    if colors is None:
-        if n > len(PALETTE):
-            raise ValueError(
-                f"the palette has {len(PALETTE)} colours for {n} vehicles; pass colors"
-            )
-        colors = np.array(PALETTE[:n])
-    colors = np.asarray(colors, dtype=float)
+    colors = palette.colors(n) if colors is None else np.asarray(colors, dtype=float)
     if colors.shape != (n, 4):
         raise ValueError(f"colors must have shape ({n}, 4), got {colors.shape}")
     if not (math.isfinite(timestep) and timestep > 0.0):

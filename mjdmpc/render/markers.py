@@ -1,0 +1,240 @@
+"""Markers added to the MuJoCo scene of each frame, and how large they are drawn.
+
+Each UAV, in its agent's colour: its flown path up to the frame's time (unlit lines), its start
+(a flat translucent pad under its feet) and goal (a translucent cube with solid edges),
+optionally a faint sphere of radius D/2 (two spheres overlap exactly when a pair is closer than
+D) and a dotted path through the positions it last shared (its predictions). A pair closer than
+D is joined by a red line and its spheres turn red and stronger. The box around starts, goals and
+paths is a grey wireframe.
+
+Sizes: in a wide shot a 0.5 m vehicle is a few pixels, so the vehicle model is drawn larger
+(:attr:`MarkerSizes.vehicle_scale`, about its own origin) until it spans
+:data:`VEHICLE_MIN_HEIGHT` of the frame at the camera's distance, and an opaque ball in its
+colour marks its origin (:data:`BODY_MIN_HEIGHT` across), which reads at any distance where the
+grey arms and rotors do not; pads, cubes and dots likewise keep a least size in pixels. The
+overlay's legend says how much larger the vehicles are drawn.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import mujoco
+import numpy as np
+
+from mjdmpc.metrics import pairwise_distances
+from mjdmpc.render.video import Playback, VideoRequest
+
+SPHERE_ALPHA = 0.1
+"""Opacity of the D/2 sphere around each UAV (faint: the vehicle shows through)."""
+CLOSE_SPHERE_ALPHA = 0.3
+"""Opacity of the D/2 spheres of a pair closer than D."""
+GOAL_HALF_M = 0.4
+"""Half the edge of a goal marker, a cube, and the radius of a start pad, at least (m)."""
+GOAL_ALPHA = 0.3
+"""Opacity of the goal cubes and start pads (a UAV inside a cube shows through)."""
+PAD_THICKNESS = 0.1
+"""Thickness of a start pad, over its radius."""
+PREDICTION_ALPHA = 0.9
+"""Opacity of the dots of a predicted path."""
+PREDICTION_DOTS = 24
+"""Most dots of one UAV's predicted path (more dots are spaced wider)."""
+CLOSE_RGBA = (1.0, 0.0, 0.0, 1.0)
+"""Colour of a pair closer than D."""
+VOLUME_RGBA = (0.85, 0.85, 0.85, 1.0)
+"""Colour of the edges of the scenario volume."""
+VEHICLE_MIN_HEIGHT = 1.0 / 16.0
+"""Least drawn span of a vehicle, in frame heights at the camera's distance."""
+BODY_MIN_HEIGHT = 1.0 / 30.0
+"""Diameter of the ball marking a vehicle drawn larger than life, in frame heights."""
+BODY_MIN_PX = 5.0
+"""Least diameter of that ball (pixels)."""
+BODY_EMISSION = 0.4
+"""Emission of the ball (0..1), so that its colour reads on the shaded side too."""
+MARKER_MIN_HEIGHT = 1.0 / 40.0
+"""Least drawn edge of a goal cube (diameter of a start pad), in frame heights."""
+DOT_MIN_PX = 3.0
+"""Least diameter of a prediction dot (pixels); at least a 160th of the frame height."""
+DOT_SPACING = 2.5
+"""Spacing of prediction dots along the path, in dot diameters."""
+
+
+@dataclass(frozen=True)
+class MarkerSizes:
+    """How large the vehicles and markers are drawn in one video."""
+
+    vehicle_scale: float
+    """The vehicle model is drawn this many times its size (>= 1)."""
+    body_radius_m: float
+    """Radius of the ball marking each vehicle's origin (m); 0 at life size (no ball)."""
+    goal_half_m: float
+    """Half the edge of a goal cube, the radius of a start pad (m)."""
+    dot_radius_m: float
+    """Radius of a prediction dot (m)."""
+    line_width_px: float
+    """Width of trails and close-pair lines (pixels)."""
+
+    @staticmethod
+    def for_view(metres_per_px: float, vehicle_radius_m: float, height: int) -> MarkerSizes:
+        """Sizes for a camera at which one pixel spans ``metres_per_px`` (m).
+
+        Args:
+            metres_per_px: Pixel size at the camera's distance from what it looks at (m).
+            vehicle_radius_m: Radius of the vehicle model about its origin (m).
+            height: Frame height (pixels).
+        """
+        frame_m = metres_per_px * height
+        dot_px = max(DOT_MIN_PX, height / 160.0)
+        scale = max(1.0, VEHICLE_MIN_HEIGHT * frame_m / (2.0 * vehicle_radius_m))
+        body_px = max(BODY_MIN_PX, BODY_MIN_HEIGHT * height)
+        return MarkerSizes(
+            vehicle_scale=scale,
+            body_radius_m=0.5 * body_px * metres_per_px if scale > 1.0 else 0.0,
+            goal_half_m=max(GOAL_HALF_M, 0.5 * MARKER_MIN_HEIGHT * frame_m),
+            dot_radius_m=0.5 * dot_px * metres_per_px,
+            line_width_px=max(2.0, height / 180.0),
+        )
+
+
+def dotted(path: np.ndarray, spacing: float, most: int) -> np.ndarray:
+    """Points along a polyline every ``spacing`` of length (wider if that gives more than
+    ``most``), starting one spacing from its first point.
+
+    Args:
+        path: (m, 3) vertices (m).
+        spacing: Length between dots (m), > 0.
+        most: Most dots.
+
+    Returns:
+        (k, 3) dots, k <= most.
+    """
+    if len(path) < 2:
+        return np.zeros((0, 3))
+    length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
+    spacing = max(spacing, length[-1] / most)
+    s = np.arange(1, int(length[-1] / spacing) + 1) * spacing
+    return np.stack([np.interp(s, length, path[:, c]) for c in range(3)], axis=-1)
+
+
+class SceneMarkers:
+    """Appends a frame's markers to a scene after ``mjv_updateScene``."""
+
+    def __init__(
+        self,
+        play: Playback,
+        request: VideoRequest,
+        colors: np.ndarray,
+        sizes: MarkerSizes,
+        feet_m: float = 0.0,
+    ) -> None:
+        """Prepares the markers of a video.
+
+        Args:
+            play: The run at the frame times.
+            request: What is drawn (``spheres``, ``predictions``).
+            colors: RGBA of each UAV, (n, 4), 0..1.
+            sizes: How large markers are drawn.
+            feet_m: Height of a vehicle's origin above its feet (m), where its start pad lies.
+        """
+        self.play = play
+        self.request = request
+        self.sizes = sizes
+        self._pads = play.starts - np.array([0.0, 0.0, feet_m + PAD_THICKNESS * sizes.goal_half_m])
+        self.colors = np.asarray(colors, dtype=np.float32)
+        self.pairs, self.distances = pairwise_distances(play.positions)
+        self._identity = np.eye(3).ravel()
+        self._zero = np.zeros(3)
+        self._translucent = self.colors.copy()
+        self._translucent[:, 3] = GOAL_ALPHA
+        self._dots = self.colors.copy()
+        self._dots[:, 3] = PREDICTION_ALPHA
+        self._halo = self.colors.copy()
+        self._halo[:, 3] = SPHERE_ALPHA
+        self._red = np.array(CLOSE_RGBA, dtype=np.float32)
+        self._red_halo = self._red.copy()
+        self._red_halo[3] = CLOSE_SPHERE_ALPHA
+        self._opaque = self.colors.copy()
+        self._opaque[:, 3] = 1.0
+
+    @property
+    def budget(self) -> int:
+        """Most geoms added to one frame."""
+        n = self.play.n
+        dots = n * PREDICTION_DOTS if self.play.predictions is not None else 0
+        trails = sum(len(trail.t) for trail in self.play.trails)
+        return trails + 6 * n + len(self.pairs) + dots + 1
+
+    def _add(self, scene: mujoco.MjvScene, kind: int, rgba: np.ndarray) -> mujoco.MjvGeom:
+        if scene.ngeom >= scene.maxgeom:
+            raise RuntimeError(f"scene full: {scene.maxgeom} geoms (budget {self.budget})")
+        geom = scene.geoms[scene.ngeom]
+        mujoco.mjv_initGeom(geom, kind, self._zero, self._zero, self._identity, rgba)
+        geom.category = mujoco.mjtCatBit.mjCAT_DECOR
+        geom.objtype, geom.objid, geom.segid = mujoco.mjtObj.mjOBJ_UNKNOWN, -1, -1
+        scene.ngeom += 1
+        return geom
+
+    def _line(self, scene: mujoco.MjvScene, a: np.ndarray, b: np.ndarray, rgba: np.ndarray) -> None:
+        geom = self._add(scene, mujoco.mjtGeom.mjGEOM_LINE, rgba)
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, self.sizes.line_width_px, a, b)
+
+    def _solid(
+        self,
+        scene: mujoco.MjvScene,
+        kind: int,
+        centre: np.ndarray,
+        size: float | tuple[float, float, float],
+        rgba: np.ndarray,
+    ) -> None:
+        geom = self._add(scene, kind, rgba)
+        geom.size[:] = size
+        geom.pos[:] = centre
+
+    def add(self, scene: mujoco.MjvScene, j: int) -> None:
+        """Adds frame j's markers."""
+        play, sizes = self.play, self.sizes
+        close = [p for p, d in zip(self.pairs, self.distances[j], strict=True) if d < play.D]
+        near = {i for p in close for i in p}
+        box = self._add(scene, mujoco.mjtGeom.mjGEOM_LINEBOX, np.array(VOLUME_RGBA, np.float32))
+        box.pos[:] = play.volume.mean(axis=0)
+        box.size[:] = 0.5 * (play.volume[1] - play.volume[0])
+        half = sizes.goal_half_m
+        pad = (half, half, PAD_THICKNESS * half)
+        for i, trail in enumerate(play.trails):
+            knots = int(np.searchsorted(trail.t, play.t[j], side="right"))
+            path = np.concatenate([trail.positions[:knots], play.positions[j, i][None]])
+            for a, b in zip(path[:-1], path[1:], strict=True):
+                self._line(scene, a, b, self.colors[i])
+            self._solid(scene, mujoco.mjtGeom.mjGEOM_BOX, play.goals[i], half, self._translucent[i])
+            self._solid(scene, mujoco.mjtGeom.mjGEOM_LINEBOX, play.goals[i], half, self._opaque[i])
+            self._solid(
+                scene, mujoco.mjtGeom.mjGEOM_CYLINDER, self._pads[i], pad, self._translucent[i]
+            )
+        if sizes.body_radius_m > 0.0:
+            for i in range(play.n):
+                centre = play.positions[j, i]
+                self._solid(
+                    scene,
+                    mujoco.mjtGeom.mjGEOM_SPHERE,
+                    centre,
+                    sizes.body_radius_m,
+                    self._opaque[i],
+                )
+                scene.geoms[scene.ngeom - 1].emission = BODY_EMISSION
+        if self.request.spheres:
+            for i in range(play.n):
+                rgba = self._red_halo if i in near else self._halo[i]
+                centre = play.positions[j, i]
+                self._solid(scene, mujoco.mjtGeom.mjGEOM_SPHERE, centre, play.D / 2, rgba)
+        if play.predictions is not None:
+            self._add_predictions(scene, j)
+        for a, b in close:
+            self._line(scene, play.positions[j, a], play.positions[j, b], self._red)
+
+    def _add_predictions(self, scene: mujoco.MjvScene, j: int) -> None:
+        play, r = self.play, self.sizes.dot_radius_m
+        predicted, ahead = play.predictions.ahead(play.t[j])
+        for i in range(play.n):
+            path = np.concatenate([play.positions[j, i][None], predicted[i, ahead]])
+            for dot in dotted(path, 2.0 * r * DOT_SPACING, PREDICTION_DOTS):
+                self._solid(scene, mujoco.mjtGeom.mjGEOM_SPHERE, dot, r, self._dots[i])

@@ -1,0 +1,233 @@
+"""Text and symbols drawn over a rendered frame: status lines, UAV numbers, a legend.
+
+At the top, on a band darkened to half: the run, then the simulated time with the minimum
+separation, then (follow camera) which UAV the camera follows, in its colour. Beside each UAV
+(up to :data:`LABELLED_MAX` UAVs) its number 1..n in its colour, as the plots number them. At the
+bottom left, a legend of the markers: flown path, start pad, goal cube, D/2 sphere, predicted
+path, a pair closer than D, and how much larger than life the vehicles are drawn (left out of
+frames too small for it to fit in :data:`LEGEND_MAX_HEIGHT` of their height).
+
+The number labels and the legend are drawn once into small RGBA images and blended into each
+frame, so a frame costs a few array operations beyond the status text.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+from PIL import Image, ImageDraw, ImageFont
+
+from mjdmpc.render.video import Camera, Playback, VideoRequest
+
+TEXT_HEIGHT = 1.0 / 30.0
+"""Text size, in frame heights; smaller where a status line would not fit."""
+TEXT_MIN_PX = 6
+"""Smallest text size (pixels)."""
+TEXT_RGB = (255, 255, 255)
+"""Colour of the status and legend text."""
+ICON_RGB = (215, 215, 215)
+"""Colour of the legend's symbols (each marker takes its UAV's colour in the scene)."""
+CLOSE_RGB = (255, 0, 0)
+"""Colour of the legend's close-pair line (the scene's close-pair colour)."""
+BAND_ALPHA = 0.5
+"""How much the bands behind the status lines and the legend darken the frame."""
+LABELLED_MAX = 20
+"""Up to this many UAVs each is labelled with its number."""
+LEGEND_MAX_HEIGHT = 0.15
+"""A legend taller than this share of the frame (tiny frames) is left out."""
+
+
+def _font(size: int) -> ImageFont.FreeTypeFont:
+    return ImageFont.load_default(size=size)
+
+
+def _rgb(rgba: np.ndarray) -> tuple[int, int, int]:
+    return tuple(int(round(255 * c)) for c in rgba[:3])
+
+
+@dataclass(frozen=True)
+class Sprite:
+    """A small RGBA image to blend into frames."""
+
+    rgb: np.ndarray
+    """(h, w, 3) float, 0..255."""
+    alpha: np.ndarray
+    """(h, w, 1) float, 0..1."""
+
+    @staticmethod
+    def of(image: Image.Image) -> Sprite:
+        """The sprite of an RGBA image."""
+        array = np.asarray(image.convert("RGBA"), dtype=np.float32)
+        return Sprite(array[..., :3], array[..., 3:] / 255.0)
+
+    def blend(self, frame: np.ndarray, column: int, row: int) -> None:
+        """Blends into ``frame`` (H, W, 3) uint8 with the top-left corner at (column, row),
+        clipped to the frame."""
+        h, w = self.alpha.shape[:2]
+        r0, c0 = max(row, 0), max(column, 0)
+        r1, c1 = min(row + h, frame.shape[0]), min(column + w, frame.shape[1])
+        if r0 >= r1 or c0 >= c1:
+            return
+        a = self.alpha[r0 - row : r1 - row, c0 - column : c1 - column]
+        src = self.rgb[r0 - row : r1 - row, c0 - column : c1 - column]
+        dst = frame[r0:r1, c0:c1]
+        dst[...] = (src * a + dst * (1.0 - a) + 0.5).astype(np.uint8)
+
+
+def _label(text: str, rgb: tuple[int, int, int], size: int) -> Sprite:
+    """``text`` in ``rgb`` with a black outline, on a transparent background."""
+    font = _font(size)
+    stroke = max(1, size // 8)
+    left, top, right, bottom = font.getbbox(text, stroke_width=stroke)
+    image = Image.new("RGBA", (right - left + 2, bottom - top + 2), (0, 0, 0, 0))
+    pen = ImageDraw.Draw(image)
+    pen.text((1 - left, 1 - top), text, rgb, font, stroke_width=stroke, stroke_fill=(0, 0, 0))
+    return Sprite.of(image)
+
+
+def legend_entries(request: VideoRequest, vehicle_scale: float) -> list[tuple[str, str]]:
+    """The legend's (symbol, text) pairs for a request, in order."""
+    entries = [("line", "path"), ("pad", "start"), ("cube", "goal")]
+    if request.spheres:
+        entries.append(("circle", "D/2 sphere"))
+    if request.predictions:
+        entries.append(("dots", "predicted"))
+    entries.append(("close", "closer than D"))
+    if vehicle_scale > 1.05:
+        entries.append(("", f"UAVs drawn {vehicle_scale:.0f}x size"))
+    return entries
+
+
+def _symbol(pen: ImageDraw.ImageDraw, kind: str, x: int, y: int, size: int) -> None:
+    """Draws a legend symbol in the box (x, y) .. (x + size, y + size)."""
+    w = max(1, size // 6)
+    mid = y + size // 2
+    if kind == "line":
+        pen.line((x, mid, x + size, mid), ICON_RGB, w)
+    elif kind == "close":
+        pen.line((x, mid, x + size, mid), CLOSE_RGB, w)
+    elif kind == "pad":
+        pen.ellipse((x, mid - size // 4, x + size, mid + size // 4), ICON_RGB)
+    elif kind == "cube":
+        inset = size // 6
+        pen.rectangle((x + inset, y + inset, x + size - inset, y + size - inset), ICON_RGB)
+    elif kind == "circle":
+        pen.ellipse((x, y, x + size, y + size), outline=ICON_RGB, width=w)
+    elif kind == "dots":
+        r = max(1, size // 8)
+        for k in range(3):
+            cx = x + r + k * (size - 2 * r) // 2
+            pen.ellipse((cx - r, mid - r, cx + r, mid + r), ICON_RGB)
+
+
+def legend(entries: list[tuple[str, str]], width: int, size: int) -> Sprite:
+    """The legend on a half-dark band: entries left to right, wrapped to ``width`` pixels."""
+    font = _font(size)
+    margin, gap = max(2, size // 3), size
+    rows: list[list[tuple[str, str, int]]] = [[]]
+    x, used = margin, 0
+    for kind, text in entries:
+        item = (size + margin if kind else 0) + round(font.getlength(text))
+        if rows[-1] and x + item > width - margin:
+            rows.append([])
+            x = margin
+        rows[-1].append((kind, text, x))
+        used = max(used, x + item)
+        x += item + gap
+    line = round(1.25 * size)
+    image = Image.new("RGBA", (min(width, used + margin), len(rows) * line + 2 * margin))
+    image.paste((0, 0, 0, round(255 * BAND_ALPHA)), (0, 0, *image.size))
+    pen = ImageDraw.Draw(image)
+    for r, row in enumerate(rows):
+        y = margin + r * line
+        for kind, text, x0 in row:
+            if kind:
+                _symbol(pen, kind, x0, y + (line - size) // 2, size)
+            tx = x0 + (size + margin if kind else 0)
+            pen.text((tx, y), text, TEXT_RGB + (255,), font)
+    return Sprite.of(image)
+
+
+class Overlay:
+    """Draws the status lines, the UAV numbers and the legend into each frame."""
+
+    def __init__(
+        self,
+        play: Playback,
+        distances: np.ndarray,
+        request: VideoRequest,
+        colors: np.ndarray,
+        vehicle_scale: float,
+    ) -> None:
+        """Lays the overlay out for the request's frame size.
+
+        Args:
+            play: The run at the frame times.
+            distances: Pairwise distances at each frame, (J, n (n - 1) / 2) (m).
+            request: Frame size, rate, camera, what is drawn.
+            colors: RGBA of each UAV, (n, 4), 0..1.
+            vehicle_scale: How many times their size the vehicles are drawn.
+        """
+        self.play = play
+        self.distances = distances
+        # enough decimals that successive frame times print differently (step >= 2 units)
+        self.decimals = max(1, math.ceil(math.log10(2.0 * request.fps / request.speed)))
+        self.lines = [play.title, ""]
+        self.follow_rgb = None
+        if request.camera is Camera.FOLLOW:
+            self.lines.append(f"camera follows UAV {request.follow}")
+            self.follow_rgb = _rgb(colors[request.follow - 1])
+        widest = [*self.lines[:1], f"{self.text(len(play.t) - 1)}  < D", *self.lines[2:]]
+        size = max(TEXT_MIN_PX, round(request.height * TEXT_HEIGHT))
+        self.font = _font(size)
+        while size > TEXT_MIN_PX and max(map(self.font.getlength, widest)) > request.width - 4:
+            size -= 1
+            self.font = _font(size)
+        self.line = round(1.25 * size)
+        self.margin = max(2, size // 3)
+        self.band_width = round(max(map(self.font.getlength, widest))) + 2 * self.margin
+        self.labels = (
+            [_label(str(i + 1), _rgb(colors[i]), size) for i in range(play.n)]
+            if play.n <= LABELLED_MAX
+            else []
+        )
+        key = legend(legend_entries(request, vehicle_scale), request.width, size)
+        self.legend = key if key.alpha.shape[0] <= LEGEND_MAX_HEIGHT * request.height else None
+
+    def text(self, j: int) -> str:
+        """Frame j's time and minimum-separation line."""
+        play = self.play
+        d = self.distances[j].min() if self.distances.shape[1] else math.inf
+        closest = f"{d:.2f} m" if math.isfinite(d) else "-"
+        flag = "  < D" if d < play.D else ""
+        return f"t = {play.t[j]:.{self.decimals}f} s   d_min = {closest} (D = {play.D:g} m){flag}"
+
+    def draw(self, frame: np.ndarray, j: int, anchors: np.ndarray, visible: np.ndarray) -> None:
+        """Writes frame j's overlay into ``frame`` (H, W, 3) uint8 in place.
+
+        Args:
+            frame: The rendered frame.
+            j: Frame index.
+            anchors: Where each UAV's number goes, (n, 2) [column, row] of its bottom-left
+                corner (pixels).
+            visible: Which UAVs are in front of the camera, (n,) bool.
+        """
+        for sprite, (column, row), shown in zip(self.labels, anchors, visible, strict=False):
+            if shown:
+                sprite.blend(frame, round(column), round(row) - sprite.alpha.shape[0])
+        if self.legend is not None:
+            self.legend.blend(frame, 0, frame.shape[0] - self.legend.alpha.shape[0])
+        lines = list(self.lines)
+        lines[1] = self.text(j)
+        rows = min(frame.shape[0], len(lines) * self.line + 2 * self.margin)
+        band = frame[:rows, : self.band_width]
+        np.right_shift(band, 1, out=band)
+        strip = Image.fromarray(frame[:rows])
+        pen = ImageDraw.Draw(strip)
+        for k, text in enumerate(lines):
+            rgb = self.follow_rgb if k == 2 else TEXT_RGB
+            stroke = {"stroke_width": 1, "stroke_fill": (0, 0, 0)} if k == 2 else {}
+            pen.text((self.margin, self.margin + k * self.line), text, rgb, self.font, **stroke)
+        frame[:rows] = np.asarray(strip)
