@@ -31,6 +31,8 @@ __all__ = [
     "euler_from_rotation",
     "flu_to_frd",
     "frd_to_flu",
+    "geodetic_to_ecef",
+    "geodetic_to_enu",
     "ned_to_enu",
     "rotation_from_euler",
     "wrap_angle",
@@ -284,3 +286,61 @@ def yaw_rate_from_body_rates(euler: ArrayLike, body_rates: ArrayLike) -> FloatAr
     rates = _vectors(body_rates, "body_rates")
     phi, theta = angles[..., 0], angles[..., 1]
     return (np.sin(phi) * rates[..., 1] + np.cos(phi) * rates[..., 2]) / np.cos(theta)
+
+
+WGS84_A = 6378137.0
+"""WGS-84 semi-major axis, m."""
+
+WGS84_F = 1.0 / 298.257223563
+"""WGS-84 flattening."""
+
+_WGS84_E2 = WGS84_F * (2.0 - WGS84_F)
+
+
+def geodetic_to_ecef(lat_deg: ArrayLike, lon_deg: ArrayLike, alt_m: ArrayLike) -> FloatArray:
+    """WGS-84 geodetic coordinates -> Earth-centred, Earth-fixed position.
+
+    Args:
+        lat_deg: (...) latitude, degrees north.
+        lon_deg: (...) longitude, degrees east.
+        alt_m: (...) height above the ellipsoid, m (an AMSL altitude works the same for points
+            a few km apart: the geoid offset cancels).
+
+    Returns:
+        (..., 3) ECEF position, m.
+    """
+    lat = np.radians(np.asarray(lat_deg, dtype=float))
+    lon = np.radians(np.asarray(lon_deg, dtype=float))
+    alt = np.asarray(alt_m, dtype=float)
+    n = WGS84_A / np.sqrt(1.0 - _WGS84_E2 * np.sin(lat) ** 2)
+    return np.stack(
+        [
+            (n + alt) * np.cos(lat) * np.cos(lon),
+            (n + alt) * np.cos(lat) * np.sin(lon),
+            (n * (1.0 - _WGS84_E2) + alt) * np.sin(lat),
+        ],
+        axis=-1,
+    )
+
+
+def geodetic_to_enu(
+    lat_deg: ArrayLike,
+    lon_deg: ArrayLike,
+    alt_m: ArrayLike,
+    ref: tuple[float, float, float],
+) -> FloatArray:
+    """Geodetic points -> ENU in the tangent frame at ``ref`` (exact, through ECEF).
+
+    Args:
+        lat_deg, lon_deg, alt_m: (...) the points, degrees and m.
+        ref: ``(lat_deg, lon_deg, alt_m)`` of the tangent frame's origin.
+
+    Returns:
+        (..., 3) ENU position relative to ``ref``, m.
+    """
+    ref_lat, ref_lon, ref_alt = (float(v) for v in ref)
+    d = geodetic_to_ecef(lat_deg, lon_deg, alt_m) - geodetic_to_ecef(ref_lat, ref_lon, ref_alt)
+    sl, cl = np.sin(np.radians(ref_lat)), np.cos(np.radians(ref_lat))
+    so, co = np.sin(np.radians(ref_lon)), np.cos(np.radians(ref_lon))
+    ecef_to_enu = np.array([[-so, co, 0.0], [-sl * co, -sl * so, cl], [cl * co, cl * so, sl]])
+    return d @ ecef_to_enu.T

@@ -66,7 +66,8 @@ def test_type_masks_documented_values():
     position = bits["AX"] | bits["AY"] | bits["AZ"] | bits["YAW"]
     assert TYPE_MASK_POSITION_VELOCITY_YAW_RATE == position == 0x05C0 == 1472
     assert SetpointMode.VELOCITY_LOCAL_NED.frame == mavlink2.MAV_FRAME_LOCAL_NED == 1
-    assert SetpointMode.VELOCITY_BODY_FRD.frame == mavlink2.MAV_FRAME_BODY_FRD == 12
+    # SET_POSITION_TARGET_LOCAL_NED's body frame is MAV_FRAME_BODY_NED (8); 12 is not defined.
+    assert SetpointMode.VELOCITY_BODY_FRD.frame == mavlink2.MAV_FRAME_BODY_NED == 8
 
 
 @pytest.mark.parametrize(
@@ -198,7 +199,7 @@ def _message(**fields) -> mavlink2.MAVLink_set_position_target_local_ned_message
         ({"type_mask": 0}, UnsupportedSetpointError, r"type_mask=0x0000"),
         ({"type_mask": 0x0DC7}, UnsupportedSetpointError, r"type_mask=0x0DC7 \(3527\)"),
         (
-            {"coordinate_frame": 12, "type_mask": TYPE_MASK_POSITION_VELOCITY_YAW_RATE},
+            {"coordinate_frame": 8, "type_mask": TYPE_MASK_POSITION_VELOCITY_YAW_RATE},
             UnsupportedSetpointError,
             "type_mask=0x05C0",
         ),
@@ -207,7 +208,7 @@ def _message(**fields) -> mavlink2.MAVLink_set_position_target_local_ned_message
             UnsupportedSetpointError,
             r"coordinate_frame=0 \(MAV_FRAME_GLOBAL",
         ),
-        ({"coordinate_frame": 8}, UnsupportedSetpointError, "MAV_FRAME_BODY_NED"),
+        ({"coordinate_frame": 12}, UnsupportedSetpointError, r"12 \(MAV_FRAME_BODY_FRD\)"),
         ({"coordinate_frame": 99}, UnsupportedSetpointError, r"coordinate_frame=99 \(unknown\)"),
     ],
 )
@@ -221,7 +222,7 @@ def test_decode_rejects_other_messages_and_missing_attitude():
     with pytest.raises(UnsupportedSetpointError, match="type=HEARTBEAT"):
         decode_setpoint(heartbeat)
     with pytest.raises(ValueError, match="attitude is required"):
-        decode_setpoint(_message(coordinate_frame=mavlink2.MAV_FRAME_BODY_FRD))
+        decode_setpoint(_message(coordinate_frame=mavlink2.MAV_FRAME_BODY_NED))
 
 
 def test_decode_ignores_nan_in_ignored_fields():

@@ -129,3 +129,27 @@ def mode_name(autopilot: Autopilot, custom_mode: int) -> str:
         except ValueError:
             return f"MODE{custom_mode}"
     return f"custom mode {custom_mode}"
+
+
+def is_offboard(autopilot: Autopilot, custom_mode: int) -> bool:
+    """Whether a heartbeat's custom mode is the one offboard setpoints are followed in: PX4's
+    OFFBOARD, ArduCopter's GUIDED. False for other autopilots."""
+    if autopilot is Autopilot.PX4:
+        return Px4Mode.from_custom_mode(custom_mode).main == Px4MainMode.OFFBOARD
+    if autopilot is Autopilot.ARDUPILOT:
+        return custom_mode == CopterMode.GUIDED
+    return False
+
+
+def set_mode_params(autopilot: Autopilot, mode: Px4Mode | CopterMode) -> tuple[float, float, float]:
+    """DO_SET_MODE param1..param3 that ask ``autopilot`` for ``mode``.
+
+    Raises:
+        ValueError: The mode is not one of the autopilot's (or the autopilot is neither PX4 nor
+            ArduPilot).
+    """
+    if autopilot is Autopilot.PX4 and isinstance(mode, Px4Mode):
+        return (float(CUSTOM_MODE_ENABLED), float(mode.main), float(mode.sub))
+    if autopilot is Autopilot.ARDUPILOT and isinstance(mode, CopterMode):
+        return (float(CUSTOM_MODE_ENABLED), float(mode.value), 0.0)
+    raise ValueError(f"mode={mode!r} is not a flight mode of autopilot={autopilot.value}")

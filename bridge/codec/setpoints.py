@@ -90,9 +90,14 @@ class SetpointMode(enum.Enum):
     VELOCITY_LOCAL_NED = (mavlink2.MAV_FRAME_LOCAL_NED, TYPE_MASK_VELOCITY_YAW_RATE)
     """World NED velocity + yaw rate (MAV_FRAME_LOCAL_NED = 1, mask 1479). The default."""
 
-    VELOCITY_BODY_FRD = (mavlink2.MAV_FRAME_BODY_FRD, TYPE_MASK_VELOCITY_YAW_RATE)
-    """FRD body velocity + yaw rate (MAV_FRAME_BODY_FRD = 12, mask 1479). Autopilots differ in
-    rotating it by full attitude or by heading only (ArduPilot: heading only)."""
+    VELOCITY_BODY_FRD = (mavlink2.MAV_FRAME_BODY_NED, TYPE_MASK_VELOCITY_YAW_RATE)
+    """FRD body velocity + yaw rate, sent as MAV_FRAME_BODY_NED = 8 (mask 1479), the body frame
+    SET_POSITION_TARGET_LOCAL_NED defines (MAV_FRAME_BODY_FRD = 12 is not one of its frames; PX4
+    rejects it as unsupported). Despite its name, PX4 reads frame 8 velocities as FRD body
+    vectors and rotates them into NED by the full attitude quaternion
+    (``mavlink_receiver.cpp``: ``R * velocity_body_sp``); the yaw rate stays the NED one.
+    ArduPilot rotates frame 8 by the heading only. The decoder here rotates by full attitude, as
+    PX4 does."""
 
     POSITION_VELOCITY_LOCAL_NED = (
         mavlink2.MAV_FRAME_LOCAL_NED,
@@ -382,7 +387,7 @@ def decode_setpoint(
     Args:
         msg: The received message.
         attitude: (3,) the vehicle's attitude ``(phi, theta, psi)``, ENU/FLU, rad; required for
-            MAV_FRAME_BODY_FRD setpoints, which are rotated by the full attitude.
+            MAV_FRAME_BODY_NED setpoints (FRD body velocities, rotated by the full attitude).
         limits: Bounds to clamp to (the result's ``clamped`` says whether they cut); None
             leaves the values as received.
 
@@ -409,7 +414,7 @@ def decode_setpoint(
 
     if mode is SetpointMode.VELOCITY_BODY_FRD:
         if attitude is None:
-            raise ValueError("attitude is required to decode a MAV_FRAME_BODY_FRD setpoint")
+            raise ValueError("attitude is required to decode a MAV_FRAME_BODY_NED setpoint")
         euler = np.asarray(attitude, dtype=float)
         if euler.shape != (3,) or not np.all(np.isfinite(euler)):
             raise ValueError(f"attitude must be a finite (3,) array, got {attitude!r}")

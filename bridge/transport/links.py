@@ -16,6 +16,11 @@ itself with the MAVLink 2 ``common`` dialect, for three reasons:
   within its datagram is counted as ``"truncated"`` and dropped (MAVLink frames never span UDP
   datagrams), so it cannot swallow the next datagram.
 
+Signing (MAVLink 2, optional, :class:`LinkSigning`): every frame sent is signed with the
+link's 32-byte secret key; received frames that are unsigned or whose signature does not check
+out (wrong key, replayed timestamp) are dropped and counted as ``unsigned`` and
+``bad_signature`` in :attr:`LinkStats.bad_data`.
+
 The .tlog is the standard format read by ``mavutil.mavlink_connection(path)`` and
 ``mavlogdump.py``: each frame prefixed by its big-endian uint64 wall-clock time in microseconds
 since the epoch (low two bits, a link id in MAVProxy's logs, are zero). It holds every frame
@@ -34,7 +39,7 @@ import struct
 import threading
 import time
 from collections import Counter
-from collections.abc import Mapping
+from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from types import MappingProxyType, TracebackType
 from typing import BinaryIO, Final
@@ -45,7 +50,7 @@ from pymavlink.dialects.v20 import common as mavlink2
 from bridge.codec.identity import MavIdentity
 from bridge.errors import LinkError, MessageEncodeError
 
-__all__ = ["LinkStats", "MavLink"]
+__all__ = ["LinkSigning", "LinkStats", "MavLink", "split_urls", "wait_readable"]
 
 logger = logging.getLogger(__name__)
 
@@ -75,6 +80,110 @@ def _bad_data_kind(reason: str) -> str:
     return "other"
 
 
+_SIGNING_EPOCH_S: Final = 1420070400  # 2015-01-01, the origin of MAVLink signing timestamps
+_SIGNING_TICKS_PER_S: Final = 100_000  # signing timestamps count 10 microseconds
+_MAVLINK2_MAGIC: Final = 0xFD
+_IFLAG_SIGNED: Final = 0x01
+
+
+def split_urls(text: str) -> tuple[str, ...]:
+    """The connection strings of a comma-separated list ``URL[,URL...]``.
+
+    A part that is only digits is the baud rate of the serial URL before it
+    (``/dev/ttyACM0,921600``), as mavutil writes them.
+
+    Raises:
+        ValueError: No URL, or an empty one.
+    """
+    urls: list[str] = []
+    for part in text.split(","):
+        part = part.strip()
+        if part.isdigit() and urls:
+            urls[-1] = f"{urls[-1]},{part}"
+        elif part:
+            urls.append(part)
+        else:
+            raise ValueError(f"empty connection string in {text!r}")
+    return tuple(urls)
+
+
+@dataclass(frozen=True)
+class LinkSigning:
+    """MAVLink 2 signing of a link: the shared secret key and this end's link id."""
+
+    secret_key: bytes
+    """The 32-byte secret key both ends share."""
+
+    link_id: int = 0
+    """This end's signing link id, 0..255 (tells apart links of the same system)."""
+
+    allow_unsigned: bool = False
+    """Accept unsigned frames too (they are still counted as ``unsigned``); for migrating a
+    fleet, not for flying."""
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.secret_key, bytes) or len(self.secret_key) != 32:
+            size = len(self.secret_key) if isinstance(self.secret_key, bytes) else None
+            raise ValueError(f"secret_key must be 32 bytes, got {size!r} bytes")
+        link_id = self.link_id
+        if isinstance(link_id, bool) or not isinstance(link_id, int) or not 0 <= link_id <= 255:
+            raise ValueError(f"link_id must be an int in 0..255, got {link_id!r}")
+
+    @classmethod
+    def from_key_file(cls, path: str | os.PathLike[str], **kwargs: object) -> LinkSigning:
+        """The signing of a key file: 64 hex digits (whitespace ignored) or 32 raw bytes.
+
+        Raises:
+            ValueError: The file cannot be read or holds neither form (the message names it).
+        """
+        try:
+            data = open(path, "rb").read()
+        except OSError as exc:
+            raise ValueError(f"signing key file {str(path)!r}: {exc.strerror}") from exc
+        text = data.strip()
+        if len(text) == 64:
+            try:
+                return cls(bytes.fromhex(text.decode("ascii")), **kwargs)
+            except (UnicodeDecodeError, ValueError):
+                pass
+        if len(data) == 32:
+            return cls(data, **kwargs)
+        raise ValueError(
+            f"signing key file {str(path)!r} must hold 64 hex digits or 32 raw bytes, "
+            f"got {len(data)} bytes"
+        )
+
+    def apply(self, mav: mavlink2.MAVLink, *, sign_outgoing: bool) -> None:
+        """Set up a pymavlink encoder or parser with this key."""
+        mav.signing.secret_key = self.secret_key
+        mav.signing.link_id = self.link_id
+        mav.signing.sign_outgoing = sign_outgoing
+        mav.signing.timestamp = int((time.time() - _SIGNING_EPOCH_S) * _SIGNING_TICKS_PER_S)
+        mav.signing.allow_unsigned_callback = _accept_unsigned if self.allow_unsigned else None
+
+
+def _accept_unsigned(_mav: mavlink2.MAVLink, _message_id: int) -> bool:
+    return True
+
+
+def _signature_kind(data: bytes) -> str:
+    """unsigned or bad_signature, from the incompat flags of the frame pymavlink refused."""
+    signed = len(data) > 2 and data[0] == _MAVLINK2_MAGIC and data[2] & _IFLAG_SIGNED
+    return "bad_signature" if signed else "unsigned"
+
+
+def wait_readable(links: Sequence[MavLink], timeout: float) -> None:
+    """Wait until one of ``links`` may have input, at most ``timeout`` s."""
+    fds = [fd for link in links if (fd := link.fileno()) is not None]
+    if not fds:
+        time.sleep(min(max(timeout, 0.0), _IDLE_SLEEP_S))
+        return
+    try:
+        select.select(fds, [], [], max(timeout, 0.0))
+    except (OSError, ValueError):
+        time.sleep(min(max(timeout, 0.0), _IDLE_SLEEP_S))
+
+
 class _Transport(enum.Enum):
     UDP = enum.auto()
     TCP = enum.auto()
@@ -98,9 +207,9 @@ class LinkStats:
     """Valid (CRC-checked) messages received, per source system id."""
 
     bad_data: Mapping[str, int]
-    """Rejected input by kind: bad_prefix, bad_crc, bad_length, bad_flags, bad_signature,
-    bad_payload, unknown_message (an id outside the common dialect), truncated, parser_error,
-    other."""
+    """Rejected input by kind: bad_prefix, bad_crc, bad_length, bad_flags, unsigned and
+    bad_signature (with signing on), bad_payload, unknown_message (an id outside the common
+    dialect), truncated, parser_error, other."""
 
     recv_errors: int
     """Transport errors while reading."""
@@ -141,6 +250,7 @@ class MavLink:
             Log files are refused.
         identity: The default sender (source system and component of frames sent).
         tlog_path: Where to record every frame sent and received; None records nothing.
+        signing: Sign what is sent and drop unsigned or badly signed input; None: no signing.
     """
 
     def __init__(
@@ -149,6 +259,7 @@ class MavLink:
         identity: MavIdentity,
         *,
         tlog_path: str | os.PathLike[str] | None = None,
+        signing: LinkSigning | None = None,
     ) -> None:
         if not isinstance(url, str) or not url:
             raise ValueError(f"url must be a non-empty connection string, got {url!r}")
@@ -157,6 +268,9 @@ class MavLink:
         self._url = url
         self._identity = identity
         self._tlog_path = tlog_path
+        if signing is not None and not isinstance(signing, LinkSigning):
+            raise ValueError(f"signing must be a LinkSigning or None, got {signing!r}")
+        self._signing = signing
         self._conn: mavutil.mavfile | None = None
         self._transport = _Transport.OTHER
         self._datagram = False
@@ -181,11 +295,22 @@ class MavLink:
         self._reads = 0
         self._tlog_records = 0
 
-    @staticmethod
-    def _new_parser() -> mavlink2.MAVLink:
+    def _new_parser(self) -> mavlink2.MAVLink:
         parser = mavlink2.MAVLink(None)
         parser.robust_parsing = True
+        if self._signing is not None:
+            self._signing.apply(parser, sign_outgoing=False)
         return parser
+
+    @property
+    def signing(self) -> LinkSigning | None:
+        """The link's signing, None when it does not sign."""
+        return self._signing
+
+    def fileno(self) -> int | None:
+        """The file descriptor to wait on for input; None when closed or not selectable."""
+        conn = self._conn
+        return None if conn is None else conn.fd
 
     @property
     def url(self) -> str:
@@ -320,6 +445,8 @@ class MavLink:
             encoder = self._encoders.get(sender)
             if encoder is None:
                 encoder = mavlink2.MAVLink(None, sender.system_id, sender.component_id)
+                if self._signing is not None:
+                    self._signing.apply(encoder, sign_outgoing=True)
                 self._encoders[sender] = encoder
             try:
                 frame = bytes(msg.pack(encoder))
@@ -436,7 +563,10 @@ class MavLink:
             msg = self._parser.parse_char(data)
             while msg is not None:
                 if msg.get_type() == "BAD_DATA":
-                    bad[_bad_data_kind(msg.reason)] += 1
+                    kind = _bad_data_kind(msg.reason)
+                    if kind == "bad_signature":
+                        kind = _signature_kind(bytes(msg.data))
+                    bad[kind] += 1
                 elif isinstance(msg, mavlink2.MAVLink_unknown):
                     bad["unknown_message"] += 1
                 else:
