@@ -1,31 +1,42 @@
-"""SITL-style MAVLink endpoint: a scenario's UAVs in MuJoCo, flown by setpoints over MAVLink.
+"""SITL-style MAVLink endpoint: a scenario's UAVs in MuJoCo, flown over MAVLink.
 
-What a PX4 SITL offers an offboard controller, for n vehicles behind one link:
+What a PX4 SITL offers an offboard controller, for n vehicles behind one link: UAV ``i``
+answers to system id ``i + 1`` and speaks as (``i + 1``, component 1, the autopilot). Two
+faces (:class:`SitlAutopilot`, ``SitlSettings.autopilot``):
 
-* UAV ``i`` answers to system id ``i + 1`` and speaks as (``i + 1``, component 1, the autopilot).
-* It accepts SET_POSITION_TARGET_LOCAL_NED addressed to its system id (component 0 or 1) in the
-  bridge's three (frame, mask) pairs (:class:`bridge.SetpointMode`), decoded by
-  :func:`bridge.decode_setpoint` into a world ENU velocity and yaw rate and clamped to
-  :attr:`SitlSettings.limits`. A position + velocity setpoint adds ``K_p (p_sp - p)`` to the
-  velocity feed-forward (then limited again), re-evaluated every inner-loop period.
-* It publishes, per UAV: HEARTBEAT at ``heartbeat_hz`` (1 Hz), LOCAL_POSITION_NED and ATTITUDE at
-  ``telemetry_hz`` (50 Hz each). LOCAL_POSITION_NED is relative to the scene's world origin,
-  shared by all UAVs (not each vehicle's own start, as in PX4's multi-vehicle SITL); ATTITUDE is
-  NED/FRD with FRD body rates. ``time_boot_ms`` is the simulated time.
-* TIMESYNC requests (``tc1 = 0``) are answered once for all vehicles (they share one clock, in
-  ns of simulated time), as system 1, so a controller can measure the round trip.
-* Offboard failsafe as PX4's: a UAV that has had setpoints and gets none for ``failsafe_s``
-  (0.5 s) brakes and hovers (velocity and yaw-rate targets zero), says so in a log line and a
-  STATUSTEXT and counts it; it resumes when setpoints come back. Before its first setpoint a UAV
-  holds zero velocity (on the ground at the start).
+* ``PX4`` (the default): a PX4 stand-in that standard clients (MAVSDK, QGroundControl) can
+  fly. Each vehicle boots disarmed and landed in HOLD and has a PX4-like commander (arming,
+  DO_SET_MODE, takeoff, land, offboard entry and loss rules, who may fly it), answers every
+  COMMAND_LONG / COMMAND_INT with a COMMAND_ACK, takes every SET_POSITION_TARGET_LOCAL_NED
+  form PX4 takes for multicopters, and streams PX4's telemetry: see
+  :mod:`mjdmpc.mavlink.px4_autopilot`, :mod:`~mjdmpc.mavlink.commander` and
+  :mod:`~mjdmpc.mavlink.targets`.
+* ``PLAIN``: the bare setpoint endpoint. Always armed, no commands; it accepts
+  SET_POSITION_TARGET_LOCAL_NED from anyone, in the bridge's three (frame, mask) pairs
+  (:class:`bridge.SetpointMode`), decoded by :func:`bridge.decode_setpoint` into a world ENU
+  velocity and yaw rate and clamped to :attr:`SitlSettings.limits`; a position + velocity
+  setpoint adds ``K_p (p_sp - p)`` to the velocity feed-forward (then limited again). It
+  publishes HEARTBEAT (generic autopilot) at ``heartbeat_hz`` and LOCAL_POSITION_NED and
+  ATTITUDE at ``telemetry_hz``. Offboard failsafe: a UAV that has had setpoints and gets none
+  for ``failsafe_s`` (0.5 s) brakes and hovers, says so in a log line and a STATUSTEXT and
+  counts it; it resumes when setpoints come back. Before its first setpoint a UAV holds zero
+  velocity.
+
+Both: LOCAL_POSITION_NED is relative to the scene's world origin, shared by all UAVs (not each
+vehicle's own start, as in PX4's multi-vehicle SITL); ATTITUDE is NED/FRD with FRD body rates;
+``time_boot_ms`` is the simulated time. TIMESYNC requests (``tc1 = 0``) are answered once for all
+vehicles (they share one clock, in ns of simulated time), as system 1.
 
 Bad input never stops it: the link counts garbage, truncated frames and bad CRCs; here unknown
-system ids, wrong components, unsupported frames/masks, NaN/inf fields, clamped velocities and
-unhandled message types are counted (:class:`SitlStats`) and each kind logged once.
+system ids, wrong components, unsupported frames/masks, NaN/inf fields, clamped velocities,
+setpoints and commands from sources that may not fly a vehicle and unhandled message types are
+counted (:class:`SitlStats`) and each kind logged once.
 
 Time: the physics runs one inner-loop period (``1 / f_inner``, 10 ms) per period of wall-clock
-time; input is read between periods. When it falls more than ``MAX_LAG_S`` behind it drops the
-lost time (an overrun) rather than running fast.
+time; input is read between periods, so a setpoint acts at the next period boundary (the
+``setpoint_latency_ms`` figures of :class:`SitlStats`). When it falls more than ``MAX_LAG_S``
+behind it drops the lost time (an overrun) rather than running fast. :meth:`SitlVehicles.handle`
+and :meth:`SitlVehicles.step` run the same logic in lockstep, without the clock.
 """
 
 from __future__ import annotations
@@ -34,10 +45,11 @@ import dataclasses
 import enum
 import logging
 import math
+import statistics
 import threading
 import time
-from collections import Counter
-from collections.abc import Mapping
+from collections import Counter, deque
+from collections.abc import Iterable, Mapping
 from pathlib import Path
 from types import TracebackType
 from typing import Any, Final
@@ -57,11 +69,22 @@ from bridge import (
     decode_setpoint,
     vehicle_heartbeat,
 )
+from bridge.codec.modes import PX4_OFFBOARD
 from bridge.frames import attitude_enu_to_ned, enu_to_ned, flu_to_frd
 from controllers.vehicle.velocity_loops import LoopRates
+from mjdmpc.mavlink.commander import Commander
+from mjdmpc.mavlink.peer_link import PeerLink
+from mjdmpc.mavlink.px4_autopilot import Px4Autopilot, Px4Settings
 from mjdmpc.sim.mujoco_plant import MujocoVehicles, quat_to_euler_zyx
 
-__all__ = ["SitlSettings", "SitlStats", "SitlVehicles", "VehicleMode", "limits_for"]
+__all__ = [
+    "SitlAutopilot",
+    "SitlSettings",
+    "SitlStats",
+    "SitlVehicles",
+    "VehicleMode",
+    "limits_for",
+]
 
 logger = logging.getLogger(__name__)
 
@@ -73,6 +96,7 @@ MAX_LAG_S: Final = 0.1
 
 _UINT32_MODULUS: Final = 2**32
 _STATUSTEXT_LEN: Final = 50
+_LATENCY_SAMPLES: Final = 10_000
 
 
 def limits_for(v_max: float, yaw_rate_max: float = 1.0) -> SetpointLimits:
@@ -90,19 +114,36 @@ def limits_for(v_max: float, yaw_rate_max: float = 1.0) -> SetpointLimits:
     )
 
 
+class SitlAutopilot(enum.Enum):
+    """Which autopilot the simulated vehicles stand in for."""
+
+    PX4 = "px4"
+    """PX4's conventions: disarmed at boot, commands, modes, access control, PX4 telemetry."""
+    PLAIN = "plain"
+    """A bare setpoint endpoint: always armed, setpoints from anyone, no commands."""
+
+
 @dataclasses.dataclass(frozen=True)
 class SitlSettings:
     """What the simulated vehicles accept and publish, and how fast."""
+
+    autopilot: SitlAutopilot = SitlAutopilot.PX4
+    """PX4 stand-in (default) or the plain setpoint endpoint."""
+
+    px4: Px4Settings = dataclasses.field(default_factory=Px4Settings)
+    """Commander rules, allow-list and geodetic origin of the PX4 face (unused by PLAIN)."""
 
     limits: SetpointLimits = dataclasses.field(default_factory=lambda: limits_for(PAPER_V_MAX))
     """Bounds on the commanded world velocity and yaw rate (ENU); beyond them setpoints are
     clamped and counted. Default :func:`limits_for` the paper's 2.5 m/s per body axis."""
 
     K_p: float = 1.0
-    """Position gain of position + velocity setpoints, velocity per position error (1/s), > 0."""
+    """PLAIN: position gain of position + velocity setpoints, velocity per position error
+    (1/s), > 0 (PX4 takes its gains from ``px4.commander.gains``)."""
 
     failsafe_s: float = 0.5
-    """Setpoint silence after which a UAV brakes and hovers (s), > 0 (PX4: COM_OF_LOSS_T)."""
+    """PLAIN: setpoint silence after which a UAV brakes and hovers (s), > 0 (PX4 takes
+    ``px4.commander.offboard_loss_s``, COM_OF_LOSS_T)."""
 
     telemetry_hz: float = 50.0
     """LOCAL_POSITION_NED and ATTITUDE rate per UAV (Hz); must divide ``f_inner``."""
@@ -117,6 +158,10 @@ class SitlSettings:
     """Velocity-loop rate (Hz); its period is a whole number of ``dt``."""
 
     def __post_init__(self) -> None:
+        if not isinstance(self.autopilot, SitlAutopilot):
+            raise ValueError(f"autopilot must be a SitlAutopilot, got {self.autopilot!r}")
+        if not isinstance(self.px4, Px4Settings):
+            raise ValueError(f"px4 must be a Px4Settings, got {self.px4!r}")
         if not isinstance(self.limits, SetpointLimits):
             raise ValueError(f"limits must be a SetpointLimits, got {self.limits!r}")
         for name in ("K_p", "failsafe_s", "telemetry_hz", "heartbeat_hz", "dt", "f_inner"):
@@ -145,7 +190,8 @@ class VehicleMode(enum.Enum):
     OFFBOARD = "offboard"
     """Tracking the latest setpoint."""
     FAILSAFE = "failsafe"
-    """Setpoints lost: braking to zero velocity and hovering."""
+    """Setpoints lost: braking to zero velocity and hovering (PX4: holding, until the
+    controller switches modes again)."""
 
 
 @dataclasses.dataclass(frozen=True)
@@ -154,8 +200,25 @@ class SitlStats:
 
     sim_time_s: float
     """Simulated time (s)."""
+    autopilot: SitlAutopilot
+    """The face the vehicles show."""
     modes: Mapping[int, VehicleMode]
-    """What each UAV is flying now."""
+    """What each UAV is flying now (PX4: WAITING is any mode but OFFBOARD)."""
+    flight_modes: Mapping[int, str]
+    """PX4 flight mode name (OFFBOARD, AUTO.LOITER...); "OFFBOARD"-like names of the
+    VehicleMode in PLAIN."""
+    armed: Mapping[int, bool]
+    """Whether each UAV is armed (always in PLAIN)."""
+    foreign: Mapping[int, Mapping[str, int]]
+    """PX4: setpoints and commands ignored per UAV, by source ``"SYS:COMP"`` that may not fly
+    it."""
+    acks: Mapping[str, int]
+    """PX4: COMMAND_ACKs sent, by result (ACCEPTED, DENIED, UNSUPPORTED...)."""
+    pings: int
+    """PX4: PING requests answered."""
+    setpoint_latency_ms: Mapping[str, float]
+    """Wall-clock time from a setpoint's arrival to the start of the period that flies it:
+    count, median, p99 and max (ms)."""
     setpoints: Mapping[int, int]
     """Setpoints accepted."""
     clamped: Mapping[int, int]
@@ -215,8 +278,10 @@ class SitlVehicles:
             (port 0 picks a free one, see :attr:`local_address`).
         starts: Start positions, world ENU, (n, 3) (m).
         yaws: Start yaws, ENU, (n,) (rad).
-        settings: Limits, gains and rates.
+        settings: Autopilot face, limits, gains and rates.
         tlog_path: Where to record every frame sent and received; None records nothing.
+        send_to: (host, port) pairs to send to from the start, as PX4 does (``url`` must then
+            be ``udpin:``); a client that only listens hears the vehicles there.
     """
 
     def __init__(
@@ -227,16 +292,23 @@ class SitlVehicles:
         settings: SitlSettings | None = None,
         *,
         tlog_path: str | Path | None = None,
+        send_to: tuple[tuple[str, int], ...] = (),
     ) -> None:
         self.settings = SitlSettings() if settings is None else settings
         s = self.settings
+        n = len(starts)
+        if not 1 <= n <= 255:
+            raise ValueError(f"starts must hold 1..255 vehicles (MAVLink system ids), got {n}")
         rates = LoopRates(dt=s.dt, f_inner=s.f_inner, T_c=1.0 / s.f_inner)
         self._vehicles = MujocoVehicles(starts, yaws, rates)
         self.n = self._vehicles.n
-        if self.n > 255:
-            raise ValueError(f"starts must hold at most 255 vehicles (MAVLink ids), got {self.n}")
+        self._starts = np.asarray(starts, dtype=float).copy()
+        self._yaws = np.asarray(yaws, dtype=float).copy()
         self._ids = [MavIdentity(i + 1, mavlink2.MAV_COMP_ID_AUTOPILOT1) for i in range(self.n)]
-        self._link = MavLink(url, self._ids[0], tlog_path=tlog_path)
+        if send_to:
+            self._link: MavLink = PeerLink(url, self._ids[0], send_to, tlog_path=tlog_path)
+        else:
+            self._link = MavLink(url, self._ids[0], tlog_path=tlog_path)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -260,6 +332,22 @@ class SitlVehicles:
         self._releases: Counter[int] = Counter()
         self._timesync_replies = 0
         self._overruns = 0
+        self._arrivals: list[float] = []
+        self._latencies: deque[float] = deque(maxlen=_LATENCY_SAMPLES)
+        self._latency_count = 0
+        self._autopilot: Px4Autopilot | None = None
+        if self.settings.autopilot is SitlAutopilot.PX4:
+            s = self.settings
+            self._autopilot = Px4Autopilot(
+                self._ids,
+                self._starts,
+                self._yaws,
+                s.limits,
+                s.px4,
+                s.f_inner,
+                s.telemetry_hz,
+                self._link.send,
+            )
 
     @property
     def url(self) -> str:
@@ -370,6 +458,9 @@ class SitlVehicles:
         while not self._stop.is_set() and now < end:
             if now >= next_tick:
                 with self._lock:
+                    self._latencies.extend(now - arrival for arrival in self._arrivals)
+                    self._latency_count += len(self._arrivals)
+                    self._arrivals.clear()
                     self._tick()
                 next_tick += period
                 if now - next_tick > MAX_LAG_S:
@@ -380,10 +471,48 @@ class SitlVehicles:
             wait = max(0.0, min(next_tick, end) - time.monotonic())
             messages = self._link.receive(timeout=wait)
             if messages:
+                arrival = time.monotonic()
                 with self._lock:
                     for msg in messages:
+                        if msg.get_type() == "SET_POSITION_TARGET_LOCAL_NED":
+                            self._arrivals.append(arrival)
                         self._handle(msg)
             now = time.monotonic()
+
+    def handle(self, messages: Iterable[mavlink2.MAVLink_message]) -> None:
+        """Act on received messages now, as the real-time loop does between periods.
+
+        With :meth:`step`, this runs the SITL in lockstep without its clock (tests, tools);
+        replies and telemetry still go out on the open link.
+
+        Raises:
+            RuntimeError: The background thread is running.
+        """
+        self._require_lockstep()
+        with self._lock:
+            for msg in messages:
+                self._handle(msg)
+
+    def step(self, periods: int = 1) -> None:
+        """Fly ``periods`` inner-loop periods now, as the real-time loop does on its clock.
+
+        Raises:
+            ValueError: ``periods`` is not an int >= 1.
+            RuntimeError: The background thread is running.
+            LinkError: The link is not open.
+        """
+        if isinstance(periods, bool) or not isinstance(periods, int) or periods < 1:
+            raise ValueError(f"periods must be an int >= 1, got {periods!r}")
+        self._require_lockstep()
+        if not self._link.is_open:
+            raise LinkError(f"link url={self.url!r} is not open; open() the vehicles first")
+        with self._lock:
+            for _ in range(periods):
+                self._tick()
+
+    def _require_lockstep(self) -> None:
+        if self._thread is not None and self._thread.is_alive():
+            raise RuntimeError("SitlVehicles is running in its thread; stop() it to step it")
 
     def _warn_once(self, key: str, message: str, *args: object) -> None:
         if key in self._warned:
@@ -397,6 +526,9 @@ class SitlVehicles:
 
     def _tick(self) -> None:
         """One inner-loop period: failsafe checks, targets, physics, telemetry when due."""
+        if self._autopilot is not None:
+            self._tick_px4(self._autopilot)
+            return
         vehicles, t = self._vehicles, self._vehicles.t
         for i in range(self.n):
             silent = t - self._last_setpoint_t[i]
@@ -434,6 +566,24 @@ class SitlVehicles:
                 )
                 self._link.send(vehicle_heartbeat(armed=True, system_status=status), identity)
 
+    def _tick_px4(self, autopilot: Px4Autopilot) -> None:
+        vehicles = self._vehicles
+        v_cmd, psi_dot_cmd = autopilot.command(
+            vehicles.t, vehicles.positions, vehicles.twist[:, :3], self._euler
+        )
+        vehicles.step(v_cmd, psi_dot_cmd)
+        self._euler = quat_to_euler_zyx(vehicles.quats)
+        self._ticks += 1
+        twist = vehicles.twist
+        autopilot.publish(
+            self._ticks,
+            vehicles.t,
+            vehicles.positions,
+            twist[:, :3].copy(),
+            self._euler,
+            twist[:, 3:].copy(),
+        )
+
     def _send_telemetry(self) -> None:
         vehicles, stamp = self._vehicles, self._time_boot_ms()
         position = enu_to_ned(vehicles.positions)
@@ -455,7 +605,9 @@ class SitlVehicles:
 
     def _handle(self, msg: mavlink2.MAVLink_message) -> None:
         kind = msg.get_type()
-        if kind == "SET_POSITION_TARGET_LOCAL_NED":
+        if self._autopilot is not None and kind != "TIMESYNC":
+            self._autopilot.handle(msg, self._vehicles.t)
+        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
             self._on_setpoint(msg)
         elif kind == "TIMESYNC":
             if msg.tc1 == 0:
@@ -525,17 +677,66 @@ class SitlVehicles:
         link = self._link.stats() if self._link.is_open else self._last_link_stats
         with self._lock:
             ids = range(1, self.n + 1)
+            common = {
+                "sim_time_s": self._vehicles.t,
+                "autopilot": self.settings.autopilot,
+                "timesync_replies": self._timesync_replies,
+                "overruns": self._overruns,
+                "link": link,
+                "vehicles": self._vehicles.summary(),
+                "setpoint_latency_ms": self._latency_summary(),
+            }
+            pilot = self._autopilot
+            if pilot is None:
+                return SitlStats(
+                    modes={i: self._modes[i - 1] for i in ids},
+                    flight_modes={i: self._modes[i - 1].name for i in ids},
+                    armed=dict.fromkeys(ids, True),
+                    foreign={},
+                    acks={},
+                    pings=0,
+                    setpoints={i: self._setpoints[i] for i in ids},
+                    clamped={i: self._clamped[i] for i in ids},
+                    rejected=dict(self._rejected),
+                    ignored=dict(self._ignored),
+                    failsafes={i: self._failsafes[i] for i in ids},
+                    releases={i: self._releases[i] for i in ids},
+                    **common,
+                )
+            commanders = pilot.commanders
             return SitlStats(
-                sim_time_s=self._vehicles.t,
-                modes={i: self._modes[i - 1] for i in ids},
-                setpoints={i: self._setpoints[i] for i in ids},
-                clamped={i: self._clamped[i] for i in ids},
-                rejected=dict(self._rejected),
-                ignored=dict(self._ignored),
-                failsafes={i: self._failsafes[i] for i in ids},
-                releases={i: self._releases[i] for i in ids},
-                timesync_replies=self._timesync_replies,
-                overruns=self._overruns,
-                link=link,
-                vehicles=self._vehicles.summary(),
+                modes={i: _vehicle_mode(commanders[i - 1]) for i in ids},
+                flight_modes={i: commanders[i - 1].mode.name for i in ids},
+                armed={i: commanders[i - 1].armed for i in ids},
+                foreign={
+                    i: {str(src): count for src, count in sorted(commanders[i - 1].foreign.items())}
+                    for i in ids
+                    if commanders[i - 1].foreign
+                },
+                acks=dict(pilot.acks),
+                pings=pilot.pings,
+                setpoints={i: pilot.setpoints[i] for i in ids},
+                clamped={i: pilot.clamped[i] for i in ids},
+                rejected=dict(pilot.rejected),
+                ignored=dict(pilot.ignored),
+                failsafes={i: commanders[i - 1].failsafes for i in ids},
+                releases=dict.fromkeys(ids, 0),
+                **common,
             )
+
+    def _latency_summary(self) -> dict[str, float]:
+        samples = sorted(self._latencies)
+        if not samples:
+            return {"count": 0}
+        return {
+            "count": self._latency_count,
+            "median": 1e3 * statistics.median(samples),
+            "p99": 1e3 * samples[min(len(samples) - 1, int(0.99 * len(samples)))],
+            "max": 1e3 * samples[-1],
+        }
+
+
+def _vehicle_mode(commander: Commander) -> VehicleMode:
+    if commander.mode == PX4_OFFBOARD:
+        return VehicleMode.OFFBOARD
+    return VehicleMode.FAILSAFE if commander.in_failsafe else VehicleMode.WAITING

@@ -1,0 +1,154 @@
+"""MAVSDK (the native ``mavsdk`` 4 binding) flies ``mjdmpc sitl`` as it would fly PX4 SITL.
+
+Each test starts the SITL as a subprocess on 127.0.0.1 and connects MAVSDK to it, once dialling
+the SITL and once listening while the SITL sends to it (PX4's port convention); it arms, starts
+offboard with a NED velocity, checks the climb rate and the flight mode, stops offboard, lands
+and waits for the disarm.
+"""
+
+import asyncio
+import json
+import socket
+import subprocess
+import sys
+import time
+from collections.abc import Callable, Iterator
+
+import pytest
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
+from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+
+CLIMB_M_S = 1.0
+"""Commanded climb rate (m/s): NED down = -1."""
+
+CLIMB_TOLERANCE_M_S = 0.1
+"""Allowed error of the measured climb rate: the velocity loop settles within a few tenths of
+a second, and the rate is measured over the 1.5 s after that."""
+
+
+def _free_udp_port() -> int:
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+        probe.bind(("127.0.0.1", 0))
+        return probe.getsockname()[1]
+
+
+@pytest.fixture
+def start_sitl() -> Iterator[Callable[..., tuple[subprocess.Popen, int]]]:
+    """Starts ``mjdmpc sitl paper-2`` (PX4 face) with extra arguments; kills it afterwards."""
+    started: list[subprocess.Popen] = []
+
+    def start(*extra: str) -> tuple[subprocess.Popen, int]:
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "mjdmpc.mavlink.sitl_cli", "paper-2", "--duration", "55"]
+            + list(extra),
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        started.append(proc)
+        ready = proc.stdout.readline()
+        assert "system ids 1..2" in ready, ready
+        return proc, int(ready.rsplit(":", 1)[1])
+
+    yield start
+    for proc in started:
+        proc.kill()
+        proc.communicate(timeout=10)
+
+
+def _stop(proc: subprocess.Popen) -> dict:
+    proc.terminate()
+    out, _ = proc.communicate(timeout=10)
+    assert proc.returncode == 0
+    return json.loads(out[out.index("{") :])
+
+
+async def _until(check: Callable[[], object], timeout: float, what: str) -> None:
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if await check():
+            return
+        await asyncio.sleep(0.05)
+    raise AssertionError(f"timed out after {timeout} s waiting for {what}")
+
+
+async def _fly(url: str) -> dict:
+    """The MAVSDK flight; returns what it measured."""
+    config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
+    async with Mavsdk(config) as mavsdk:
+        await mavsdk.add_any_connection(url)
+        system = await mavsdk.first_autopilot(timeout_s=10.0)
+        assert system is not None, f"no autopilot on {url}"
+        action, offboard = ActionAsync(system), OffboardAsync(system)
+        telemetry = TelemetryAsync(system)
+        await _until(lambda: _eq(telemetry.landed_state(), LandedState.ON_GROUND), 5.0, "ON_GROUND")
+        assert not await telemetry.armed()
+        assert await telemetry.flight_mode() == FlightMode.HOLD
+
+        await action.arm()
+        await _until(telemetry.armed, 3.0, "armed")
+        await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, -CLIMB_M_S, 0.0))
+        await offboard.start()
+        await _until(lambda: _eq(telemetry.flight_mode(), FlightMode.OFFBOARD), 3.0, "OFFBOARD")
+        await asyncio.sleep(1.0)  # the velocity loop settles
+        samples = []
+        for _ in range(16):
+            pv = await telemetry.position_velocity_ned()
+            samples.append((time.monotonic(), pv.position.down_m))
+            await asyncio.sleep(0.1)
+        (t0, z0), (t1, z1) = samples[0], samples[-1]
+        climb = -(z1 - z0) / (t1 - t0)
+        mode_in_offboard = await telemetry.flight_mode()
+        in_air = await telemetry.landed_state()
+
+        await offboard.stop()
+        await _until(lambda: _eq(telemetry.flight_mode(), FlightMode.HOLD), 3.0, "HOLD")
+        await action.land()
+        await _until(lambda: _eq(telemetry.flight_mode(), FlightMode.LAND), 3.0, "LAND")
+        await _until(lambda: _not(telemetry.armed()), 20.0, "the disarm after landing")
+        landed = await telemetry.landed_state()
+        return {"climb": climb, "mode": mode_in_offboard, "in_air": in_air, "landed": landed}
+
+
+async def _eq(value, expected) -> bool:
+    return (await value) == expected
+
+
+async def _not(value) -> bool:
+    return not await value
+
+
+def _check(flight: dict, stats: dict, label: str, seconds: float) -> None:
+    print(
+        f"MAVSDK {label}: climb {flight['climb']:.3f} m/s (commanded {CLIMB_M_S}), "
+        f"acks {stats['acks']}, setpoint arrival to the period that flies it "
+        f"{stats['setpoint_latency_ms']}, {seconds:.1f} s"
+    )
+    assert flight["climb"] == pytest.approx(CLIMB_M_S, abs=CLIMB_TOLERANCE_M_S)
+    assert flight["mode"] == FlightMode.OFFBOARD
+    assert flight["in_air"] == LandedState.IN_AIR
+    assert flight["landed"] == LandedState.ON_GROUND
+    flown = [sid for sid, n in stats["setpoints"].items() if n]
+    assert len(flown) == 1  # MAVSDK flew one of the two vehicles
+    assert stats["setpoints"][flown[0]] > 40  # 20 Hz for several seconds
+    assert stats["armed"][flown[0]] is False and stats["flight_modes"][flown[0]] == "AUTO.LAND"
+    assert stats["acks"]["ACCEPTED"] >= 4  # arm, offboard, hold, land
+    assert stats["rejected"] == {} and stats["foreign"] == {} and stats["overruns"] == 0
+    assert stats["failsafes"][flown[0]] == 0
+    assert stats["setpoint_latency_ms"]["max"] < 50.0
+
+
+def test_mavsdk_dials_the_sitl_and_flies_offboard(start_sitl):
+    t0 = time.perf_counter()
+    proc, port = start_sitl("--listen", "udpin:127.0.0.1:0")
+    flight = asyncio.run(asyncio.wait_for(_fly(f"udpout://127.0.0.1:{port}"), 50.0))
+    _check(flight, _stop(proc), "dialling", time.perf_counter() - t0)
+
+
+def test_mavsdk_listens_and_the_sitl_sends_to_it(start_sitl):
+    t0 = time.perf_counter()
+    client_port = _free_udp_port()
+    proc, _ = start_sitl("--listen", "udpin:127.0.0.1:0", "--send-to", f"127.0.0.1:{client_port}")
+    flight = asyncio.run(asyncio.wait_for(_fly(f"udpin://127.0.0.1:{client_port}"), 50.0))
+    _check(flight, _stop(proc), "listening", time.perf_counter() - t0)
