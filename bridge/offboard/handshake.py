@@ -5,8 +5,11 @@ Per vehicle, as PX4 and ArduPilot document it:
 1. Wait for the vehicle's HEARTBEAT and learn its autopilot (PX4, ArduPilot, other). Vehicles
    that are not autopilots (``MAV_AUTOPILOT_GENERIC``: the testbed's own SITL, which starts
    armed and follows setpoints at once) are left alone.
-2. The caller streams setpoints; control is asked for only after ``stream_first_s`` of them
-   (PX4 refuses OFFBOARD without a recent setpoint stream).
+2. Wait until the vehicle reports itself ready (HEARTBEAT system_status STANDBY, or ACTIVE when
+   already flying: PX4 says UNINIT for its first seconds, while its estimator converges; it may
+   accept arming then and fail safe right after). The caller streams setpoints; control is
+   asked for only after ``stream_first_s`` of them (PX4 refuses OFFBOARD without a recent
+   setpoint stream).
 3. PX4: MAV_CMD_DO_SET_MODE to OFFBOARD, then MAV_CMD_COMPONENT_ARM_DISARM. ArduPilot:
    DO_SET_MODE to GUIDED, arm, MAV_CMD_NAV_TAKEOFF (GUIDED ignores velocity setpoints on the
    ground). Each command is resent until its COMMAND_ACK (:mod:`bridge.transport.commands`);
@@ -77,6 +80,8 @@ class TakeoverSettings:
     """Take control of vehicles whose HEARTBEAT says PX4 or ArduPilot; False only streams."""
     heartbeat_timeout_s: float = 5.0
     """Longest wait for every vehicle's first HEARTBEAT, s, > 0."""
+    ready_timeout_s: float = 30.0
+    """Longest wait for every autopilot to report itself ready (MAV_STATE_STANDBY), s, > 0."""
     stream_first_s: float = 1.0
     """Setpoints streamed before asking for control, s, > 0 (PX4 needs a stream first)."""
     command_timeout_s: float = 5.0
@@ -99,6 +104,7 @@ class TakeoverSettings:
     def __post_init__(self) -> None:
         for name in (
             "heartbeat_timeout_s",
+            "ready_timeout_s",
             "stream_first_s",
             "command_timeout_s",
             "retry_s",
@@ -140,6 +146,8 @@ class HandshakeRecord:
     """Its flight mode once control was taken."""
     seconds: float
     """From the start of the setpoint stream to the HEARTBEAT confirming control, s."""
+    ready_s: float
+    """From the start of the setpoint stream until the vehicle reported itself ready, s."""
     commands_s: float
     """From the first command to that HEARTBEAT, s."""
     commands: tuple[CommandOutcome, ...]
@@ -172,6 +180,14 @@ class EndRecord:
             "errors": {str(k): v for k, v in self.errors.items()},
             "landed_s": {str(k): v for k, v in self.landed_s.items()},
         }
+
+
+_READY = (mavlink2.MAV_STATE_STANDBY, mavlink2.MAV_STATE_ACTIVE)
+
+
+def _state_name(state: int) -> str:
+    entry = mavlink2.enums["MAV_STATE"].get(state)
+    return entry.name if entry is not None else f"MAV_STATE {state}"
 
 
 _OFFBOARD_MODES = {
@@ -301,8 +317,26 @@ class OffboardTakeover:
         }
         if not targets:
             return []
-        before = {sid: self.monitor.status(sid) for sid in targets}
         s = self.settings
+        ready: dict[int, float] = {}
+
+        def all_ready() -> bool:
+            for sid in targets:
+                if sid not in ready and self.monitor.status(sid).system_status in _READY:
+                    ready[sid] = time.monotonic()
+            return len(ready) == len(targets)
+
+        if not self._wait_until(all_ready, time.monotonic() + s.ready_timeout_s):
+            waiting = "; ".join(
+                f"system {sid}: {_state_name(self.monitor.status(sid).system_status)}"
+                for sid in targets
+                if sid not in ready
+            )
+            raise TakeoverError(
+                f"vehicles not ready to arm within {s.ready_timeout_s:g} s ({waiting}); "
+                "expected MAV_STATE_STANDBY"
+            )
+        before = {sid: self.monitor.status(sid) for sid in targets}
         self._wait_until(lambda: False, streaming_since + s.stream_first_s)
         t0 = time.monotonic()
         outcomes: dict[int, list[CommandOutcome]] = {sid: [] for sid in targets}
@@ -348,6 +382,7 @@ class OffboardTakeover:
                 before[sid].mode,
                 self.monitor.status(sid).mode,
                 confirmed[sid] - streaming_since,
+                ready[sid] - streaming_since,
                 confirmed[sid] - t0,
                 tuple(outcomes[sid]),
             )

@@ -368,7 +368,8 @@ class MavlinkPlant:
                     self._send_timesync(k)
                 next_ping = now + _PING_S
             self._pump(min(0.05, deadline - now))
-            if not self._missing() and not (need_heartbeat and self._missing_heartbeat()):
+            known = None not in self._system_ids
+            if known and not self._missing() and not (need_heartbeat and self._missing_heartbeat()):
                 break
         unknown = [self._links[i].url for i, sid in enumerate(self._system_ids) if sid is None]
         if unknown:
