@@ -2,6 +2,7 @@
 
 import argparse
 import math
+import re
 
 import imageio.v3 as iio
 import imageio_ffmpeg
@@ -11,17 +12,22 @@ import pytest
 from PIL import Image, ImageSequence
 
 from controllers.kinematics import rotation_entries
-from mjdmpc import runner, scenario
+from mjdmpc import palette, runner, scenario
 from mjdmpc.palette import QUALITATIVE as PALETTE
-from mjdmpc.render import frames, gl, video
+from mjdmpc.render import frames, gl, overlay, video
+from mjdmpc.render.camera import project
 from mjdmpc.render.video import Camera, RunFileError, VideoRequest, VideoRequestError
 from mjdmpc.sim.mujoco_plant import quat_to_euler_zyx
 
 W, H = 128, 96
 
 
-def straight_run(n=2, T=2.0, T_c=0.2, m=10):
-    """UAVs flying straight lines at constant speed; UAVs 0 and 1 cross mid-way at t = T/2."""
+def straight_run(n=2, T=2.0, T_c=0.2, m=10, H_p=5, lift=3.0):
+    """UAVs flying straight lines at constant speed; UAVs 0 and 1 cross mid-way at t = T/2.
+
+    Their recorded predictions are the next H_p positions on the line, raised by ``lift`` (m),
+    so that a frame shows them apart from the flown path.
+    """
     starts = np.array([[0.0, 0.0, 0.0], [10.0, 0.0, 0.0], [0.0, 10.0, 0.0]])[:n]
     goals = np.array([[10.0, 10.0, 8.0], [0.0, 10.0, 8.0], [10.0, 0.0, 8.0]])[:n]
     K = round(T / T_c)
@@ -32,9 +38,12 @@ def straight_run(n=2, T=2.0, T_c=0.2, m=10):
     euler = np.zeros((K + 1, n, 3))
     euler[:, :, 2] = np.linspace(0.0, 1.0, K + 1)[:, None]
     states = np.concatenate([fine_positions[::m], euler], axis=2)
+    ahead = np.clip((t[:-1, None] + T_c * np.arange(1, H_p + 1)) / T, 0.0, 1.0)
+    predictions = starts[:, None] + ahead[:, None, :, None] * (goals - starts)[:, None]
     arrays = {
         "t": t,
         "states": states,
+        "predictions": predictions + [0.0, 0.0, lift],
         "fine_t": fine_t,
         "fine_positions": fine_positions,
         "goals": goals,
@@ -419,3 +428,231 @@ def test_video_options_are_checked_before_a_run(tmp_path):
     args = parser.parse_args(["--video", "v.mp4", "--follow", "2", "--no-spheres", "--predictions"])
     request = frames.video_request_from_args(args, 2)
     assert (request.follow, request.spheres, request.predictions) == (2, False, True)
+
+
+# --- what frames show: vehicles, numbers, legend, predictions ---------------------------------
+
+
+def reference_pixels(path, j, points, width, height, fovy=45.0):
+    """Where points appear in frame j of a camera path: MuJoCo's free camera (its forward and up
+    from azimuth and elevation, at ``distance`` before ``lookat``) and a pinhole of ``fovy``."""
+    az, el = math.radians(path.azimuth[j]), math.radians(path.elevation[j])
+    forward = np.array([math.cos(el) * math.cos(az), math.cos(el) * math.sin(az), math.sin(el)])
+    up = np.array([-math.sin(el) * math.cos(az), -math.sin(el) * math.sin(az), math.cos(el)])
+    rel = points - (path.lookat[j] - path.distance[j] * forward)
+    f = height / (2.0 * math.tan(math.radians(fovy) / 2.0))
+    depth = rel @ forward
+    column = width / 2.0 + f * (rel @ np.cross(forward, up)) / depth
+    return np.stack([column, height / 2.0 - f * (rel @ up) / depth], axis=-1)
+
+
+@pytest.fixture
+def camera_paths(monkeypatch):
+    """The camera paths the frames are drawn with."""
+    paths = []
+    real = frames.camera_path
+
+    def spy(*args):
+        paths.append(real(*args))
+        return paths[-1]
+
+    monkeypatch.setattr(frames, "camera_path", spy)
+    return paths
+
+
+def colour_near(frame, rgba, centre, radius, tol):
+    """Pixels within ``radius`` px of ``centre`` [column, row] and tol of the colour."""
+    rows, columns = np.mgrid[: frame.shape[0], : frame.shape[1]]
+    close = np.hypot(columns - centre[0], rows - centre[1]) <= radius
+    target = np.round(np.array(rgba[:3]) * 255)
+    return int((close & (np.abs(frame.astype(int) - target).max(axis=2) <= tol)).sum())
+
+
+@pytest.mark.parametrize("camera", ["overview", "orbit", "follow"])
+def test_each_vehicle_shows_in_its_colour_where_it_is(camera_paths, camera):
+    """At 320x240, each UAV's colour fills pixels at its projected position, inside its D/2
+    sphere (the first frame: no trails yet; the start pads are translucent)."""
+    arrays, summary = straight_run(n=3)
+    request = VideoRequest("v.gif", 320, 240, fps=1.0, camera=camera, follow=2)
+    frame = next(iter(frames.frames(arrays, summary, request)))
+    centres = reference_pixels(camera_paths[0], 0, arrays["fine_positions"][0], 320, 240)
+    shown = [1] if camera == "follow" else range(3)  # the others are far from the follow camera
+    for i in shown:
+        assert colour_near(frame, palette.color(i), centres[i], 6, tol=50) >= 12, i
+    if camera == "follow":
+        np.testing.assert_allclose(centres[1], [160, 120], atol=0.5)
+
+
+def test_projection_matches_the_reference_camera(camera_paths):
+    """The overlay's projection (MuJoCo's GL camera) against an independent pinhole model."""
+    arrays, summary = straight_run(n=3)
+    request = VideoRequest("v.gif", 320, 240, fps=1.0, camera="orbit")
+    model = mujoco.MjModel.from_xml_string("<mujoco/>")
+    scene, data = mujoco.MjvScene(model, maxgeom=10), mujoco.MjData(model)
+    points = arrays["fine_positions"][::7].reshape(-1, 3)
+    for j in (0, 1):
+        frames.camera_path(video.playback(arrays, summary, request), request, 45.0, 1.0)
+        camera = mujoco.MjvCamera()
+        camera_paths[-1].apply(j, camera)
+        mujoco.mjv_updateScene(
+            model, data, mujoco.MjvOption(), None, camera, mujoco.mjtCatBit.mjCAT_ALL, scene
+        )
+        got, depth = project(scene, points, 320, 240)
+        assert np.all(depth > 0)
+        expected = reference_pixels(camera_paths[-1], j, points, 320, 240)
+        np.testing.assert_allclose(got, expected, atol=1e-3)  # GL camera in float32
+
+
+def test_the_follow_camera_names_its_uav_in_its_colour():
+    arrays, summary = straight_run(n=3)
+    for k in (1, 3):
+        request = VideoRequest("v.gif", 320, 240, fps=1.0, camera="follow", follow=k)
+        band = next(iter(frames.frames(arrays, summary, request)))[:40, :160]
+        assert near(band, palette.color(k - 1), tol=10) >= 15, k
+        other = 3 if k == 1 else 1
+        assert near(band, palette.color(other - 1), tol=10) == 0, k
+
+
+def test_the_legend_explains_the_markers():
+    arrays, summary = straight_run(n=2)
+    shown = {}
+    for predictions in (False, True):
+        request = VideoRequest("v.gif", 320, 240, fps=1.0, predictions=predictions)
+        entries = [text for _, text in overlay.legend_entries(request, 2.0)]
+        assert entries[:3] == ["path", "start", "goal"] and "closer than D" in entries
+        assert ("predicted" in entries) is predictions
+        frame = next(iter(frames.frames(arrays, summary, request)))
+        band = frame[220:, :300]  # the legend, bottom left: white text, grey symbols
+        shown[predictions] = int((band.min(axis=2) >= 180).sum())  # the scene is darkened
+        assert near(band, np.array(overlay.ICON_RGB) / 255, tol=2) >= 20
+    assert shown[True] > shown[False] >= 100
+
+
+def test_the_spheres_are_faint_and_optional(camera_paths):
+    arrays, summary = straight_run(n=2)
+    shots = {}
+    for spheres in (True, False):
+        request = VideoRequest("v.gif", 320, 240, fps=1.0, spheres=spheres)
+        shots[spheres] = next(iter(frames.frames(arrays, summary, request))).astype(int)
+    centre = reference_pixels(camera_paths[0], 0, arrays["fine_positions"][0], 320, 240)[0]
+    rows, columns = np.mgrid[:240, :320]
+    ring = (
+        np.abs(np.hypot(columns - centre[0], rows - centre[1]) - 8) <= 2
+    )  # inside D/2, off the UAV
+    change = np.abs(shots[True] - shots[False]).max(axis=2)[ring]
+    assert change.mean() > 2 and change.max() < 0.2 * 255
+
+
+def test_predictions_are_dotted_ahead_in_the_agents_colour(camera_paths):
+    """The recorded predictions lie 3 m above the flown line: dots of the UAV's colour appear
+    there only with ``predictions``, and not beyond the last predicted position."""
+    arrays, summary = straight_run(n=2)
+    shots = {}
+    for predictions in (False, True):
+        request = VideoRequest("v.gif", 320, 240, fps=2.0, predictions=predictions)
+        shots[predictions] = list(frames.frames(arrays, summary, request))[1]  # t = 0.5 s
+    predicted = arrays["predictions"][2]  # step 2 (t = 0.4 s): positions at 0.6 .. 1.4 s
+    for i in range(2):
+        ahead = reference_pixels(camera_paths[0], 1, predicted[i, 2:4].mean(axis=0)[None], 320, 240)
+        counts = {p: colour_near(shots[p], palette.color(i), ahead[0], 5, tol=60) for p in shots}
+        assert counts[False] == 0 and counts[True] >= 3, (i, counts)
+        beyond = predicted[i, -1] + 2.0 * (predicted[i, -1] - predicted[i, -2])
+        past = reference_pixels(camera_paths[0], 1, beyond[None], 320, 240)[0]
+        assert colour_near(shots[True], palette.color(i), past, 2, tol=60) == 0, i
+
+
+def test_predictions_need_the_recorded_array():
+    arrays, summary = straight_run()
+    del arrays["predictions"]
+    with pytest.raises(RunFileError, match="no array 'predictions'"):
+        video.playback(arrays, summary, VideoRequest("v.gif", W, H, predictions=True))
+    assert len(video.playback(arrays, summary, VideoRequest("v.gif", W, H)).t) == 61
+
+
+def test_twenty_uavs_have_twenty_colours_in_a_mujoco_scene_video():
+    """More UAVs than tab10 has colours: each trail in its own colour (no scene refusal)."""
+    n = 20
+    angle = 2 * np.pi * np.arange(n) / n
+    starts = np.stack([10 * np.cos(angle), 10 * np.sin(angle), np.zeros(n)], axis=1)
+    goals = -starts + [0.0, 0.0, 6.0]
+    fine_t = np.linspace(0.0, 1.0, 11)
+    fine_positions = starts + fine_t[:, None, None] * 0.4 * (goals - starts)
+    arrays = {
+        "t": fine_t[[0, -1]],
+        "states": np.concatenate([fine_positions[[0, -1]], np.zeros((2, n, 3))], axis=2),
+        "fine_t": fine_t,
+        "fine_positions": fine_positions,
+        "goals": goals,
+    }
+    summary = {"scenario": "ring", "controller": "none", "preset": "-", "plant": "mujoco"}
+    request = VideoRequest("v.gif", 320, 240, fps=1.0)
+    last = list(frames.frames(arrays, summary | {"D_m": 1.0}, request))[-1]
+    for i in range(n):
+        assert near(last, palette.color(i), tol=4) >= 5, f"UAV {i + 1}"
+
+
+def truncated(path, tmp_path):
+    data = path.read_bytes()
+    out = tmp_path / "truncated.npz"
+    out.write_bytes(data[: len(data) // 2])
+    return out
+
+
+@pytest.mark.parametrize(
+    "make,why",
+    [
+        (
+            lambda d, run: d.joinpath("notes.txt").write_text("x, y\n1, 2\n") and d / "notes.txt",
+            "not a .npz archive",
+        ),
+        (
+            lambda d, run: np.savez(d / "other.npz", x=np.arange(3)) or d / "other.npz",
+            "it has no run summary",
+        ),
+        (lambda d, run: truncated(run, d), "not a .npz archive \\(or a truncated one\\)"),
+        (
+            lambda d, run: (
+                np.savez(
+                    d / "objects.npz", summary_json=np.array("{}"), x=np.array([{}], dtype=object)
+                )
+                or d / "objects.npz"
+            ),
+            "it holds Python objects",
+        ),
+        (
+            lambda d, run: np.savez(d / "json.npz", summary_json=np.array("{no")) or d / "json.npz",
+            "its summary is not JSON",
+        ),
+    ],
+)
+def test_a_file_that_is_not_a_run_is_named_in_one_line(kinematic_run, tmp_path, make, why):
+    npz, _ = runner.save_run(kinematic_run, tmp_path, "run")
+    path = make(tmp_path, npz)
+    with pytest.raises(RunFileError) as e:
+        video.load_run_file(path)
+    message = str(e.value)
+    assert re.match(rf"^{re.escape(str(path))} is not a saved mjdmpc run: {why}", message)
+    assert "pickle" not in message and "\n" not in message
+
+
+def test_the_cli_names_a_file_that_is_not_a_run(tmp_path, capsys):
+    from mjdmpc.cli import main
+
+    notes = tmp_path / "notes.txt"
+    notes.write_text("hello\n")
+    assert main(["render", str(notes), "--video", str(tmp_path / "v.gif"), "--quiet"]) == 2
+    err = capsys.readouterr().err.strip()
+    why = "not a .npz archive (or a truncated one)"
+    assert err == f"mjdmpc render: error: {notes} is not a saved mjdmpc run: {why}"
+
+
+def test_render_checks_the_followed_uav_against_the_run(
+    kinematic_run, tmp_path, capsys, no_rendering
+):
+    from mjdmpc.cli import main
+
+    npz, _ = runner.save_run(kinematic_run, tmp_path, "run")
+    argv = ["render", str(npz), "--video", str(tmp_path / "v.gif"), "--camera", "follow"]
+    assert main([*argv, "--follow", "3", "--quiet"]) == 2
+    err = capsys.readouterr().err
+    assert "--follow: there is no UAV 3 in a run of 2 UAVs (expected 1 to 2)" in err

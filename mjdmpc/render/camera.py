@@ -110,15 +110,17 @@ def metres_per_pixel(distance: float, fovy_deg: float, height: int) -> float:
 
 
 def project(
-    camera: mujoco.MjvGLCamera, points: np.ndarray, width: int, height: int
+    scene: mujoco.MjvScene, points: np.ndarray, width: int, height: int
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Where world points appear in a frame drawn with ``camera`` (``scene.camera[0]``).
+    """Where world points appear in a frame drawn from ``scene``.
 
-    The frustum is ``mjr_render``'s: the camera's near plane, bottom and top, and a half width
-    matching the frame's aspect ratio about ``frustum_center``.
+    The camera is ``mjr_render``'s in mono: the average of the scene's two eyes (they sit an
+    inter-pupillary distance apart, half a pixel at 20 m in a 320-pixel frame); the frustum its
+    near plane, bottom and top, and a half width matching the frame's aspect ratio about
+    ``frustum_center``.
 
     Args:
-        camera: The GL camera ``mjv_updateScene`` left in the scene.
+        scene: The scene after ``mjv_updateScene``.
         points: (m, 3), world ENU (m).
         width: Frame width (pixels).
         height: Frame height (pixels).
@@ -127,6 +129,7 @@ def project(
         Pixel coordinates (m, 2) [column, row] from the top-left corner, and the depth in front
         of the camera (m,) (m; not positive: behind it).
     """
+    camera = mujoco.mjv_averageCamera(scene.camera[0], scene.camera[1])
     forward, up = np.asarray(camera.forward), np.asarray(camera.up)
     right = np.cross(forward, up)
     rel = np.asarray(points, dtype=float) - np.asarray(camera.pos)

@@ -134,7 +134,7 @@ def frames(
             )
             markers.add(scene, j)
             frame = renderer.render(scene)
-            pixels, depth = project(scene.camera[0], play.positions[j], *frame.shape[1::-1])
+            pixels, depth = project(scene, play.positions[j], *frame.shape[1::-1])
             offset = 0.7 * drawn_radius * focal_px / np.maximum(depth, 1e-9)
             anchors = pixels + offset[:, None] * np.array([1.0, -1.0])
             overlay.draw(frame, j, anchors, depth > drawn_radius)

@@ -1,11 +1,11 @@
 """Text and symbols drawn over a rendered frame: status lines, UAV numbers, a legend.
 
 At the top, on a band darkened to half: the run, then the simulated time with the minimum
-separation, then (follow camera) which UAV the camera follows, in its colour. Beside each UAV
-(up to :data:`LABELLED_MAX` UAVs) its number 1..n in its colour, as the plots number them. At the
-bottom left, a legend of the markers: flown path, start pad, goal cube, D/2 sphere, predicted
-path, a pair closer than D, and how much larger than life the vehicles are drawn (left out of
-frames too small for it to fit in :data:`LEGEND_MAX_HEIGHT` of their height).
+separation, then (follow camera) which UAV the camera follows, after a square of its colour.
+Beside each UAV (up to :data:`LABELLED_MAX` UAVs) its number 1..n in its colour, as the plots
+number them. At the bottom left, a legend of the markers: flown path, start pad, goal cube, D/2
+sphere, predicted path, a pair closer than D, and how much larger than life the vehicles are
+drawn (left out of frames too small for it to fit in :data:`LEGEND_MAX_HEIGHT` of their height).
 
 The number labels and the legend are drawn once into small RGBA images and blended into each
 frame, so a frame costs a few array operations beyond the status text.
@@ -177,17 +177,23 @@ class Overlay:
         self.lines = [play.title, ""]
         self.follow_rgb = None
         if request.camera is Camera.FOLLOW:
+            # a square of the UAV's colour leads the line (thin text shows its colour poorly)
             self.lines.append(f"camera follows UAV {request.follow}")
             self.follow_rgb = _rgb(colors[request.follow - 1])
         widest = [*self.lines[:1], f"{self.text(len(play.t) - 1)}  < D", *self.lines[2:]]
+
+        def width(font: ImageFont.FreeTypeFont, size: int) -> float:
+            swatch = 1.25 * size + size if self.follow_rgb else 0  # the square, a gap
+            return max(font.getlength(t) + (k == 2) * swatch for k, t in enumerate(widest))
+
         size = max(TEXT_MIN_PX, round(request.height * TEXT_HEIGHT))
         self.font = _font(size)
-        while size > TEXT_MIN_PX and max(map(self.font.getlength, widest)) > request.width - 4:
+        while size > TEXT_MIN_PX and width(self.font, size) > request.width - 4:
             size -= 1
             self.font = _font(size)
         self.line = round(1.25 * size)
         self.margin = max(2, size // 3)
-        self.band_width = round(max(map(self.font.getlength, widest))) + 2 * self.margin
+        self.band_width = round(width(self.font, size)) + 2 * self.margin
         self.labels = (
             [_label(str(i + 1), _rgb(colors[i]), size) for i in range(play.n)]
             if play.n <= LABELLED_MAX
@@ -227,7 +233,10 @@ class Overlay:
         strip = Image.fromarray(frame[:rows])
         pen = ImageDraw.Draw(strip)
         for k, text in enumerate(lines):
-            rgb = self.follow_rgb if k == 2 else TEXT_RGB
-            stroke = {"stroke_width": 1, "stroke_fill": (0, 0, 0)} if k == 2 else {}
-            pen.text((self.margin, self.margin + k * self.line), text, rgb, self.font, **stroke)
+            x, y = self.margin, self.margin + k * self.line
+            if k == 2:
+                side = self.line - 2
+                pen.rectangle((x, y, x + side, y + side), self.follow_rgb)
+                x += side + 2 * self.margin
+            pen.text((x, y), text, TEXT_RGB, self.font)
         frame[:rows] = np.asarray(strip)
