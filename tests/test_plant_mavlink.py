@@ -12,10 +12,11 @@ from controllers import kinematics
 from controllers.mpc.distributed import DistributedMPC
 from mjdmpc import loop, metrics, presets, scenario
 from mjdmpc.mavlink.plant import MavlinkPlant, MavlinkPlantSettings, TelemetryTimeoutError
-from mjdmpc.mavlink.sitl import SitlVehicles
+from mjdmpc.mavlink.sitl import SitlAutopilot, SitlSettings, SitlVehicles
 from mjdmpc.sim.mujoco_plant import MujocoPlant
 
 T_C = 0.2
+PLAIN = SitlSettings(autopilot=SitlAutopilot.PLAIN)  # the plant sends setpoints without arming
 
 
 def test_two_processes_fly_paper_2_and_the_failsafe_engages_when_the_controller_stops(realtime):
@@ -25,7 +26,7 @@ def test_two_processes_fly_paper_2_and_the_failsafe_engages_when_the_controller_
     params, limits = scn.apply(preset.params_for("distributed"), preset.limits)
     sitl = subprocess.Popen(
         [sys.executable, "-m", "mjdmpc.mavlink.sitl_cli", "paper-2"]
-        + ["--listen", "udpin:127.0.0.1:0", "--duration", "35"],
+        + ["--listen", "udpin:127.0.0.1:0", "--duration", "35", "--autopilot", "plain"],
         stdout=subprocess.PIPE,
         text=True,
     )
@@ -83,7 +84,7 @@ def test_it_presents_the_state_mujoco_plant_would():
     u[:, kinematics.R] = 0.075
     reference = MujocoPlant(starts, yaws, T_C)
     initial = reference.reset()
-    with SitlVehicles("udpin:127.0.0.1:0", starts, yaws) as sitl:
+    with SitlVehicles("udpin:127.0.0.1:0", starts, yaws, PLAIN) as sitl:
         sitl.start()
         url = f"udpout:127.0.0.1:{sitl.local_address[1]}"
         with MavlinkPlant(url, 2, T_C) as plant:
@@ -103,7 +104,7 @@ def test_it_presents_the_state_mujoco_plant_would():
 
 def test_reset_names_the_url_and_the_silent_system_ids():
     settings = MavlinkPlantSettings(connect_timeout_s=0.3)
-    with SitlVehicles("udpin:127.0.0.1:0", np.zeros((1, 3)), np.zeros(1)) as sitl:
+    with SitlVehicles("udpin:127.0.0.1:0", np.zeros((1, 3)), np.zeros(1), PLAIN) as sitl:
         sitl.start()
         url = f"udpout:127.0.0.1:{sitl.local_address[1]}"
         plant = MavlinkPlant(url, 3, T_C, settings)
@@ -115,7 +116,7 @@ def test_reset_names_the_url_and_the_silent_system_ids():
 
 def test_a_silent_vehicle_ends_the_run():
     settings = MavlinkPlantSettings(telemetry_timeout_s=0.3)
-    sitl = SitlVehicles("udpin:127.0.0.1:0", np.zeros((1, 3)), np.zeros(1))
+    sitl = SitlVehicles("udpin:127.0.0.1:0", np.zeros((1, 3)), np.zeros(1), PLAIN)
     with sitl, MavlinkPlant(f"udpout:127.0.0.1:{sitl.local_address[1]}", 1, T_C, settings) as plant:
         sitl.start()
         plant.reset()

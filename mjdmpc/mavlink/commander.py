@@ -10,11 +10,11 @@ rate to fly. Rules, as PX4's commander has them:
   ``offboard_stream_s``), else DENIED; in OFFBOARD it flies the latest setpoint of an accepted
   source, and after ``offboard_loss_s`` (COM_OF_LOSS_T) without one it switches to HOLD and
   says so (a failsafe).
-* TAKEOFF climbs to the asked height at ``takeoff_speed`` (MPC_TKO_SPEED) and then holds
-  (HOLD); LAND descends at ``land_speed`` (MPC_LAND_SPEED) over the point where it started; a
-  vehicle that lands (in any mode) after having flown disarms ``disarm_land_s`` later
-  (COM_DISARM_LAND); one that does not take off within ``disarm_preflight_s`` of arming
-  (COM_DISARM_PRFLT) disarms too.
+* TAKEOFF climbs to the asked height at ``takeoff_speed`` (MPC_TKO_SPEED) and, within
+  ``takeoff_acceptance_m`` of it, switches to HOLD at that height; LAND descends at
+  ``land_speed`` (MPC_LAND_SPEED) over the point where it started; a vehicle that lands (in
+  any mode) after having flown disarms ``disarm_land_s`` later (COM_DISARM_LAND); one that
+  does not take off within ``disarm_preflight_s`` of arming (COM_DISARM_PRFLT) disarms too.
 * HOLD and POSCTL (no sticks: the same) hold the position and yaw where they were entered.
 * Disarmed, or armed on the ground outside OFFBOARD and TAKEOFF, it flies zero velocity: the
   velocity loops keep running (idle motors are not modelled), which keeps a grounded vehicle
@@ -76,6 +76,10 @@ class CommanderSettings:
 
     takeoff_speed: float = 1.5
     """Climb rate of TAKEOFF (m/s), > 0 (MPC_TKO_SPEED)."""
+
+    takeoff_acceptance_m: float = 0.8
+    """TAKEOFF is done, and HOLD takes over (holding the asked height), this close below the
+    asked height (m), > 0 (NAV_MC_ALT_RAD)."""
 
     land_speed: float = 0.7
     """Descent rate of LAND (m/s), > 0 (MPC_LAND_SPEED)."""
@@ -368,7 +372,10 @@ class Commander:
                 f"Failsafe: no offboard setpoint for {s.offboard_loss_s:g} s, holding",
                 mavlink2.MAV_SEVERITY_WARNING,
             )
-        if self.mode == PX4_TAKEOFF and self._position[2] >= self._takeoff_z - 0.1:
+        if (
+            self.mode == PX4_TAKEOFF
+            and self._position[2] >= self._takeoff_z - s.takeoff_acceptance_m
+        ):
             self._enter(PX4_HOLD)
             self._hold = Target(position=(*self._hold.position[:2], self._takeoff_z), yaw=self._yaw)
             self._say("Takeoff complete, holding")

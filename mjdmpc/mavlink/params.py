@@ -59,6 +59,7 @@ class ParameterTable:
             Parameter("MAV_TYPE", mavlink2.MAV_TYPE_QUADROTOR, int32),
             Parameter("MIS_TAKEOFF_ALT", commander.takeoff_alt_m),
             Parameter("MPC_LAND_SPEED", commander.land_speed),
+            Parameter("NAV_MC_ALT_RAD", commander.takeoff_acceptance_m),
             Parameter("MPC_TKO_SPEED", commander.takeoff_speed),
             Parameter("MPC_XY_VEL_MAX", limits.v_xy_max),
             Parameter("MPC_YAWRAUTO_MAX", math.degrees(limits.yaw_rate_max)),

@@ -32,7 +32,6 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge import InvalidSetpointError, SetpointLimits, UnsupportedSetpointError
 from bridge.frames import (
-    ned_to_enu,
     wrap_angle,
     yaw_enu_to_ned,
     yaw_ned_to_enu,
@@ -117,6 +116,13 @@ def _field(msg: mavlink2.MAVLink_message, name: str) -> float:
     return value
 
 
+def _ned_to_enu_axes(v: list[float]) -> tuple[float, float, float]:
+    """NED -> ENU axis by axis, so that a NaN axis stays on its own (a matrix product would
+    spread it)."""
+    north, east, down = v
+    return (east, north, -down)
+
+
 def decode_target(msg: mavlink2.MAVLink_message, yaw_enu: float) -> Target:
     """Read a SET_POSITION_TARGET_LOCAL_NED as PX4 does (see the module docstring).
 
@@ -154,8 +160,8 @@ def decode_target(msg: mavlink2.MAVLink_message, yaw_enu: float) -> Target:
             _field(msg, n) if u else math.nan
             for n, u in zip(("vx", "vy", "vz"), used_v, strict=True)
         ]
-        position = tuple(float(p) for p in ned_to_enu(p_ned))
-        velocity = tuple(float(v) for v in ned_to_enu(v_ned))
+        position = _ned_to_enu_axes(p_ned)
+        velocity = _ned_to_enu_axes(v_ned)
     else:
         position = _NAN3
         if any(used_v):
@@ -166,7 +172,7 @@ def decode_target(msg: mavlink2.MAVLink_message, yaw_enu: float) -> Target:
             yaw_ned = float(yaw_enu_to_ned(yaw_enu))
             c, s = math.cos(yaw_ned), math.sin(yaw_ned)
             v_ned = [c * forward - s * right, s * forward + c * right, down]
-            velocity = tuple(float(v) for v in ned_to_enu(v_ned))
+            velocity = _ned_to_enu_axes(v_ned)
         else:
             velocity = _NAN3
     if all(math.isnan(p) for p in position) and all(math.isnan(v) for v in velocity):
@@ -180,7 +186,7 @@ def decode_target(msg: mavlink2.MAVLink_message, yaw_enu: float) -> Target:
     yaw_rate = math.nan
     if not mask & mavlink2.POSITION_TARGET_TYPEMASK_YAW_RATE_IGNORE:
         yaw_rate = float(yaw_rate_ned_to_enu(_field(msg, "yaw_rate")))
-    return Target(position=position, velocity=velocity, yaw=yaw, yaw_rate=yaw_rate)  # type: ignore[arg-type]
+    return Target(position=position, velocity=velocity, yaw=yaw, yaw_rate=yaw_rate)
 
 
 def track(
