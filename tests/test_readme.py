@@ -156,3 +156,8 @@ def test_tour_line_runs_as_written(line: str, workdir: Path):
         argv, cwd=workdir, env=env, capture_output=True, text=True, timeout=RUN_TIMEOUT_S
     )
     assert done.returncode == 0, f"{line!r}: exit status {done.returncode}\n{done.stderr[-2000:]}"
+    if argv[3] == "run":  # the README: the saved line lists every file written
+        (saved,) = [ln for ln in done.stdout.splitlines() if ln.startswith("saved ")]
+        files = [workdir / name for name in saved.removeprefix("saved ").split(", ")]
+        assert all(f.is_file() for f in files), saved
+        assert {".npz", ".json", ".png"} <= {f.suffix for f in files}, saved
