@@ -1,4 +1,4 @@
-"""The paper's 6-DOF kinematic UAV model (Section II, eqs. 5-6, corrected as in NOTES.md).
+"""The paper's 6-DOF kinematic UAV model (Section II, eqs. 5-6, corrected as in docs/paper.md).
 
 State per UAV, ENU world frame (z up), Z-Y-X Euler angles (R = Rz(psi) Ry(theta) Rx(phi))::
 

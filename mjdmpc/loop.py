@@ -74,7 +74,7 @@ class Run:
     a controller without a fast solver)."""
 
     def summary(self) -> dict[str, Any]:
-        """The JSON summary (see README.md for the fields)."""
+        """The JSON summary (docs/runs.md lists the fields)."""
         a = self.recorder.arrays()
         dist = metrics.goal_distances(a["fine_positions"], a["goals"])
         arrive = metrics.arrival_times(a["fine_t"], dist, self.r_goal)

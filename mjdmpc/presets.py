@@ -7,7 +7,7 @@ constraint at the first prediction step only, D = 2 m, no tie-break, w_i = 1).
 structure, with what it takes to keep D: the collision term over a longer look-ahead (N_D, a
 longer N_p to hold it), a heavier collision weight, a margin on D and the right-hand rule that
 resolves symmetric (face-to-face) conflicts. Each difference and the measurement behind it is
-in README.md ("The safe preset").
+in docs/paper.md.
 """
 
 from __future__ import annotations

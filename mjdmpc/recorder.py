@@ -99,7 +99,10 @@ def save(
     """Writes ``<stem>.npz`` (the arrays, and the summary as JSON text) and ``<stem>.json``."""
     stem = Path(path_stem)
     stem.parent.mkdir(parents=True, exist_ok=True)
-    npz, js = stem.with_suffix(".npz"), stem.with_suffix(".json")
+    npz, js = (
+        stem.parent / f"{stem.name}.npz",
+        stem.parent / f"{stem.name}.json",
+    )  # a stem may hold dots
     text = json.dumps(summary, indent=2)
     np.savez_compressed(npz, summary_json=np.array(text), **arrays)
     js.write_text(text + "\n")

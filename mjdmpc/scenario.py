@@ -45,7 +45,7 @@ NAME_PATTERN = re.compile(r"[A-Za-z0-9][A-Za-z0-9._-]*")
 PAPER_STARTS = np.array([[0, 0, 0], [20, 0, 0], [20, 20, 0], [0, 20, 0], [10, 10, 0]], float)
 """Origins of the paper's five UAVs (Section IV), ENU [m]."""
 PAPER_GOALS = np.array([[20, 20, 20], [0, 20, 20], [0, 0, 20], [20, 0, 20], [10, 10, 20]], float)
-"""Destinations; UAV 4's is [20, 0, 20] (the text's [20, 20, 0] is a typo, see NOTES.md)."""
+"""Destinations; UAV 4's is [20, 0, 20] (the text's [20, 20, 0] is a typo, docs/paper.md)."""
 
 
 @dataclass(frozen=True)

@@ -255,3 +255,11 @@ def test_validate_help_names_only_its_own_flags(capsys):
     text = capsys.readouterr().out
     assert "--plant" not in text and "motor_tau" not in text and "--motor-lag" in text
     assert "exit status" in text
+
+
+def test_a_dotted_scenario_name_keeps_its_whole_name_in_every_file(tmp_path):
+    text = 'name = "cross.v2"\n' + AGENT.format(start=[0, 0, 0], goal=[5, 0, 0])
+    assert main(["run", _write(tmp_path, text), "--quiet", "--out", str(tmp_path)]) == 0
+    stem = "cross.v2-distributed-safe-kinematic"
+    for suffix in (".npz", ".json", "-trajectories.png", "-distances.png"):
+        assert (tmp_path / f"{stem}{suffix}").exists(), suffix
