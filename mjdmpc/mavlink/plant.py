@@ -79,6 +79,7 @@ __all__ = [
     "MavlinkPlantSettings",
     "TelemetryTimeoutError",
     "add_arguments",
+    "origins_from_args",
     "settings_from_args",
     "signing_from_args",
     "takeover_from_args",
@@ -682,14 +683,18 @@ def _tlog_for(path: str | Path | None, k: int, links: int) -> Path | None:
     return path.with_name(f"{path.stem}-uav{k}{path.suffix}")
 
 
-def _parse_origins(text: str) -> tuple[tuple[float, float, float], ...]:
+def origins_from_args(args: argparse.Namespace) -> tuple[tuple[float, float, float], ...] | None:
+    """The explicit origins ``--origins X,Y,Z[;X,Y,Z...]`` gives; ValueError names the flag."""
+    if args.origins is None:
+        return None
     origins = []
-    for part in text.split(";"):
-        values = part.split(",")
+    for part in args.origins.split(";"):
         try:
-            x, y, z = (float(v) for v in values)
+            x, y, z = (float(v) for v in part.split(","))
         except ValueError:
-            raise ValueError(f"expected x,y,z in metres, got {part!r}") from None
+            raise ValueError(f"--origins: expected X,Y,Z in metres, got {part!r}") from None
+        if not all(math.isfinite(v) for v in (x, y, z)):
+            raise ValueError(f"--origins: expected finite X,Y,Z, got {part!r}")
         origins.append((x, y, z))
     return tuple(origins)
 
@@ -774,10 +779,7 @@ def signing_from_args(args: argparse.Namespace) -> LinkSigning | None:
 
 def settings_from_args(args: argparse.Namespace) -> MavlinkPlantSettings:
     """The plant settings the flags ask for; ValueError names the flag and the value."""
-    try:
-        origins = None if args.origins is None else _parse_origins(args.origins)
-    except ValueError as e:
-        raise ValueError(f"--origins: {e}") from None
+    origins = origins_from_args(args)
     takeover = takeover_from_args(args)
     signing = signing_from_args(args)
     try:

@@ -9,7 +9,17 @@ position + velocity mode sends the MPC's predicted next position ``step.predicti
 
 Links: one URL is one link shared by all UAVs (setpoints told apart by target system); several
 URLs are one link per UAV, in system-id order. Sending never blocks, so an absent or slow
-consumer never slows the run. Without pacing the run goes as fast as it can (the vehicle then
+consumer never slows the run. A thread reads the links (a ``udpin`` link learns its peer
+from what arrives) and keeps each vehicle's status and local position.
+
+Autopilots: unless takeover is off, :meth:`MavlinkStreamObserver.open` listens for
+``probe_s``; vehicles that answer with a PX4 or ArduPilot HEARTBEAT are taken into offboard
+control and armed (:class:`bridge.offboard.handshake.OffboardTakeover`), each step checks they
+stay so (:class:`bridge.errors.OffboardLostError` ends the run) and closing holds or lands
+them. Position setpoints are converted into each vehicle's own local frame, placed at the first
+step by :func:`bridge.offboard.origins.place_origins` (the run's first state gives the starts).
+
+Without pacing the run goes as fast as it can (the vehicle then
 sees one setpoint in many); :class:`RealtimePacer` (``realtime=True``) holds each step until its
 time comes on the wall clock.
 """
@@ -20,17 +30,20 @@ import argparse
 import contextlib
 import logging
 import math
+import threading
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from types import TracebackType
+from typing import Any
 
 import numpy as np
 
 from bridge import (
     MavIdentity,
     MavLink,
+    Setpoint,
     SetpointMode,
     SetpointStreamer,
     StreamerError,
@@ -38,7 +51,14 @@ from bridge import (
     StreamerStats,
     setpoint_from_command,
 )
+from bridge.errors import BridgeError
+from bridge.frames import ned_to_enu
+from bridge.offboard.handshake import OffboardTakeover, TakeoverSettings, Vehicle
+from bridge.offboard.origins import OriginSource, Placement, place_origins
+from bridge.transport.links import LinkSigning, wait_readable
+from bridge.transport.links import split_urls as _split
 from controllers.step import ControllerStep
+from mjdmpc.mavlink import plant as mavlink_plant
 
 __all__ = [
     "MODES",
@@ -52,6 +72,9 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
+_HOLD = Setpoint(velocity=(0.0, 0.0, 0.0), yaw_rate=0.0)
+"""Zero NED velocity and yaw rate: streamed while control is taken."""
+
 MODES = {
     "velocity-ned": SetpointMode.VELOCITY_LOCAL_NED,
     "body-frd": SetpointMode.VELOCITY_BODY_FRD,
@@ -61,24 +84,16 @@ MODES = {
 
 
 def split_urls(text: str) -> tuple[str, ...]:
-    """The connection strings of ``--mavlink URL[,URL...]``.
-
-    A part that is only digits is the baud rate of the serial URL before it
-    (``/dev/ttyACM0,921600``), as mavutil writes them.
+    """The connection strings of ``--mavlink URL[,URL...]`` (see
+    :func:`bridge.transport.links.split_urls`).
 
     Raises:
-        ValueError: No URL, or an empty one.
+        ValueError: No URL, or an empty one (the message names ``--mavlink``).
     """
-    urls: list[str] = []
-    for part in text.split(","):
-        part = part.strip()
-        if part.isdigit() and urls:
-            urls[-1] = f"{urls[-1]},{part}"
-        elif part:
-            urls.append(part)
-        else:
-            raise ValueError(f"--mavlink: empty connection string in {text!r}")
-    return tuple(urls)
+    try:
+        return _split(text)
+    except ValueError as e:
+        raise ValueError(f"--mavlink: {e}") from None
 
 
 @dataclass(frozen=True)
@@ -98,9 +113,23 @@ class StreamSettings:
     tlog_path: Path | None = None
     """Record the frames sent here; with several links, one file per link with ``-sys<id>``
     before the suffix. None records nothing."""
+    takeover: TakeoverSettings = field(default_factory=TakeoverSettings)
+    """Whether and how autopilots are taken into offboard control and handed back."""
+    probe_s: float = 0.3
+    """With takeover on: how long :meth:`MavlinkStreamObserver.open` listens for the far end
+    (s), > 0. An autopilot's telemetry arrives within it (PX4 streams tens of messages a
+    second); its HEARTBEAT is then waited for. A far end silent this long is only streamed to."""
+    origin: OriginSource = OriginSource.AUTO
+    """How each vehicle's local frame is placed in the run's world (position setpoints)."""
+    origins: tuple[tuple[float, float, float], ...] | None = None
+    """Explicit world ENU origins of the vehicles' local frames (m); None: by ``origin``."""
+    signing: LinkSigning | None = None
+    """MAVLink 2 signing of the links; None: unsigned."""
 
     def __post_init__(self) -> None:
         StreamerSettings(rate_hz=self.rate_hz, heartbeat_hz=self.heartbeat_hz)
+        if not (math.isfinite(self.probe_s) and self.probe_s > 0.0):
+            raise ValueError(f"probe_s must be a finite number > 0, got {self.probe_s!r}")
         if not isinstance(self.mode, SetpointMode):
             raise ValueError(f"mode must be a SetpointMode, got {self.mode!r}")
         if not (isinstance(self.speed, int | float) and math.isfinite(self.speed)) or (
@@ -184,6 +213,15 @@ class MavlinkStreamObserver:
         self._last_stats: StreamerStats | None = None
         self._t_last: float | None = None
         self._dt_last: float | None = None
+        self._links: list[MavLink] = []
+        self._takeover: OffboardTakeover | None = None
+        self._reader: threading.Thread | None = None
+        self._reading = threading.Event()
+        self._track_lock = threading.Lock()
+        self._heard = [False] * n
+        self._local = np.full((n, 3), np.nan)
+        self._track: list[list[tuple[float, np.ndarray]]] = [[] for _ in range(n)]
+        self._placement: Placement | None = None
 
     def _tlog(self, system_id: int | None) -> Path | None:
         path = self.settings.tlog_path
@@ -198,34 +236,180 @@ class MavlinkStreamObserver:
         Raises:
             LinkError: A link cannot be opened.
         """
+        s = self.settings
         with contextlib.ExitStack() as stack:
             if len(self.urls) == 1:
                 link = stack.enter_context(
-                    MavLink(self.urls[0], self._identities[0], tlog_path=self._tlog(None))
+                    MavLink(
+                        self.urls[0],
+                        self._identities[0],
+                        tlog_path=self._tlog(None),
+                        signing=s.signing,
+                    )
                 )
                 links: MavLink | dict[int, MavLink] = link
+                self._links = [link]
             else:
                 links = {
                     ident.system_id: stack.enter_context(
-                        MavLink(url, ident, tlog_path=self._tlog(ident.system_id))
+                        MavLink(
+                            url, ident, tlog_path=self._tlog(ident.system_id), signing=s.signing
+                        )
                     )
                     for url, ident in zip(self.urls, self._identities, strict=True)
                 }
-            s = self.settings
+                self._links = list(links.values())
+            self._reading.set()
+            self._reader = threading.Thread(
+                target=self._read, name="mavlink-stream-reader", daemon=True
+            )
+            self._reader.start()
+            stack.callback(self._stop_reading)
             streamer = SetpointStreamer(
                 links, self._identities, StreamerSettings(s.rate_hz, s.heartbeat_hz)
             )
             streamer.start()
             stack.callback(streamer.stop)
             self._streamer = streamer
+            vehicles = [
+                Vehicle(self._link_of(i), ident, ident.system_id)
+                for i, ident in enumerate(self._identities)
+            ]
+            self._takeover = OffboardTakeover(vehicles, s.takeover)
+            if s.takeover.enabled:
+                self._take_control()
             self._stack = stack.pop_all()
         return self
+
+    def _link_of(self, i: int) -> MavLink:
+        return self._links[0] if len(self._links) == 1 else self._links[i]
+
+    def _stop_reading(self) -> None:
+        self._reading.clear()
+        if self._reader is not None:
+            self._reader.join(2.0)
+            self._reader = None
+
+    def _read(self) -> None:
+        """Reader thread: every message to the takeover; local positions kept per UAV."""
+        try:
+            while self._reading.is_set():
+                got = False
+                for k, link in enumerate(self._links):
+                    messages = link.receive()
+                    if messages:
+                        got = True
+                        self._absorb(k, messages)
+                if not got:
+                    wait_readable(self._links, 0.05)
+        except Exception:  # thread boundary: the link was closed under it, or a bug
+            logger.exception("MAVLink stream reader stopped")
+
+    def _absorb(self, k: int, messages: list) -> None:
+        takeover = self._takeover
+        if takeover is not None:
+            takeover.absorb(messages)
+        now = time.monotonic()
+        for msg in messages:
+            i = msg.get_srcSystem() - 1 if len(self._links) == 1 else k
+            if not 0 <= i < self.n or msg.get_srcSystem() != self._identities[i].system_id:
+                continue
+            self._heard[i] = True
+            if msg.get_type() == "LOCAL_POSITION_NED":
+                local = ned_to_enu([msg.x, msg.y, msg.z])
+                if np.all(np.isfinite(local)):
+                    with self._track_lock:
+                        self._local[i] = local
+                        self._track[i].append((now, local))
+
+    def _take_control(self) -> None:
+        """Take the autopilots among the far ends into offboard control (open's second half)."""
+        takeover, s = self._takeover, self.settings
+        deadline = time.monotonic() + s.probe_s
+        while time.monotonic() < deadline and not all(self._heard):
+            time.sleep(0.02)
+        heard = [
+            ident.system_id for ident, h in zip(self._identities, self._heard, strict=True) if h
+        ]
+        if not heard:
+            logger.info("nothing answered within %.1f s: streaming only", s.probe_s)
+            return
+        deadline = time.monotonic() + s.takeover.heartbeat_timeout_s
+        while time.monotonic() < deadline and any(
+            takeover.monitor.status(sid).autopilot is None for sid in heard
+        ):
+            time.sleep(0.02)
+        autopilots = [sid for sid in heard if takeover.monitor.status(sid).is_autopilot]
+        if not autopilots:
+            return
+        since = time.monotonic()
+        for sid in autopilots:
+            self._streamer.update(sid, _HOLD)
+        takeover.take_control(since)
+
+    def _place(self, state: np.ndarray) -> Placement:
+        s = self.settings
+        with self._track_lock:
+            local = self._local.copy()
+        if s.origins is not None:
+            return place_origins(OriginSource.EXPLICIT, local, [None] * self.n, explicit=s.origins)
+        if not np.all(np.isfinite(local)):
+            if np.any(np.isfinite(local)):
+                logger.warning(
+                    "not every vehicle reports LOCAL_POSITION_NED: their frames are taken as "
+                    "the world"
+                )
+            return Placement(np.zeros((self.n, 3)), OriginSource.LOCAL)
+        geodetic = [self._takeover.monitor.local_origin(i.system_id) for i in self._identities]
+        placement = place_origins(s.origin, local, geodetic, starts=state[:, :3])
+        logger.info(
+            "vehicle frames placed by %s: origins %s m (ENU)",
+            placement.source.value,
+            np.round(placement.origins, 3).tolist(),
+        )
+        return placement
+
+    def vehicle_tracks(self) -> list[tuple[np.ndarray, np.ndarray]]:
+        """What the vehicles reported: per UAV (times (k,) monotonic s, positions (k, 3) world
+        ENU m), placed by the origins of the first step (local frames before it)."""
+        origins = np.zeros((self.n, 3)) if self._placement is None else self._placement.origins
+        tracks = []
+        with self._track_lock:
+            for i, samples in enumerate(self._track):
+                times = np.array([t for t, _ in samples])
+                positions = np.array([p for _, p in samples]).reshape(-1, 3) + origins[i]
+                tracks.append((times, positions))
+        return tracks
+
+    @property
+    def takeover(self) -> OffboardTakeover | None:
+        """The handshake with the autopilots (None before opening)."""
+        return self._takeover
+
+    def summary(self) -> dict[str, Any]:
+        """Takeover, end of run and frames (JSON-ready)."""
+        takeover = self._takeover
+        return {
+            "urls": list(self.urls),
+            "handshakes": None if takeover is None else [r.as_dict() for r in takeover.records],
+            "control_lost": None if takeover is None else takeover.lost,
+            "end": None if takeover is None or takeover.end is None else takeover.end.as_dict(),
+            "origin_source": None if self._placement is None else self._placement.source.value,
+            "origins_m": None
+            if self._placement is None
+            else np.round(self._placement.origins, 4).tolist(),
+        }
 
     def close(self) -> None:
         """Stop the streamer and close the links; closing a closed observer does nothing."""
         stack, self._stack = self._stack, None
         if stack is None:
             return
+        try:
+            if self._takeover is not None and self._takeover.taken:
+                self._takeover.finish()
+        except BridgeError as exc:
+            logger.error("handing the vehicles back failed: %s", exc)
         self._last_stats = self.stats()
         self._streamer = None
         stack.close()
@@ -260,18 +444,24 @@ class MavlinkStreamObserver:
 
         Raises:
             StreamerError: The observer is not open.
+            OffboardLostError: An autopilot under control left offboard control or disarmed.
             ValueError: A command or attitude that cannot be sent (not finite, gimbal lock).
         """
         if self._streamer is None:
             raise StreamerError("MavlinkStreamObserver is not open; use it as a context manager")
+        if self._takeover is not None:
+            self._takeover.check()
+        if self._placement is None:
+            self._placement = self._place(state)
         if self._pacer is not None:
             self._pacer.wait(t)
         if self._t_last is not None:
             self._dt_last = t - self._t_last
         self._t_last = t
         mode = self.settings.mode
+        targets = self._placement.to_local(step.predictions[:, 0]) if mode.uses_position else None
         for i, identity in enumerate(self._identities):
-            position = step.predictions[i, 0] if mode.uses_position else None
+            position = targets[i] if targets is not None else None
             setpoint = setpoint_from_command(step.u[i], state[i, 3:6], mode=mode, position=position)
             self._streamer.update(identity.system_id, setpoint)
 
@@ -312,6 +502,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def observer_from_args(args: argparse.Namespace, n: int) -> MavlinkStreamObserver | None:
     """The observer ``--mavlink`` asks for (not open), or None without ``--mavlink``.
 
+    The takeover, end-of-run, origin and signing flags are shared with the MAVLink plant and
+    defined by :func:`mjdmpc.mavlink.plant.add_arguments`; without them, the defaults hold.
+
     Raises:
         ValueError: Bad URLs or options (the message names them), or ``--realtime`` without
             ``--mavlink``.
@@ -326,5 +519,11 @@ def observer_from_args(args: argparse.Namespace, n: int) -> MavlinkStreamObserve
         realtime=args.realtime is not None,
         speed=1.0 if args.realtime is None else args.realtime,
         tlog_path=args.mavlink_tlog,
+        takeover=mavlink_plant.takeover_from_args(args)
+        if hasattr(args, "no_takeover")
+        else TakeoverSettings(),
+        origin=OriginSource(getattr(args, "origin", OriginSource.AUTO.value)),
+        origins=mavlink_plant.origins_from_args(args) if hasattr(args, "origins") else None,
+        signing=mavlink_plant.signing_from_args(args) if hasattr(args, "mavlink_key") else None,
     )
     return MavlinkStreamObserver(split_urls(args.mavlink), n, settings)
