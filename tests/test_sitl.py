@@ -616,3 +616,47 @@ def test_only_the_controller_flies_the_vehicle(accept):
     assert sum("77:1 may not fly" in m.text for m in with_rogue.of("STATUSTEXT", 2)) == 1
     assert calm[-1][1, 1] > 1.0 and calm[-1][1, 2] < 0.05  # flew north, landed
     assert stats.armed[2] is False and stats.setpoints[2] == alone.sitl.stats().setpoints[2]
+
+
+def test_px4_reaction_time_from_a_setpoint_to_the_vehicle(realtime):
+    """Real time: a step of the commanded climb rate, sent at a known instant, against the first
+    LOCAL_POSITION_NED (50 Hz) that shows the vehicle climbing at 10 % of it. The controller
+    speaks as the bridge's streamer does (the companion computer of UAV 1: 1:191)."""
+    vehicles = SitlVehicles("udpin:127.0.0.1:0", STARTS, YAWS)
+    with vehicles:
+        url = f"udpout:127.0.0.1:{vehicles.local_address[1]}"
+        with MavLink(url, MavIdentity(1)) as gcs:
+            vehicles.start()
+            gcs.send(offboard_heartbeat())
+            gcs.send(mavlink2.MAVLink_command_long_message(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0))
+            streamer = SetpointStreamer(gcs, [MavIdentity(1)], StreamerSettings(rate_hz=20.0))
+            streamer.update(1, Setpoint(velocity=(0.0, 0.0, 0.0), yaw_rate=0.0))
+            with streamer:
+                _collect(gcs, 0.3)
+                offboard = (1, 1, 176, 0, 1, PX4_OFFBOARD.main, 0, 0, 0, 0, 0)
+                gcs.send(mavlink2.MAVLink_command_long_message(*offboard))
+                _collect(gcs, 0.5)
+                reactions = []
+                for k in range(5):
+                    climb = Setpoint(velocity=(0.0, 0.0, -1.0 if k % 2 == 0 else 0.0), yaw_rate=0.0)
+                    _collect(gcs, 0.7)  # settled at the previous command
+                    streamer.update(1, climb)
+                    sent = time.monotonic()
+                    gcs.send(encode_setpoint(climb, target_system=1, time_boot_ms=0))
+                    before = -1.0 - climb.velocity[2]  # the previous command's NED vz
+                    for t, m in _collect(gcs, 0.5):
+                        own = m.get_type() == "LOCAL_POSITION_NED" and m.get_srcSystem() == 1
+                        if own and abs(m.vz - before) >= 0.1:
+                            reactions.append(t - sent)
+                            break
+            stats = vehicles.stats()
+    latency = stats.setpoint_latency_ms
+    print(
+        f"setpoint to reaction (telemetry showing 10 % of a 1 m/s step): "
+        f"{[round(1e3 * r, 1) for r in reactions]} ms; arrival to the period that flies it: "
+        f"median {latency['median']:.2f} ms, p99 {latency['p99']:.2f} ms, max "
+        f"{latency['max']:.2f} ms over {latency['count']} setpoints"
+    )
+    assert stats.flight_modes[1] == "OFFBOARD" and stats.armed[1]
+    assert len(reactions) == 5 and max(reactions) < 0.15
+    assert latency["max"] < 1e3 / 100.0 + 20.0  # one 10 ms period, plus scheduling

@@ -153,11 +153,26 @@ class Px4Autopilot:
         self._warned: set[str] = set()
         n = self.n
         self._t = 0.0
-        self._positions = np.asarray(starts, dtype=float).copy()
-        self._velocities = np.zeros((n, 3))
-        self._euler = np.zeros((n, 3))
-        self._euler[:, 2] = yaws
-        self._body_rates = np.zeros((n, 3))
+        euler = np.zeros((n, 3))
+        euler[:, 2] = yaws
+        self._observe(np.asarray(starts, dtype=float), np.zeros((n, 3)), euler, np.zeros((n, 3)))
+
+    def _observe(
+        self,
+        positions: np.ndarray,
+        velocities: np.ndarray,
+        euler: np.ndarray,
+        body_rates: np.ndarray,
+    ) -> None:
+        """Keep the state the messages report, in the frames they carry (all vehicles at
+        once, so that building a message is only a lookup)."""
+        self._positions, self._velocities = positions.copy(), velocities.copy()
+        self._yaws = euler[:, 2].copy()
+        self._position_ned = enu_to_ned(positions)
+        self._velocity_ned = enu_to_ned(velocities)
+        self._attitude_ned = attitude_enu_to_ned(euler)
+        self._rates_frd = flu_to_frd(body_rates)
+        self._quaternion_ned = px4_messages.quaternion_from_euler(self._attitude_ned)
 
     def _periods(self, interval_s: float) -> int:
         return max(1, round(interval_s * self._f_inner))
@@ -215,7 +230,7 @@ class Px4Autopilot:
     def _on_setpoint(self, msg: mavlink2.MAVLink_message, source: Source, t: float) -> None:
         for i in self._addressed(msg):
             try:
-                target = decode_target(msg, float(self._euler[i, 2]))
+                target = decode_target(msg, float(self._yaws[i]))
             except UnsupportedSetpointError as exc:
                 self._reject("unsupported_setpoint", "%s", exc)
                 return
@@ -409,8 +424,7 @@ class Px4Autopilot:
             body_rates: FLU body rates, (n, 3) (rad/s).
         """
         self._t = t
-        self._positions, self._velocities = positions, velocities
-        self._euler, self._body_rates = euler, body_rates
+        self._observe(positions, velocities, euler, body_rates)
         for i, periods in enumerate(self._periods_of):
             for mid, period in periods.items():
                 if period and (ticks - 1) % period == 0:
@@ -435,7 +449,7 @@ class Px4Autopilot:
             return px4_messages.gps_global_origin(origin, stamp_us)
         if mid == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
             return px4_messages.autopilot_version(self._ids[i].system_id)
-        attitude = attitude_enu_to_ned(self._euler[i])
+        attitude, rates = self._attitude_ned[i], self._rates_frd[i]
         if mid == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
             return px4_messages.global_position(
                 origin,
@@ -445,16 +459,16 @@ class Px4Autopilot:
                 commander.home,
                 attitude[2],
             )
-        rates = flu_to_frd(self._body_rates[i])
         if mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
             return mavlink2.MAVLink_local_position_ned_message(
-                stamp_ms, *enu_to_ned(self._positions[i]), *enu_to_ned(self._velocities[i])
+                stamp_ms, *self._position_ned[i], *self._velocity_ned[i]
             )
         if mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
             return mavlink2.MAVLink_attitude_message(stamp_ms, *attitude, *rates)
         if mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            q = px4_messages.quaternion_from_euler(attitude)
-            return mavlink2.MAVLink_attitude_quaternion_message(stamp_ms, *q, *rates)
+            return mavlink2.MAVLink_attitude_quaternion_message(
+                stamp_ms, *self._quaternion_ned[i], *rates
+            )
         return None
 
     def _status(self, i: int, severity: int, text: str) -> None:
