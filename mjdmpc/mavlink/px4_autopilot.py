@@ -31,19 +31,20 @@ import math
 from collections import Counter
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass
-from typing import Final
+from typing import Any, Final
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge import InvalidSetpointError, MavIdentity, SetpointLimits, UnsupportedSetpointError
-from bridge.codec.modes import CUSTOM_MODE_ENABLED, Px4Mode
+from bridge.codec.modes import CUSTOM_MODE_ENABLED, PX4_OFFBOARD, Px4Mode
 from bridge.frames import attitude_enu_to_ned, enu_to_ned, flu_to_frd
 from mjdmpc.mavlink import px4_messages
 from mjdmpc.mavlink.access import Source
 from mjdmpc.mavlink.commander import Commander, CommanderSettings, Outcome
 from mjdmpc.mavlink.geodetic import PX4_SITL_ORIGIN, GeodeticOrigin
 from mjdmpc.mavlink.params import ParameterTable
+from mjdmpc.mavlink.sitl_stats import VehicleMode
 from mjdmpc.mavlink.targets import decode_target
 
 __all__ = ["DEFAULT_STREAMS_HZ", "Px4Autopilot", "Px4Settings"]
@@ -173,6 +174,29 @@ class Px4Autopilot:
         self._attitude_ned = attitude_enu_to_ned(euler)
         self._rates_frd = flu_to_frd(body_rates)
         self._quaternion_ned = px4_messages.quaternion_from_euler(self._attitude_ned)
+
+    def counters(self) -> dict[str, Any]:
+        """This face's fields of :class:`~mjdmpc.mavlink.sitl_stats.SitlStats`."""
+        ids = range(1, self.n + 1)
+        commanders = self.commanders
+        return {
+            "modes": {i: _vehicle_mode(commanders[i - 1]) for i in ids},
+            "flight_modes": {i: commanders[i - 1].mode.name for i in ids},
+            "armed": {i: commanders[i - 1].armed for i in ids},
+            "foreign": {
+                i: {str(src): count for src, count in sorted(commanders[i - 1].foreign.items())}
+                for i in ids
+                if commanders[i - 1].foreign
+            },
+            "acks": dict(self.acks),
+            "pings": self.pings,
+            "setpoints": {i: self.setpoints[i] for i in ids},
+            "clamped": {i: self.clamped[i] for i in ids},
+            "rejected": dict(self.rejected),
+            "ignored": dict(self.ignored),
+            "failsafes": {i: commanders[i - 1].failsafes for i in ids},
+            "releases": dict.fromkeys(ids, 0),
+        }
 
     def _periods(self, interval_s: float) -> int:
         return max(1, round(interval_s * self._f_inner))
@@ -480,3 +504,10 @@ class Px4Autopilot:
             notices, commander.notices = commander.notices, []
             for notice in notices:
                 self._status(i, notice.severity, notice.text)
+
+
+def _vehicle_mode(commander: Commander) -> VehicleMode:
+    """The plain face's word for what a PX4 vehicle flies (FAILSAFE: holding after a loss)."""
+    if commander.mode == PX4_OFFBOARD:
+        return VehicleMode.OFFBOARD
+    return VehicleMode.FAILSAFE if commander.in_failsafe else VehicleMode.WAITING

@@ -11,16 +11,9 @@ faces (:class:`SitlAutopilot`, ``SitlSettings.autopilot``):
   form PX4 takes for multicopters, and streams PX4's telemetry: see
   :mod:`mjdmpc.mavlink.px4_autopilot`, :mod:`~mjdmpc.mavlink.commander` and
   :mod:`~mjdmpc.mavlink.targets`.
-* ``PLAIN``: the bare setpoint endpoint. Always armed, no commands; it accepts
-  SET_POSITION_TARGET_LOCAL_NED from anyone, in the bridge's three (frame, mask) pairs
-  (:class:`bridge.SetpointMode`), decoded by :func:`bridge.decode_setpoint` into a world ENU
-  velocity and yaw rate and clamped to :attr:`SitlSettings.limits`; a position + velocity
-  setpoint adds ``K_p (p_sp - p)`` to the velocity feed-forward (then limited again). It
-  publishes HEARTBEAT (generic autopilot) at ``heartbeat_hz`` and LOCAL_POSITION_NED and
-  ATTITUDE at ``telemetry_hz``. Offboard failsafe: a UAV that has had setpoints and gets none
-  for ``failsafe_s`` (0.5 s) brakes and hovers, says so in a log line and a STATUSTEXT and
-  counts it; it resumes when setpoints come back. Before its first setpoint a UAV holds zero
-  velocity.
+* ``PLAIN``: the bare setpoint endpoint for controllers that do not arm (always armed, no
+  commands, the bridge's three setpoint forms from anyone, a braking failsafe after
+  ``failsafe_s``): :mod:`mjdmpc.mavlink.plain_endpoint`.
 
 Both: LOCAL_POSITION_NED is relative to the scene's world origin, shared by all UAVs (not each
 vehicle's own start, as in PX4's multi-vehicle SITL); ATTITUDE is NED/FRD with FRD body rates;
@@ -48,33 +41,21 @@ import math
 import statistics
 import threading
 import time
-from collections import Counter, deque
-from collections.abc import Iterable, Mapping
+from collections import deque
+from collections.abc import Iterable
 from pathlib import Path
 from types import TracebackType
-from typing import Any, Final
+from typing import Final
 
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge import (
-    InvalidSetpointError,
-    LinkError,
-    LinkStats,
-    MavIdentity,
-    MavLink,
-    SetpointLimits,
-    UnsupportedSetpointError,
-    VehicleCommand,
-    decode_setpoint,
-    vehicle_heartbeat,
-)
-from bridge.codec.modes import PX4_OFFBOARD
-from bridge.frames import attitude_enu_to_ned, enu_to_ned, flu_to_frd
+from bridge import LinkError, LinkStats, MavIdentity, MavLink, SetpointLimits
 from controllers.vehicle.velocity_loops import LoopRates
-from mjdmpc.mavlink.commander import Commander
 from mjdmpc.mavlink.peer_link import PeerLink
+from mjdmpc.mavlink.plain_endpoint import PlainEndpoint
 from mjdmpc.mavlink.px4_autopilot import Px4Autopilot, Px4Settings
+from mjdmpc.mavlink.sitl_stats import SitlStats, VehicleMode
 from mjdmpc.sim.mujoco_plant import MujocoVehicles, quat_to_euler_zyx
 
 __all__ = [
@@ -94,8 +75,6 @@ PAPER_V_MAX: Final = 2.5
 MAX_LAG_S: Final = 0.1
 """Largest lag of the simulation behind wall-clock time before it drops the lost time (s)."""
 
-_UINT32_MODULUS: Final = 2**32
-_STATUSTEXT_LEN: Final = 50
 _LATENCY_SAMPLES: Final = 10_000
 
 
@@ -182,91 +161,6 @@ class SitlSettings:
         return round(self.f_inner / rate_hz)
 
 
-class VehicleMode(enum.Enum):
-    """What a simulated UAV is flying."""
-
-    WAITING = "waiting"
-    """No setpoint yet: zero velocity and yaw rate."""
-    OFFBOARD = "offboard"
-    """Tracking the latest setpoint."""
-    FAILSAFE = "failsafe"
-    """Setpoints lost: braking to zero velocity and hovering (PX4: holding, until the
-    controller switches modes again)."""
-
-
-@dataclasses.dataclass(frozen=True)
-class SitlStats:
-    """Counters of a :class:`SitlVehicles` (a snapshot); per-UAV maps are keyed by system id."""
-
-    sim_time_s: float
-    """Simulated time (s)."""
-    autopilot: SitlAutopilot
-    """The face the vehicles show."""
-    modes: Mapping[int, VehicleMode]
-    """What each UAV is flying now (PX4: WAITING is any mode but OFFBOARD)."""
-    flight_modes: Mapping[int, str]
-    """PX4 flight mode name (OFFBOARD, AUTO.LOITER...); "OFFBOARD"-like names of the
-    VehicleMode in PLAIN."""
-    armed: Mapping[int, bool]
-    """Whether each UAV is armed (always in PLAIN)."""
-    foreign: Mapping[int, Mapping[str, int]]
-    """PX4: setpoints and commands ignored per UAV, by source ``"SYS:COMP"`` that may not fly
-    it."""
-    acks: Mapping[str, int]
-    """PX4: COMMAND_ACKs sent, by result (ACCEPTED, DENIED, UNSUPPORTED...)."""
-    pings: int
-    """PX4: PING requests answered."""
-    setpoint_latency_ms: Mapping[str, float]
-    """Wall-clock time from a setpoint's arrival to the start of the period that flies it:
-    count, median, p99 and max (ms)."""
-    setpoints: Mapping[int, int]
-    """Setpoints accepted."""
-    clamped: Mapping[int, int]
-    """Accepted setpoints that the limits cut."""
-    rejected: Mapping[str, int]
-    """Setpoints ignored, by kind: unknown_system, wrong_component, unsupported_setpoint (frame
-    or mask), invalid_setpoint (NaN/inf in a used field)."""
-    ignored: Mapping[str, int]
-    """Other messages ignored, by type."""
-    failsafes: Mapping[int, int]
-    """Times the failsafe engaged."""
-    releases: Mapping[int, int]
-    """Times setpoints came back after a failsafe."""
-    timesync_replies: int
-    """TIMESYNC requests answered."""
-    overruns: int
-    """Times the simulation fell more than MAX_LAG_S behind wall-clock time."""
-    link: LinkStats | None
-    """The link's counters: frames sent per system id, garbage by kind (bad_crc, truncated...);
-    None before the link was first opened."""
-    vehicles: Mapping[str, Any]
-    """MuJoCo summary: saturation, UAV-UAV contacts, rates."""
-
-    def as_dict(self) -> dict[str, Any]:
-        """The counters as JSON-ready values (string keys, enum values)."""
-        return _plain(self)
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, Mapping):
-        return {str(key): _plain(item) for key, item in value.items()}
-    if isinstance(value, enum.Enum):
-        return value.value
-    return value
-
-
-def _limit(velocity: np.ndarray, limits: SetpointLimits) -> np.ndarray:
-    """A world ENU velocity (3,) within the limits: horizontal norm scaled, vertical clipped."""
-    out = velocity.copy()
-    speed_xy = math.hypot(out[0], out[1])
-    if speed_xy > limits.v_xy_max:
-        out[:2] *= limits.v_xy_max / speed_xy
-    out[2] = min(max(out[2], -limits.v_z_max), limits.v_z_max)
-    return out
-
-
 class SitlVehicles:
     """The UAVs of one scene behind one MAVLink link, paced to wall-clock time.
 
@@ -320,25 +214,15 @@ class SitlVehicles:
     def _reset(self) -> None:
         self._vehicles.reset()
         self._ticks = 0
-        self._modes = [VehicleMode.WAITING] * self.n
-        self._commands: list[VehicleCommand | None] = [None] * self.n
-        self._last_setpoint_t = np.full(self.n, -math.inf)
         self._euler = quat_to_euler_zyx(self._vehicles.quats)
-        self._setpoints: Counter[int] = Counter()
-        self._clamped: Counter[int] = Counter()
-        self._rejected: Counter[str] = Counter()
-        self._ignored: Counter[str] = Counter()
-        self._failsafes: Counter[int] = Counter()
-        self._releases: Counter[int] = Counter()
         self._timesync_replies = 0
         self._overruns = 0
         self._arrivals: list[float] = []
         self._latencies: deque[float] = deque(maxlen=_LATENCY_SAMPLES)
         self._latency_count = 0
-        self._autopilot: Px4Autopilot | None = None
-        if self.settings.autopilot is SitlAutopilot.PX4:
-            s = self.settings
-            self._autopilot = Px4Autopilot(
+        s = self.settings
+        if s.autopilot is SitlAutopilot.PX4:
+            self._face: Px4Autopilot | PlainEndpoint = Px4Autopilot(
                 self._ids,
                 self._starts,
                 self._yaws,
@@ -346,6 +230,16 @@ class SitlVehicles:
                 s.px4,
                 s.f_inner,
                 s.telemetry_hz,
+                self._link.send,
+            )
+        else:
+            self._face = PlainEndpoint(
+                self._ids,
+                s.limits,
+                s.K_p,
+                s.failsafe_s,
+                s.periods(s.telemetry_hz),
+                s.periods(s.heartbeat_hz),
                 self._link.send,
             )
 
@@ -521,61 +415,17 @@ class SitlVehicles:
             self._warned.add(key)
             logger.warning(message + " (further occurrences logged at DEBUG)", *args)
 
-    def _time_boot_ms(self) -> int:
-        return int(self._vehicles.t * 1000.0) % _UINT32_MODULUS
-
     def _tick(self) -> None:
-        """One inner-loop period: failsafe checks, targets, physics, telemetry when due."""
-        if self._autopilot is not None:
-            self._tick_px4(self._autopilot)
-            return
-        vehicles, t = self._vehicles, self._vehicles.t
-        for i in range(self.n):
-            silent = t - self._last_setpoint_t[i]
-            if self._modes[i] is VehicleMode.OFFBOARD and silent > self.settings.failsafe_s:
-                self._modes[i] = VehicleMode.FAILSAFE
-                self._failsafes[i + 1] += 1
-                logger.warning(
-                    "uav%d (system %d): no setpoint for %.2f s, failsafe: braking to hover",
-                    i,
-                    i + 1,
-                    silent,
-                )
-                self._status(i, mavlink2.MAV_SEVERITY_WARNING, "Failsafe: no offboard setpoint")
-        v_cmd, psi_dot_cmd = np.zeros((self.n, 3)), np.zeros(self.n)
-        positions = vehicles.positions
-        for i, command in enumerate(self._commands):
-            if self._modes[i] is not VehicleMode.OFFBOARD or command is None:
-                continue
-            v_cmd[i] = command.velocity_enu
-            psi_dot_cmd[i] = command.yaw_rate_enu
-            if command.position_enu is not None:
-                error = np.asarray(command.position_enu) - positions[i]
-                v_cmd[i] = _limit(v_cmd[i] + self.settings.K_p * error, self.settings.limits)
-        vehicles.step(v_cmd, psi_dot_cmd)
-        self._euler = quat_to_euler_zyx(vehicles.quats)
-        self._ticks += 1
-        if self._ticks % self.settings.periods(self.settings.telemetry_hz) == 0:
-            self._send_telemetry()
-        if (self._ticks - 1) % self.settings.periods(self.settings.heartbeat_hz) == 0:
-            for i, identity in enumerate(self._ids):
-                status = (
-                    mavlink2.MAV_STATE_CRITICAL
-                    if self._modes[i] is VehicleMode.FAILSAFE
-                    else mavlink2.MAV_STATE_ACTIVE
-                )
-                self._link.send(vehicle_heartbeat(armed=True, system_status=status), identity)
-
-    def _tick_px4(self, autopilot: Px4Autopilot) -> None:
+        """One inner-loop period: the face's rules and targets, physics, telemetry when due."""
         vehicles = self._vehicles
-        v_cmd, psi_dot_cmd = autopilot.command(
+        v_cmd, psi_dot_cmd = self._face.command(
             vehicles.t, vehicles.positions, vehicles.twist[:, :3], self._euler
         )
         vehicles.step(v_cmd, psi_dot_cmd)
         self._euler = quat_to_euler_zyx(vehicles.quats)
         self._ticks += 1
         twist = vehicles.twist
-        autopilot.publish(
+        self._face.publish(
             self._ticks,
             vehicles.t,
             vehicles.positions,
@@ -584,83 +434,13 @@ class SitlVehicles:
             twist[:, 3:].copy(),
         )
 
-    def _send_telemetry(self) -> None:
-        vehicles, stamp = self._vehicles, self._time_boot_ms()
-        position = enu_to_ned(vehicles.positions)
-        velocity = enu_to_ned(vehicles.twist[:, :3])
-        attitude = attitude_enu_to_ned(self._euler)
-        body_rates = flu_to_frd(vehicles.twist[:, 3:])
-        for i, identity in enumerate(self._ids):
-            self._link.send(
-                mavlink2.MAVLink_local_position_ned_message(stamp, *position[i], *velocity[i]),
-                identity,
-            )
-            self._link.send(
-                mavlink2.MAVLink_attitude_message(stamp, *attitude[i], *body_rates[i]), identity
-            )
-
-    def _status(self, i: int, severity: int, text: str) -> None:
-        message = mavlink2.MAVLink_statustext_message(severity, text[:_STATUSTEXT_LEN].encode())
-        self._link.send(message, self._ids[i])
-
     def _handle(self, msg: mavlink2.MAVLink_message) -> None:
-        kind = msg.get_type()
-        if self._autopilot is not None and kind != "TIMESYNC":
-            self._autopilot.handle(msg, self._vehicles.t)
-        elif kind == "SET_POSITION_TARGET_LOCAL_NED":
-            self._on_setpoint(msg)
-        elif kind == "TIMESYNC":
-            if msg.tc1 == 0:
-                now_ns = int(self._vehicles.t * 1e9)
-                self._link.send(mavlink2.MAVLink_timesync_message(now_ns, msg.ts1), self._ids[0])
-                self._timesync_replies += 1
-        elif kind != "HEARTBEAT":
-            self._ignored[kind] += 1
-            self._warn_once(
-                f"ignored:{kind}", "ignoring %s from system %d", kind, msg.get_srcSystem()
-            )
-
-    def _reject(self, kind: str, message: str, *args: object) -> None:
-        self._rejected[kind] += 1
-        self._warn_once(f"rejected:{kind}", "ignoring a setpoint: " + message, *args)
-
-    def _on_setpoint(self, msg: mavlink2.MAVLink_message) -> None:
-        system_id, component = msg.target_system, msg.target_component
-        if not 1 <= system_id <= self.n:
-            self._reject(
-                "unknown_system",
-                "target_system=%d is no vehicle here (system ids 1..%d)",
-                system_id,
-                self.n,
-            )
-            return
-        if component not in (0, mavlink2.MAV_COMP_ID_AUTOPILOT1):
-            self._reject("wrong_component", "target_component=%d is not 0 or 1", component)
-            return
-        i = system_id - 1
-        try:
-            command = decode_setpoint(msg, attitude=self._euler[i], limits=self.settings.limits)
-        except UnsupportedSetpointError as exc:
-            self._reject("unsupported_setpoint", "%s", exc)
-            return
-        except InvalidSetpointError as exc:
-            self._reject("invalid_setpoint", "%s", exc)
-            return
-        if command.clamped:
-            self._clamped[system_id] += 1
-            self._warn_once(
-                "clamped", "clamped a setpoint for system %d to %s", system_id, self.settings.limits
-            )
-        self._setpoints[system_id] += 1
-        self._commands[i] = command
-        self._last_setpoint_t[i] = self._vehicles.t
-        if self._modes[i] is VehicleMode.FAILSAFE:
-            self._releases[system_id] += 1
-            logger.warning("uav%d (system %d): setpoints back, failsafe released", i, system_id)
-            self._status(i, mavlink2.MAV_SEVERITY_NOTICE, "Failsafe released: offboard")
-        elif self._modes[i] is VehicleMode.WAITING:
-            logger.info("uav%d (system %d): offboard", i, system_id)
-        self._modes[i] = VehicleMode.OFFBOARD
+        if msg.get_type() != "TIMESYNC":
+            self._face.handle(msg, self._vehicles.t)
+        elif msg.tc1 == 0:
+            now_ns = int(self._vehicles.t * 1e9)
+            self._link.send(mavlink2.MAVLink_timesync_message(now_ns, msg.ts1), self._ids[0])
+            self._timesync_replies += 1
 
     def positions(self) -> np.ndarray:
         """Vehicle origins now, world ENU, (n, 3) (m)."""
@@ -676,52 +456,15 @@ class SitlVehicles:
         """A snapshot of the counters."""
         link = self._link.stats() if self._link.is_open else self._last_link_stats
         with self._lock:
-            ids = range(1, self.n + 1)
-            common = {
-                "sim_time_s": self._vehicles.t,
-                "autopilot": self.settings.autopilot,
-                "timesync_replies": self._timesync_replies,
-                "overruns": self._overruns,
-                "link": link,
-                "vehicles": self._vehicles.summary(),
-                "setpoint_latency_ms": self._latency_summary(),
-            }
-            pilot = self._autopilot
-            if pilot is None:
-                return SitlStats(
-                    modes={i: self._modes[i - 1] for i in ids},
-                    flight_modes={i: self._modes[i - 1].name for i in ids},
-                    armed=dict.fromkeys(ids, True),
-                    foreign={},
-                    acks={},
-                    pings=0,
-                    setpoints={i: self._setpoints[i] for i in ids},
-                    clamped={i: self._clamped[i] for i in ids},
-                    rejected=dict(self._rejected),
-                    ignored=dict(self._ignored),
-                    failsafes={i: self._failsafes[i] for i in ids},
-                    releases={i: self._releases[i] for i in ids},
-                    **common,
-                )
-            commanders = pilot.commanders
             return SitlStats(
-                modes={i: _vehicle_mode(commanders[i - 1]) for i in ids},
-                flight_modes={i: commanders[i - 1].mode.name for i in ids},
-                armed={i: commanders[i - 1].armed for i in ids},
-                foreign={
-                    i: {str(src): count for src, count in sorted(commanders[i - 1].foreign.items())}
-                    for i in ids
-                    if commanders[i - 1].foreign
-                },
-                acks=dict(pilot.acks),
-                pings=pilot.pings,
-                setpoints={i: pilot.setpoints[i] for i in ids},
-                clamped={i: pilot.clamped[i] for i in ids},
-                rejected=dict(pilot.rejected),
-                ignored=dict(pilot.ignored),
-                failsafes={i: commanders[i - 1].failsafes for i in ids},
-                releases=dict.fromkeys(ids, 0),
-                **common,
+                sim_time_s=self._vehicles.t,
+                autopilot=self.settings.autopilot.value,
+                timesync_replies=self._timesync_replies,
+                overruns=self._overruns,
+                link=link,
+                vehicles=self._vehicles.summary(),
+                setpoint_latency_ms=self._latency_summary(),
+                **self._face.counters(),
             )
 
     def _latency_summary(self) -> dict[str, float]:
@@ -734,9 +477,3 @@ class SitlVehicles:
             "p99": 1e3 * samples[min(len(samples) - 1, int(0.99 * len(samples)))],
             "max": 1e3 * samples[-1],
         }
-
-
-def _vehicle_mode(commander: Commander) -> VehicleMode:
-    if commander.mode == PX4_OFFBOARD:
-        return VehicleMode.OFFBOARD
-    return VehicleMode.FAILSAFE if commander.in_failsafe else VehicleMode.WAITING
