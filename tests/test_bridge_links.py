@@ -18,6 +18,7 @@ from bridge import (
     TYPE_MASK_VELOCITY_YAW_RATE,
     BootClock,
     LinkError,
+    LinkSigning,
     MavIdentity,
     MavLink,
     MessageEncodeError,
@@ -424,3 +425,56 @@ def test_link_misuse(tmp_path):
     for url in (str(log), "udpout:no-port-given"):
         with pytest.raises(LinkError):
             MavLink(url, MavIdentity(1)).open()
+
+
+def _signed_pair(key_a, key_b, **kwargs):
+    """A listening link (key_a) and a link dialling it (key_b; None: unsigned)."""
+    server = MavLink("udpin:127.0.0.1:0", MavIdentity(1, 1), signing=LinkSigning(key_a, **kwargs))
+    server.open()
+    port = server.local_address[1]
+    signing = None if key_b is None else LinkSigning(key_b, link_id=1)
+    client = MavLink(f"udpout:127.0.0.1:{port}", MavIdentity(2), signing=signing).open()
+    return server, client
+
+
+def _exchange(server, client, count=5):
+    for _ in range(count):
+        client.send(offboard_heartbeat())
+    time.sleep(0.05)
+    return server.receive(timeout=0.2)
+
+
+def test_signing_drops_and_counts_unsigned_and_badly_signed_frames():
+    key, other = bytes(range(32)), bytes(32 - i for i in range(32))
+    server, client = _signed_pair(key, key)
+    with contextlib.closing(server), contextlib.closing(client):
+        received = _exchange(server, client)
+        assert [m.get_type() for m in received] == ["HEARTBEAT"] * 5
+        assert all(m.get_signed() for m in received)
+        server.send(vehicle_heartbeat(armed=False))  # signed back, accepted by the client
+        answers = client.receive(timeout=0.5)
+        assert [m.get_type() for m in answers] == ["HEARTBEAT"] and answers[0].get_signed()
+        assert server.stats().bad_data == {}
+    for sender_key, kind in ((None, "unsigned"), (other, "bad_signature")):
+        server, client = _signed_pair(key, sender_key)
+        with contextlib.closing(server), contextlib.closing(client):
+            assert _exchange(server, client) == []
+            assert server.stats().bad_data == {kind: 5}
+    server, client = _signed_pair(key, None, allow_unsigned=True)
+    with contextlib.closing(server), contextlib.closing(client):
+        assert len(_exchange(server, client)) == 5
+
+
+def test_signing_key_files(tmp_path):
+    key = bytes(range(32))
+    (tmp_path / "hex").write_text(key.hex() + "\n")
+    (tmp_path / "raw").write_bytes(key)
+    (tmp_path / "short").write_text("abc")
+    assert LinkSigning.from_key_file(tmp_path / "hex").secret_key == key
+    assert LinkSigning.from_key_file(tmp_path / "raw").secret_key == key
+    with pytest.raises(ValueError, match=r"'.*short' must hold 64 hex digits or 32 raw bytes"):
+        LinkSigning.from_key_file(tmp_path / "short")
+    with pytest.raises(ValueError, match="No such file"):
+        LinkSigning.from_key_file(tmp_path / "absent")
+    with pytest.raises(ValueError, match="secret_key must be 32 bytes, got 3"):
+        LinkSigning(b"abc")

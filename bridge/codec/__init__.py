@@ -1,2 +1,2 @@
-"""MAVLink message coding: setpoints (SET_POSITION_TARGET_LOCAL_NED) and heartbeat identity.
-May import ``bridge.frames`` and ``bridge.errors``."""
+"""MAVLink message coding: setpoints (SET_POSITION_TARGET_LOCAL_NED), heartbeat identity,
+COMMAND_LONG/COMMAND_ACK and flight modes. May import ``bridge.frames`` and ``bridge.errors``."""

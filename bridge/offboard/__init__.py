@@ -1,2 +1,3 @@
-"""Offboard control of a vehicle: the background setpoint streamer. May import ``bridge.codec``
-and ``bridge.transport``."""
+"""Offboard control of vehicles: the background setpoint streamer, the vehicles' reported status,
+the offboard handshake (mode, arming, watch, hold or land) and the placement of their local
+frames. May import ``bridge.frames``, ``bridge.codec`` and ``bridge.transport``."""

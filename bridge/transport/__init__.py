@@ -1,2 +1,2 @@
-"""Links: MAVLink connections over UDP/TCP/serial, their statistics and .tlog recording.
-May import ``bridge.codec`` and ``bridge.errors``."""
+"""Links: MAVLink connections over UDP/TCP/serial, their statistics, signing and .tlog
+recording; commands resent until acknowledged. May import ``bridge.codec`` and ``bridge.errors``."""
