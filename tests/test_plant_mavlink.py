@@ -1,19 +1,33 @@
 """MavlinkPlant: the paper's scenario flown by two processes talking MAVLink over 127.0.0.1."""
 
+import dataclasses
 import json
+import math
 import subprocess
 import sys
 import time
 
 import numpy as np
 import pytest
+from pymavlink.dialects.v20 import common as mavlink2
 
+from bridge import (
+    CommandRejectedError,
+    EndAction,
+    GeoPoint,
+    OffboardLostError,
+    OriginSource,
+    TakeoverSettings,
+)
+from bridge.codec.modes import Px4Mode
+from bridge.frames import WGS84_A, WGS84_F
 from controllers import kinematics
 from controllers.mpc.distributed import DistributedMPC
 from mjdmpc import loop, metrics, presets, scenario
 from mjdmpc.mavlink.plant import MavlinkPlant, MavlinkPlantSettings, TelemetryTimeoutError
 from mjdmpc.mavlink.sitl import SitlAutopilot, SitlSettings, SitlVehicles
 from mjdmpc.sim.mujoco_plant import MujocoPlant
+from tests.test_bridge_handshake import FakeVehicle
 
 T_C = 0.2
 PLAIN = SitlSettings(autopilot=SitlAutopilot.PLAIN)  # the plant sends setpoints without arming
@@ -125,3 +139,134 @@ def test_a_silent_vehicle_ends_the_run():
         with pytest.raises(TelemetryTimeoutError, match=r"system ids \[1\]"):
             for _ in range(3):
                 plant.step(np.zeros((1, 6)))
+
+
+def _east_north(origin, east, north):
+    """The geodetic point ``east``, ``north`` metres from ``origin`` (WGS-84 radii)."""
+    lat = math.radians(origin.lat_deg)
+    e2 = WGS84_F * (2.0 - WGS84_F)
+    n = WGS84_A / math.sqrt(1.0 - e2 * math.sin(lat) ** 2)
+    m = WGS84_A * (1.0 - e2) / (1.0 - e2 * math.sin(lat) ** 2) ** 1.5
+    return GeoPoint(
+        origin.lat_deg + math.degrees(north / m),
+        origin.lon_deg + math.degrees(east / (n * math.cos(lat))),
+        origin.alt_m,
+    )
+
+
+FAST = TakeoverSettings(stream_first_s=0.1, command_timeout_s=1.0, retry_s=0.2)
+
+
+def test_vehicles_with_their_own_local_origins_are_placed_in_one_world():
+    """Two autopilots, each reporting its position in its own frame, matched to the UAVs by
+    their links (system ids 5 and 9), placed from their GPS_GLOBAL_ORIGINs."""
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    a = FakeVehicle(system_id=5, local_enu=(1.0, 2.0, 0.5), origin=home)
+    b = FakeVehicle(system_id=9, local_enu=(-1.0, 0.5, 0.2), origin=_east_north(home, 30.0, 10.0))
+    origin_a = np.array([5.0, -3.0, 0.0])
+    expected = np.array([origin_a + a.local_enu, origin_a + [30.0, 10.0, 0.0] + b.local_enu])
+    starts = np.array([expected[0], [0.0, 0.0, 0.0]])  # B's start is wrong: its origin wins
+    with a, b:
+        settings = MavlinkPlantSettings(takeover=FAST)
+        with MavlinkPlant([a.url, b.url], 2, T_C, settings, starts=starts) as plant:
+            state = plant.reset()
+            summary = plant.summary()
+        assert plant.system_ids == (5, 9) and summary["origin_source"] == "home"
+        np.testing.assert_allclose(state[:, :3], expected, atol=0.03)  # 1e-7 deg ~ 1 cm
+        separation = np.linalg.norm(state[0, :3] - state[1, :3])
+        assert separation == pytest.approx(np.linalg.norm(expected[0] - expected[1]), abs=0.03)
+        assert [h["system_id"] for h in summary["handshakes"]] == [5, 9]
+        assert plant.summary()["end"]["accepted"] == {"5": True, "9": True}  # landed at close
+
+        only_stream = dataclasses.replace(settings, takeover=TakeoverSettings(enabled=False))
+        for origin, origins, want in (
+            (OriginSource.START, None, starts),
+            (OriginSource.LOCAL, None, np.array([a.local_enu, b.local_enu])),
+            (OriginSource.AUTO, ((1.0, 1.0, 1.0), (2.0, 2.0, 2.0)), [[2, 3, 1.5], [1, 2.5, 2.2]]),
+        ):
+            chosen = dataclasses.replace(only_stream, origin=origin, origins=origins)
+            with MavlinkPlant(f"{a.url},{b.url}", 2, T_C, chosen, starts=starts) as plant:
+                np.testing.assert_allclose(plant.reset()[:, :3], want, atol=1e-5)
+    assert vehicle_commands(b) == [
+        mavlink2.MAV_CMD_DO_SET_MODE,
+        mavlink2.MAV_CMD_COMPONENT_ARM_DISARM,
+        mavlink2.MAV_CMD_NAV_LAND,
+    ]  # once: the runs without takeover only stream
+
+
+def vehicle_commands(vehicle):
+    return [c[0] for c in vehicle.commands if c[0] != mavlink2.MAV_CMD_REQUEST_MESSAGE]
+
+
+def test_a_vehicle_that_refuses_to_arm_stops_the_run_before_it_starts():
+    refuse = {mavlink2.MAV_CMD_COMPONENT_ARM_DISARM: [mavlink2.MAV_RESULT_DENIED]}
+    with FakeVehicle(system_id=1, answers=refuse) as vehicle:
+        plant = MavlinkPlant(vehicle.url, 1, T_C, MavlinkPlantSettings(takeover=FAST))
+        with pytest.raises(
+            CommandRejectedError,
+            match=r"system 1: MAV_CMD_COMPONENT_ARM_DISARM\(1\) was refused: MAV_RESULT_DENIED",
+        ):
+            plant.reset()
+        assert not plant.takeover.taken and plant.summary()["handshakes"] == []
+
+
+def test_an_autopilot_that_leaves_offboard_ends_the_run_with_the_reason():
+    with FakeVehicle(system_id=1) as vehicle:
+        with MavlinkPlant(vehicle.url, 1, T_C, MavlinkPlantSettings(takeover=FAST)) as plant:
+            plant.reset()
+            plant.step(np.zeros((1, 6)))
+            vehicle.mode = Px4Mode(4, 3)  # AUTO.LOITER: a failsafe or a pilot
+            with pytest.raises(OffboardLostError, match="left offboard control for AUTO.LOITER"):
+                for _ in range(5):
+                    plant.step(np.zeros((1, 6)))
+            assert (
+                plant.summary()["control_lost"] == "system 1 left offboard control for AUTO.LOITER"
+            )
+
+
+def test_paper_2_against_the_px4_stand_in_through_the_handshake(realtime):
+    """`mjdmpc sitl` in its PX4 mode boots disarmed and only flies after the handshake."""
+    t_start = time.perf_counter()
+    scn = scenario.load("paper-2")
+    preset = presets.get("safe")
+    params, limits = scn.apply(preset.params_for("distributed"), preset.limits)
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "mjdmpc.mavlink.sitl_cli", "paper-2"]
+        + ["--listen", "udpin:127.0.0.1:0", "--duration", "40"],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        port = int(sitl.stdout.readline().rsplit(":", 1)[1])
+        settings = MavlinkPlantSettings(takeover=TakeoverSettings(at_end=EndAction.HOLD))
+        controller = DistributedMPC(scn.goals, params, limits)
+        url = f"udpout:127.0.0.1:{port}"
+        with MavlinkPlant(url, scn.n, params.T_c, settings, starts=scn.starts) as plant:
+            rec, outcome, error = loop.run_closed_loop(controller, plant, scn.goals, t_max=25.0)
+            plant.finish()
+            summary = plant.summary()
+        sitl.terminate()
+        out, _ = sitl.communicate(timeout=10)
+    finally:
+        sitl.kill()
+    vehicle = json.loads(out[out.index("{") :])
+    a = rec.arrays()
+    dist = metrics.goal_distances(a["fine_positions"], a["goals"])
+    arrival = metrics.arrival_times(a["fine_t"], dist, 0.5)
+    separation = metrics.min_separation(a["fine_t"], a["fine_positions"])
+    print(
+        f"paper-2 on the PX4 stand-in: {outcome.value}, arrival {np.round(arrival, 2)} s, min "
+        f"separation {separation.distance_m:.3f} m, handshakes "
+        f"{[round(h['seconds'], 2) for h in summary['handshakes']]} s, vehicle modes "
+        f"{vehicle.get('flight_modes')}, test {time.perf_counter() - t_start:.1f} s"
+    )
+    assert error is None and outcome is loop.Outcome.SETTLED
+    assert [h["mode_after"] for h in summary["handshakes"]] == ["OFFBOARD", "OFFBOARD"]
+    assert separation.distance_m >= params.D
+    assert summary["end"] == {
+        "action": "hold",
+        "accepted": {"1": True, "2": True},
+        "errors": {},
+        "landed_s": {},
+    }
+    assert vehicle["flight_modes"] == {"1": "AUTO.LOITER", "2": "AUTO.LOITER"}
