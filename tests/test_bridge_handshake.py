@@ -1,5 +1,6 @@
 """The offboard handshake against small fake autopilots made with pymavlink on 127.0.0.1."""
 
+import math
 import re
 import threading
 import time
@@ -22,10 +23,23 @@ from bridge import (
     Vehicle,
 )
 from bridge.codec.modes import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, Px4Mode
-from bridge.frames import enu_to_ned
+from bridge.frames import WGS84_A, WGS84_F, enu_to_ned
 
 ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
 FAST = TakeoverSettings(stream_first_s=0.1, command_timeout_s=1.0, retry_s=0.2)
+
+
+def east_north(origin, east, north):
+    """The geodetic point ``east``, ``north`` metres from ``origin`` (WGS-84 radii)."""
+    lat = math.radians(origin.lat_deg)
+    e2 = WGS84_F * (2.0 - WGS84_F)
+    n = WGS84_A / math.sqrt(1.0 - e2 * math.sin(lat) ** 2)
+    m = WGS84_A * (1.0 - e2) / (1.0 - e2 * math.sin(lat) ** 2) ** 1.5
+    return GeoPoint(
+        origin.lat_deg + math.degrees(north / m),
+        origin.lon_deg + math.degrees(east / (n * math.cos(lat))),
+        origin.alt_m,
+    )
 
 
 class FakeVehicle:

@@ -11,7 +11,12 @@ import pytest
 from pymavlink import mavutil
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge import TYPE_MASK_POSITION_VELOCITY_YAW_RATE, TYPE_MASK_VELOCITY_YAW_RATE, SetpointMode
+from bridge import (
+    TYPE_MASK_POSITION_VELOCITY_YAW_RATE,
+    TYPE_MASK_VELOCITY_YAW_RATE,
+    GeoPoint,
+    SetpointMode,
+)
 from bridge.frames import enu_to_ned, flu_to_frd
 from controllers import kinematics
 from mjdmpc import runner, scenario
@@ -21,6 +26,7 @@ from mjdmpc.mavlink.stream import (
     StreamSettings,
     split_urls,
 )
+from tests.test_bridge_handshake import FakeVehicle, east_north
 
 RATE_HZ = 20.0
 
@@ -205,3 +211,32 @@ def test_urls_and_counts_are_checked():
         MavlinkStreamObserver(["udpout:127.0.0.1:1"] * 3, 2)
     with pytest.raises(ValueError, match="speed"):
         StreamSettings(speed=0.0)
+
+
+def test_position_setpoints_go_out_in_each_vehicles_own_frame(realtime):
+    """Two vehicles whose local frames sit at different world points (their GPS origins 30 m
+    apart): each one's position setpoints are the run's predictions less its own origin."""
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    generic = mavlink2.MAV_AUTOPILOT_GENERIC  # not an autopilot: streamed to, never commanded
+    a = FakeVehicle(1, generic, local_enu=(0.5, -0.5, 0.0), origin=home, armed=True)
+    b = FakeVehicle(2, generic, local_enu=(-10.0, 0.0, 0.0), origin=east_north(home, 30.0, 0.0))
+    mode = SetpointMode.POSITION_VELOCITY_LOCAL_NED
+    settings = StreamSettings(rate_hz=50.0, mode=mode, realtime=True, speed=4.0)
+    with a, b:
+        with MavlinkStreamObserver([a.url, b.url], 2, settings) as observer:
+            run, _ = _run([observer])
+            tracks = observer.vehicle_tracks()
+        summary = observer.summary()
+    arrays = run.recorder.arrays()
+    # paper-2 starts at (0, 0, 0) and (20, 0, 0): vehicle 0 is placed there, its origin at
+    # -local; vehicle 1's origin 30 m east of vehicle 0's, whatever its own start says.
+    origins = np.array([[-0.5, 0.5, 0.0], [29.5, 0.5, 0.0]])
+    np.testing.assert_allclose(summary["origins_m"], origins, atol=0.03)
+    assert summary["origin_source"] == "home" and summary["handshakes"] == []
+    for i, vehicle in enumerate((a, b)):
+        assert vehicle.commands == [] and len(vehicle.setpoints) > 20
+        predicted = enu_to_ned(arrays["predictions"][:, i, 0] - origins[i])
+        for msg in vehicle.setpoints:
+            wire = np.array([msg.x, msg.y, msg.z])
+            assert np.min(np.linalg.norm(predicted - wire, axis=1)) < 0.03
+        np.testing.assert_allclose(tracks[i][1][-1], vehicle.local_enu + origins[i], atol=0.03)

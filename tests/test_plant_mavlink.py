@@ -2,7 +2,6 @@
 
 import dataclasses
 import json
-import math
 import subprocess
 import sys
 import time
@@ -20,14 +19,13 @@ from bridge import (
     TakeoverSettings,
 )
 from bridge.codec.modes import Px4Mode
-from bridge.frames import WGS84_A, WGS84_F
 from controllers import kinematics
 from controllers.mpc.distributed import DistributedMPC
 from mjdmpc import loop, metrics, presets, scenario
 from mjdmpc.mavlink.plant import MavlinkPlant, MavlinkPlantSettings, TelemetryTimeoutError
 from mjdmpc.mavlink.sitl import SitlAutopilot, SitlSettings, SitlVehicles
 from mjdmpc.sim.mujoco_plant import MujocoPlant
-from tests.test_bridge_handshake import FakeVehicle
+from tests.test_bridge_handshake import FakeVehicle, east_north
 
 T_C = 0.2
 PLAIN = SitlSettings(autopilot=SitlAutopilot.PLAIN)  # the plant sends setpoints without arming
@@ -141,19 +139,6 @@ def test_a_silent_vehicle_ends_the_run():
                 plant.step(np.zeros((1, 6)))
 
 
-def _east_north(origin, east, north):
-    """The geodetic point ``east``, ``north`` metres from ``origin`` (WGS-84 radii)."""
-    lat = math.radians(origin.lat_deg)
-    e2 = WGS84_F * (2.0 - WGS84_F)
-    n = WGS84_A / math.sqrt(1.0 - e2 * math.sin(lat) ** 2)
-    m = WGS84_A * (1.0 - e2) / (1.0 - e2 * math.sin(lat) ** 2) ** 1.5
-    return GeoPoint(
-        origin.lat_deg + math.degrees(north / m),
-        origin.lon_deg + math.degrees(east / (n * math.cos(lat))),
-        origin.alt_m,
-    )
-
-
 FAST = TakeoverSettings(stream_first_s=0.1, command_timeout_s=1.0, retry_s=0.2)
 
 
@@ -162,7 +147,7 @@ def test_vehicles_with_their_own_local_origins_are_placed_in_one_world():
     their links (system ids 5 and 9), placed from their GPS_GLOBAL_ORIGINs."""
     home = GeoPoint(47.397742, 8.545594, 488.0)
     a = FakeVehicle(system_id=5, local_enu=(1.0, 2.0, 0.5), origin=home)
-    b = FakeVehicle(system_id=9, local_enu=(-1.0, 0.5, 0.2), origin=_east_north(home, 30.0, 10.0))
+    b = FakeVehicle(system_id=9, local_enu=(-1.0, 0.5, 0.2), origin=east_north(home, 30.0, 10.0))
     origin_a = np.array([5.0, -3.0, 0.0])
     expected = np.array([origin_a + a.local_enu, origin_a + [30.0, 10.0, 0.0] + b.local_enu])
     starts = np.array([expected[0], [0.0, 0.0, 0.0]])  # B's start is wrong: its origin wins
