@@ -383,8 +383,7 @@ def test_px4_boots_disarmed_and_answers_every_command(px4):
     beat = beats[-1]
     assert (beat.autopilot, beat.type) == (mavlink2.MAV_AUTOPILOT_PX4, mavlink2.MAV_TYPE_QUADROTOR)
     assert beat.custom_mode == PX4_HOLD.custom_mode
-    assert beat.base_mode & CUSTOM_MODE_ENABLED
-    assert not beat.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    assert beat.base_mode == 29 and beat.base_mode & CUSTOM_MODE_ENABLED  # PX4's disarmed HOLD
     assert beat.system_status == mavlink2.MAV_STATE_STANDBY
     assert px4.of("EXTENDED_SYS_STATE")[-1].landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
     # Flat earth: UAV 2 stands 6 m east of the origin.
@@ -408,10 +407,13 @@ def test_px4_boots_disarmed_and_answers_every_command(px4):
     assert _accepted(px4.command(1, 511, 245, 1e6))  # EXTENDED_SYS_STATE at 1 Hz
     assert px4.command(1, 512, 9999).result == mavlink2.MAV_RESULT_DENIED
     assert px4.command(1, 31000).result == mavlink2.MAV_RESULT_UNSUPPORTED
-    denied = px4.command(1, 176, 1, PX4_OFFBOARD.main)  # no setpoints streaming
-    assert denied.result == mavlink2.MAV_RESULT_DENIED
-    assert "OFFBOARD denied" in px4.of("STATUSTEXT")[-1].text
-    assert px4.command(1, 22, *[NAN] * 7).result == mavlink2.MAV_RESULT_DENIED  # disarmed
+    # As PX4 answers (measured on PX4 main): disarmed, OFFBOARD is taken without setpoints,
+    # but arming in it then needs them.
+    assert _accepted(px4.command(1, 176, 1, PX4_OFFBOARD.main))
+    assert px4.mode() == "OFFBOARD"
+    assert px4.command(1, *ARM).result == mavlink2.MAV_RESULT_DENIED
+    assert "Arming denied" in px4.of("STATUSTEXT")[-1].text
+    assert _accepted(px4.command(1, 176, 1, PX4_HOLD.main, PX4_HOLD.sub))
 
     px4.send(mavlink2.MAVLink_ping_message(1234, 7, 0, 0))
     pongs = px4.of("PING")
@@ -427,8 +429,11 @@ def test_px4_boots_disarmed_and_answers_every_command(px4):
     assert _accepted(px4.command(1, *ARM))
     px4.run(1.1)
     beat = px4.of("HEARTBEAT")[-1]
-    assert beat.base_mode & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    assert beat.base_mode == 157  # PX4's armed HOLD: armed, custom, stabilize, guided, auto
     assert beat.system_status == mavlink2.MAV_STATE_ACTIVE
+    later = px4.command(1, 176, 129, PX4_OFFBOARD.main)  # armed, no setpoints streaming
+    assert later.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
+    assert px4.of("STATUSTEXT")[-1].text == "Switching to Offboard is currently not available"
     takeoff = mavlink2.MAVLink_command_int_message(
         1, 1, mavlink2.MAV_FRAME_GLOBAL_RELATIVE_ALT_INT, 22, 0, 0, NAN, 0, 0, NAN, 0, 0, 3.0
     )
@@ -449,8 +454,10 @@ def test_px4_boots_disarmed_and_answers_every_command(px4):
     assert stats.armed == {1: False, 2: False} and stats.flight_modes[1] == "AUTO.LAND"
     assert px4.sitl.positions()[0, 2] == pytest.approx(0.0, abs=0.05)
     assert px4.of("EXTENDED_SYS_STATE")[-1].landed_state == mavlink2.MAV_LANDED_STATE_ON_GROUND
-    assert any("Disarmed (landed)" in m.text for m in px4.of("STATUSTEXT"))
-    assert stats.acks["DENIED"] == 3 and stats.acks["UNSUPPORTED"] == 1
+    texts = [m.text for m in px4.of("STATUSTEXT")]
+    assert "Takeoff detected" in texts and texts[-1] == "Disarmed by landing"
+    assert stats.acks["DENIED"] == 2 and stats.acks["UNSUPPORTED"] == 1
+    assert stats.acks["TEMPORARILY_REJECTED"] == 1
     assert stats.pings == 1 and stats.rejected == {}
 
 
@@ -462,6 +469,8 @@ def test_px4_offboard_needs_a_stream_and_holds_when_it_stops(px4):
     px4.run(2.0)
     assert px4.mode(2) == "OFFBOARD"
     assert px4.sitl.velocities()[1, 2] == pytest.approx(1.0, abs=0.05)
+    in_air = px4.command(2, 400, 0)  # disarm while flying: PX4 refuses for now
+    assert in_air.result == mavlink2.MAV_RESULT_TEMPORARILY_REJECTED and px4.sitl.stats().armed[2]
     px4.stream = None
     stopped = len(px4.track)
     px4.run(0.9)

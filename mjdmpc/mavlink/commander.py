@@ -6,10 +6,15 @@ feeds it commands and setpoints and asks it, every inner-loop period, for the ve
 rate to fly. Rules, as PX4's commander has them:
 
 * It boots disarmed, landed, in HOLD (AUTO.LOITER).
-* Offboard: entered only while setpoints stream (one from an accepted source within
-  ``offboard_stream_s``), else DENIED; in OFFBOARD it flies the latest setpoint of an accepted
-  source, and after ``offboard_loss_s`` (COM_OF_LOSS_T) without one it switches to HOLD and
-  says so (a failsafe).
+* Offboard (as PX4 main of 2025 answers, measured): armed, OFFBOARD is entered only while
+  setpoints stream (one from an accepted source within ``offboard_stream_s``), else
+  TEMPORARILY_REJECTED ("Switching to Offboard is currently not available"); disarmed, the
+  mode is taken at once and arming then needs the stream. In OFFBOARD it flies the latest
+  setpoint of an accepted source, and armed, after ``offboard_loss_s`` (COM_OF_LOSS_T)
+  without one, it switches to HOLD and says so (a failsafe; PX4's default COM_OBL_RC_ACT
+  goes to POSCTL, which without sticks holds the same way). Disarming in the air is
+  TEMPORARILY_REJECTED unless forced; NAV_TAKEOFF while disarmed selects TAKEOFF, flown
+  once armed.
 * TAKEOFF climbs to the asked height at ``takeoff_speed`` (MPC_TKO_SPEED) and, within
   ``takeoff_acceptance_m`` of it, switches to HOLD at that height; LAND descends at
   ``land_speed`` (MPC_LAND_SPEED) over the point where it started; a vehicle that lands (in
@@ -50,6 +55,7 @@ logger = logging.getLogger(__name__)
 
 _ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
 _DENIED = mavlink2.MAV_RESULT_DENIED
+_LATER = mavlink2.MAV_RESULT_TEMPORARILY_REJECTED
 
 
 class LandedState(enum.IntEnum):
@@ -205,10 +211,10 @@ class Commander:
             logger.warning(reason + " (further ones from it logged at DEBUG)")
         return Outcome(_DENIED, reason)
 
-    def _deny(self, reason: str) -> Outcome:
+    def _deny(self, reason: str, result: int = _DENIED) -> Outcome:
         self.notices.append(Notice(mavlink2.MAV_SEVERITY_CRITICAL, reason))
         logger.info("system %d: %s", self.system_id, reason)
-        return Outcome(_DENIED, reason)
+        return Outcome(result, reason)
 
     def _say(self, text: str, severity: int = mavlink2.MAV_SEVERITY_INFO) -> None:
         self.notices.append(Notice(severity, text))
@@ -252,7 +258,7 @@ class Commander:
     def _disarm(self, why: str) -> None:
         self.armed = False
         self.controller = None
-        self._say(f"Disarmed ({why})")
+        self._say(f"Disarmed {why}")
 
     # --- commands ---------------------------------------------------------------------------
 
@@ -270,7 +276,8 @@ class Commander:
         self.armed, self._armed_at, self._flown = True, t, not self.landed
         self.controller = self.controller or source
         self.home = self._position.copy()
-        self._say(f"Armed by {source}")
+        logger.info("system %d: armed by %s", self.system_id, source)
+        self._say("Armed by external command")
         return Outcome(_ACCEPTED)
 
     def disarm(self, source: Source, force: bool = False) -> Outcome:
@@ -280,8 +287,9 @@ class Commander:
         if not self.armed:
             return Outcome(_ACCEPTED)
         if not self.landed and not force:
-            return self._deny("Disarming denied: not landed")
-        self._disarm(f"by {source}")
+            return self._deny("Disarming denied: not landed", _LATER)
+        logger.info("system %d: disarmed by %s", self.system_id, source)
+        self._disarm("by external command")
         return Outcome(_ACCEPTED)
 
     def set_mode(self, mode: Px4Mode, source: Source, t: float) -> Outcome:
@@ -289,11 +297,9 @@ class Commander:
         if not self.accepts(source):
             return self.refuse(source, f"Switching to {mode.name}")
         if mode == PX4_OFFBOARD:
-            if self._fresh_target(t, self.settings.offboard_stream_s) is None:
-                return self._deny(
-                    f"Switching to OFFBOARD denied: no setpoint in the last "
-                    f"{self.settings.offboard_stream_s:g} s"
-                )
+            streaming = self._fresh_target(t, self.settings.offboard_stream_s) is not None
+            if self.armed and not streaming:
+                return self._deny("Switching to Offboard is currently not available", _LATER)
             self.controller = self.controller or source
             self._enter(mode)
             return Outcome(_ACCEPTED)
@@ -308,8 +314,6 @@ class Commander:
         """NAV_TAKEOFF to world ENU height ``z`` (m); NaN: ``takeoff_alt_m`` above home."""
         if not self.accepts(source):
             return self.refuse(source, "Takeoff")
-        if not self.armed:
-            return self._deny("Takeoff denied: disarmed")
         self._takeoff_z = self.home[2] + self.settings.takeoff_alt_m if math.isnan(z) else z
         self._enter(PX4_TAKEOFF)
         self._hold = self._hold_here()
@@ -357,20 +361,26 @@ class Commander:
             self._ground_since = t
         elif t - self._ground_since >= s.land_detect_s:
             self.landed = True
-        if self.armed and not self.landed:
+        if self.armed and not self.landed and not self._flown:
             self._flown = True
+            self._say("Takeoff detected")
         self._timed_rules(t)
         return self._command(t)
 
     def _timed_rules(self, t: float) -> None:
         s = self.settings
-        if self.mode == PX4_OFFBOARD and self._fresh_target(t, s.offboard_loss_s) is None:
+        lost = self._fresh_target(t, s.offboard_loss_s) is None
+        if self.armed and self.mode == PX4_OFFBOARD and lost:
             self._enter(PX4_HOLD)
             self.failsafes += 1
             self.in_failsafe = True
+            logger.warning(
+                "system %d: no offboard setpoint for %g s, holding",
+                self.system_id,
+                s.offboard_loss_s,
+            )
             self._say(
-                f"Failsafe: no offboard setpoint for {s.offboard_loss_s:g} s, holding",
-                mavlink2.MAV_SEVERITY_WARNING,
+                "Failsafe activated: no offboard setpoint, holding", mavlink2.MAV_SEVERITY_WARNING
             )
         if (
             self.mode == PX4_TAKEOFF
@@ -382,9 +392,9 @@ class Commander:
         if not self.armed:
             return
         if self._flown and self.landed and t - (self._ground_since or t) >= s.disarm_land_s:
-            self._disarm("landed")
+            self._disarm("by landing")
         elif not self._flown and t - self._armed_at >= s.disarm_preflight_s:
-            self._disarm(f"no takeoff within {s.disarm_preflight_s:g} s")
+            self._disarm("(no takeoff)")
 
     def _command(self, t: float) -> tuple[np.ndarray, float]:
         s, limits = self.settings, self.limits

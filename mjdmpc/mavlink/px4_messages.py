@@ -14,7 +14,7 @@ from typing import Final
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge.codec.modes import PX4_OFFBOARD, Px4MainMode, Px4Mode
+from bridge.codec.modes import Px4MainMode, Px4Mode
 from bridge.frames import enu_to_ned
 from mjdmpc.mavlink.commander import LandedState
 from mjdmpc.mavlink.geodetic import GeodeticOrigin
@@ -67,20 +67,22 @@ SENSORS: Final = (
 """SYS_STATUS sensor bits: all present, enabled and healthy (a simulation has no faults)."""
 
 _BATTERY_MV: Final = 16200
+_MANUAL_INPUT: Final = (Px4MainMode.MANUAL, Px4MainMode.ALTCTL, Px4MainMode.POSCTL)
 
 
 def heartbeat(mode: Px4Mode, armed: bool) -> mavlink2.MAVLink_heartbeat_message:
     """HEARTBEAT of a PX4 quadrotor in ``mode``.
 
-    base_mode has CUSTOM_MODE_ENABLED, STABILIZE_ENABLED, GUIDED_ENABLED in AUTO and OFFBOARD,
-    AUTO_ENABLED in AUTO, and SAFETY_ARMED only when armed; system_status is ACTIVE when armed,
-    else STANDBY.
+    base_mode as PX4 sets it (measured: HOLD 29, OFFBOARD 17, +128 armed): CUSTOM_MODE_ENABLED
+    and STABILIZE_ENABLED always, AUTO_ENABLED and GUIDED_ENABLED in AUTO modes,
+    MANUAL_INPUT_ENABLED in MANUAL/ALTCTL/POSCTL, SAFETY_ARMED only when armed; system_status is
+    ACTIVE when armed, else STANDBY.
     """
     base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
     if mode.main == Px4MainMode.AUTO:
         base |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
-    elif mode == PX4_OFFBOARD:
-        base |= mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
+    elif mode.main in _MANUAL_INPUT:
+        base |= mavlink2.MAV_MODE_FLAG_MANUAL_INPUT_ENABLED
     if armed:
         base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
     return mavlink2.MAVLink_heartbeat_message(
