@@ -166,6 +166,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         plant_settings=(
             mavlink_plant.settings_from_args(args) if args.plant.startswith("mavlink:") else None
         ),
+        hold_s=args.hold,
     )
     for warning in req.preflight():  # and the overrides, before any work
         log.warning("%s", warning)
@@ -404,6 +405,14 @@ def build_parser() -> argparse.ArgumentParser:
         "centralized: a compiled interior-point method, IPOPT where it does not converge), "
         "gauss-newton (the agents' Gauss-Newton in Python), ipopt (the reference); auto: "
         "native where a C compiler works (default: auto)",
+    )
+    run.add_argument(
+        "--hold",
+        type=_non_negative_float,
+        default=2.0,
+        metavar="S",
+        help="keep flying S seconds after every UAV is within r_goal before the run counts as "
+        "settled (default: 2)",
     )
     _add_output_arguments(run, "runs", "also write the JSON summary here")
     _add_plant_arguments(run, "MuJoCo plant disturbances (with --plant mujoco)")

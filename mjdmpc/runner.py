@@ -63,6 +63,12 @@ class RunRequest:
     it does not converge) or ipopt."""
     plant_settings: Any = None
     """Settings of the plant (``mavlink:`` plants: a MavlinkPlantSettings; None: defaults)."""
+    hold_s: float = 2.0
+    """The run settles once every UAV has stayed within r_goal of its goal this long [s]."""
+    agents: Any = None
+    """How the distributed MPC's agents run: None in this process; otherwise an object whose
+    ``build(goals, params, limits, solver)`` returns the controller (e.g. agents in processes
+    of their own)."""
 
     def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
         p = presets.get(self.preset)
@@ -145,11 +151,19 @@ def execute(
                 "(its compiled interior-point method) or ipopt"
             )
         controller = CentralizedMPC(request.scenario.goals, params, limits, solver=request.solver)
+    elif request.agents is not None:
+        if kind is not ControllerKind.DISTRIBUTED:
+            raise ValueError(f"agents of their own run the distributed MPC, not {kind.value}")
+        controller = request.agents.build(request.scenario.goals, params, limits, request.solver)
     else:
         controller = CONTROLLERS[kind](
             request.scenario.goals, params, limits, solver=request.solver
         )
-    plant = make_plant(request, params)
+    try:
+        plant = make_plant(request, params)
+    except BaseException:
+        _close(controller)
+        raise
     total = int(round(request.t_max / params.T_c))
     desc = f"{request.scenario.name} {request.controller.value} ({request.preset})"
     try:
@@ -163,15 +177,15 @@ def execute(
                 observers=observers,
                 wall_limit_s=wall_limit_s,
                 stop=stop,
+                hold_s=request.hold_s,
             )
             bar.total = bar.n  # a run that settles early ends its bar at 100 %
             bar.set_postfix_str(outcome.value)
             bar.refresh()
         summary = plant.summary()
     finally:
-        close = getattr(plant, "close", None)
-        if close is not None:
-            close()
+        _close(plant)  # vehicles' links
+        _close(controller)  # agents' processes
     return loop.Run(
         request.scenario.name,
         request.controller.value,
@@ -185,6 +199,12 @@ def execute(
         error,
         reference_solves=getattr(controller, "reference_solves", None),
     )
+
+
+def _close(block: object) -> None:
+    close = getattr(block, "close", None)
+    if close is not None:
+        close()
 
 
 def save_run(run: loop.Run, out_dir: str | Path, stem: str) -> tuple[Path, Path]:
