@@ -22,7 +22,7 @@ from bridge import (
     TakeoverSettings,
     Vehicle,
 )
-from bridge.codec.modes import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, Px4Mode
+from bridge.codec.modes import PX4_HOLD, PX4_LAND, PX4_OFFBOARD, CopterMode, Px4Mode
 from bridge.frames import WGS84_A, WGS84_F, enu_to_ned
 
 ACCEPTED = mavlink2.MAV_RESULT_ACCEPTED
@@ -70,6 +70,7 @@ class FakeVehicle:
         self.origin = origin
         self.answers = {k: list(v) for k, v in (answers or {}).items()}
         self.mode = Px4Mode.from_custom_mode(PX4_HOLD.custom_mode)
+        self.copter_mode = CopterMode.LOITER  # ArduPilot's custom_mode, when it plays one
         self.armed = armed
         self.commands = []  # (command, params, confirmation)
         self.setpoints = []
@@ -96,8 +97,10 @@ class FakeVehicle:
         if self.armed:
             base |= mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
         state = mavlink2.MAV_STATE_ACTIVE if self.armed else mavlink2.MAV_STATE_STANDBY
+        ardupilot = self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA
+        custom = int(self.copter_mode) if ardupilot else self.mode.custom_mode
         return mavlink2.MAVLink_heartbeat_message(
-            mavlink2.MAV_TYPE_QUADROTOR, self.autopilot, base, self.mode.custom_mode, state, 3
+            mavlink2.MAV_TYPE_QUADROTOR, self.autopilot, base, custom, state, 3
         )
 
     def _run(self):
@@ -134,6 +137,10 @@ class FakeVehicle:
         if result == ACCEPTED:
             if msg.command == mavlink2.MAV_CMD_DO_SET_MODE:
                 self.mode = Px4Mode.from_command(msg.param2, msg.param3)
+                if self.autopilot == mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA:
+                    self.copter_mode = CopterMode(int(msg.param2))
+                    if self.copter_mode is CopterMode.LAND:
+                        threading.Timer(0.3, self._touch_down).start()
             elif msg.command == mavlink2.MAV_CMD_COMPONENT_ARM_DISARM:
                 self.armed = msg.param1 == 1.0
             elif msg.command == mavlink2.MAV_CMD_NAV_LAND:
@@ -310,3 +317,25 @@ def test_no_heartbeat_is_a_takeover_error():
     with pytest.raises(ValueError, match="stream_first_s"):
         TakeoverSettings(stream_first_s=0.0)
     assert GeoPoint(1.0, 2.0, 3.0).alt_m == 3.0
+
+
+def test_ardupilot_is_taken_into_guided_armed_and_takes_off_then_lands():
+    with FakeVehicle(autopilot=mavlink2.MAV_AUTOPILOT_ARDUPILOTMEGA) as vehicle:
+        link, takeover = _takeover(vehicle)
+        try:
+            takeover.wait_for_heartbeats()
+            (record,) = takeover.take_control(time.monotonic())
+            assert (record.autopilot, record.mode_before, record.mode_after) == (
+                "ardupilot",
+                "LOITER",
+                "GUIDED",
+            )
+            assert [c.command for c in record.commands] == [
+                "MAV_CMD_DO_SET_MODE(1, 4)",
+                "MAV_CMD_COMPONENT_ARM_DISARM(1)",
+                "MAV_CMD_NAV_TAKEOFF(0, 0, 0, nan, 0, 0, 2)",
+            ]
+            takeover.finish(EndAction.LAND)
+            assert vehicle.sent(mavlink2.MAV_CMD_DO_SET_MODE)[-1][1][:2] == (1.0, 9.0)  # LAND
+        finally:
+            link.close()

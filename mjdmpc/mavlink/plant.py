@@ -350,7 +350,7 @@ class MavlinkPlant:
             self._take_control()
             self._place()
         except BaseException:
-            self._shutdown() if self._takeover is None else self.close()
+            self.close()  # hands back any vehicle already taken
             raise
         self._virtual = np.zeros((self.n, 2))
         self._psi = self._yaw.copy()
