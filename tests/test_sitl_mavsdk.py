@@ -3,20 +3,25 @@
 Each test starts the SITL as a subprocess on 127.0.0.1 and connects MAVSDK to it, once dialling
 the SITL and once listening while the SITL sends to it (PX4's port convention); it arms, starts
 offboard with a NED velocity, checks the climb rate and the flight mode, stops offboard, lands
-and waits for the disarm.
+and waits for the disarm. The same flight against the real PX4 (``../shared/px4-sitl``, where
+there is one) checks that the flight itself is what PX4 takes.
 """
 
 import asyncio
 import json
+import os
+import shutil
+import signal
 import socket
 import subprocess
 import sys
 import time
 from collections.abc import Callable, Iterator
+from pathlib import Path
 
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
-from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
 
@@ -26,6 +31,12 @@ CLIMB_M_S = 1.0
 CLIMB_TOLERANCE_M_S = 0.1
 """Allowed error of the measured climb rate: the velocity loop settles within a few tenths of
 a second, and the rate is measured over the 1.5 s after that."""
+
+
+PX4_SITL = Path(__file__).resolve().parents[1].parent / "shared" / "px4-sitl" / "px4-sitl"
+PX4_INSTANCE = 9
+"""Real PX4 instance used here: system 10, sending from 14589 to 14549 (clear of the instances
+0 and 1 that other tests start)."""
 
 
 def _free_udp_port() -> int:
@@ -73,8 +84,22 @@ async def _until(check: Callable[[], object], timeout: float, what: str) -> None
     raise AssertionError(f"timed out after {timeout} s waiting for {what}")
 
 
-async def _fly(url: str) -> dict:
-    """The MAVSDK flight; returns what it measured."""
+async def _arm(action: ActionAsync, timeout: float) -> None:
+    """Arm, retrying while the autopilot is not ready yet (a real PX4 needs seconds after boot)."""
+    end = time.monotonic() + timeout
+    while True:
+        try:
+            await action.arm()
+            return
+        except ActionError:
+            if time.monotonic() > end:
+                raise
+            await asyncio.sleep(1.0)
+
+
+async def _fly(url: str, settle_s: float = 1.0) -> dict:
+    """The MAVSDK flight; returns what it measured. ``settle_s``: time in offboard before the
+    climb rate is measured."""
     config = Configuration.create_with_component_type(ComponentType.GROUND_STATION)
     async with Mavsdk(config) as mavsdk:
         await mavsdk.add_any_connection(url)
@@ -86,19 +111,20 @@ async def _fly(url: str) -> dict:
         assert not await telemetry.armed()
         assert await telemetry.flight_mode() == FlightMode.HOLD
 
-        await action.arm()
+        await _arm(action, 30.0)
         await _until(telemetry.armed, 3.0, "armed")
         await offboard.set_velocity_ned(VelocityNedYaw(0.0, 0.0, -CLIMB_M_S, 0.0))
         await offboard.start()
         await _until(lambda: _eq(telemetry.flight_mode(), FlightMode.OFFBOARD), 3.0, "OFFBOARD")
-        await asyncio.sleep(1.0)  # the velocity loop settles
+        await asyncio.sleep(settle_s)  # the velocity loop settles (PX4: spool-up, takeoff)
         samples = []
         for _ in range(16):
             pv = await telemetry.position_velocity_ned()
-            samples.append((time.monotonic(), pv.position.down_m))
+            samples.append((time.monotonic(), pv.position.down_m, pv.velocity.down_m_s))
             await asyncio.sleep(0.1)
-        (t0, z0), (t1, z1) = samples[0], samples[-1]
-        climb = -(z1 - z0) / (t1 - t0)
+        (t0, z0, _), (t1, z1, _) = samples[0], samples[-1]
+        climb = -(z1 - z0) / (t1 - t0)  # over wall-clock time
+        climb_reported = -sum(v for _, _, v in samples) / len(samples)  # the vehicle's own
         mode_in_offboard = await telemetry.flight_mode()
         in_air = await telemetry.landed_state()
 
@@ -106,9 +132,15 @@ async def _fly(url: str) -> dict:
         await _until(lambda: _eq(telemetry.flight_mode(), FlightMode.HOLD), 3.0, "HOLD")
         await action.land()
         await _until(lambda: _eq(telemetry.flight_mode(), FlightMode.LAND), 3.0, "LAND")
-        await _until(lambda: _not(telemetry.armed()), 20.0, "the disarm after landing")
+        await _until(lambda: _not(telemetry.armed()), 30.0, "the disarm after landing")
         landed = await telemetry.landed_state()
-        return {"climb": climb, "mode": mode_in_offboard, "in_air": in_air, "landed": landed}
+        return {
+            "climb": climb,
+            "climb_reported": climb_reported,
+            "mode": mode_in_offboard,
+            "in_air": in_air,
+            "landed": landed,
+        }
 
 
 async def _eq(value, expected) -> bool:
@@ -126,6 +158,7 @@ def _check(flight: dict, stats: dict, label: str, seconds: float) -> None:
         f"{stats['setpoint_latency_ms']}, {seconds:.1f} s"
     )
     assert flight["climb"] == pytest.approx(CLIMB_M_S, abs=CLIMB_TOLERANCE_M_S)
+    assert flight["climb_reported"] == pytest.approx(CLIMB_M_S, abs=CLIMB_TOLERANCE_M_S)
     assert flight["mode"] == FlightMode.OFFBOARD
     assert flight["in_air"] == LandedState.IN_AIR
     assert flight["landed"] == LandedState.ON_GROUND
@@ -152,3 +185,70 @@ def test_mavsdk_listens_and_the_sitl_sends_to_it(start_sitl):
     proc, _ = start_sitl("--listen", "udpin:127.0.0.1:0", "--send-to", f"127.0.0.1:{client_port}")
     flight = asyncio.run(asyncio.wait_for(_fly(f"udpin://127.0.0.1:{client_port}"), 50.0))
     _check(flight, _stop(proc), "listening", time.perf_counter() - t0)
+
+
+def _px4_launcher(tmp: Path) -> Path:
+    """The px4-sitl script, from a copy whose bin/ links PX4's ``px4-<module>`` aliases where
+    the shared install holds them as plain files (PX4's start script must run them)."""
+    shared_bin = PX4_SITL.parent / "bin"
+    if os.access(shared_bin / "px4-param", os.X_OK):
+        return PX4_SITL
+    root = tmp / "px4-root"
+    (root / "bin").mkdir(parents=True)
+    for entry in shared_bin.iterdir():
+        target = root / "bin" / entry.name
+        if entry.name == "px4" or (
+            entry.stat().st_size < 64 and entry.read_text().strip() == "px4"
+        ):
+            target.symlink_to(entry if entry.name == "px4" else "px4")
+        else:
+            shutil.copy(entry, target)
+    (root / "etc").symlink_to(PX4_SITL.parent / "etc")
+    shutil.copy(PX4_SITL, root / "px4-sitl")
+    return root / "px4-sitl"
+
+
+@pytest.fixture
+def real_px4(tmp_path) -> Iterator[int]:
+    """A fresh real PX4 instance; yields the port MAVSDK listens on; stopped at the end."""
+    if not PX4_SITL.is_file():
+        pytest.skip(f"no PX4 SITL at {PX4_SITL}")
+    ports = (14540 + PX4_INSTANCE, 14580 + PX4_INSTANCE)
+    for port in ports:
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                pytest.skip(f"UDP port {port} on 127.0.0.1 is in use")
+    launcher = _px4_launcher(tmp_path)
+    env = dict(os.environ, PX4_SITL_WORK=str(tmp_path / "work"))
+    pid_file = tmp_path / "work" / str(PX4_INSTANCE) / "px4.pid"
+    try:
+        subprocess.run([str(launcher), "start", str(PX4_INSTANCE)], env=env, check=True, timeout=60)
+        yield ports[0]
+    finally:
+        pid = int(pid_file.read_text()) if pid_file.exists() else None
+        subprocess.run([str(launcher), "stop", str(PX4_INSTANCE)], env=env, capture_output=True)
+        deadline = time.monotonic() + 5.0
+        while pid is not None and time.monotonic() < deadline:
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            time.sleep(0.1)
+        else:
+            if pid is not None:
+                os.kill(pid, signal.SIGKILL)
+
+
+def test_the_same_mavsdk_flight_on_the_real_px4(real_px4):
+    t0 = time.perf_counter()
+    flight = asyncio.run(asyncio.wait_for(_fly(f"udpin://127.0.0.1:{real_px4}", 9.0), 80.0))
+    print(f"MAVSDK on the real PX4: {flight}, {time.perf_counter() - t0:.1f} s")
+    # PX4 takes its time from the ground (spool-up, takeoff detection, a velocity ramp): the
+    # climb rate reaches the command some 9 s after offboard starts. Its own LOCAL_POSITION_NED
+    # vz (climb_reported) reads ~15 % low against its position then; not checked.
+    assert flight["climb"] == pytest.approx(CLIMB_M_S, abs=CLIMB_TOLERANCE_M_S)
+    assert flight["mode"] == FlightMode.OFFBOARD
+    assert flight["in_air"] == LandedState.IN_AIR
+    assert flight["landed"] == LandedState.ON_GROUND
