@@ -477,7 +477,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--mavlink",
         metavar="URL[,URL...]",
         help="stream each UAV's setpoints (system ids 1..n): one mavutil URL shared by all, "
-        "or one per UAV, e.g. udpout:127.0.0.1:14540",
+        "or one per UAV; PX4 SITL instance i sends to 14540+i and answers whoever it hears "
+        "from: udpin:127.0.0.1:14540,udpin:127.0.0.1:14541",
     )
     g.add_argument(
         "--mavlink-mode",
