@@ -669,3 +669,21 @@ def test_px4_reaction_time_from_a_setpoint_to_the_vehicle(realtime):
     assert stats.flight_modes[1] == "OFFBOARD" and stats.armed[1]
     assert len(reactions) == 5 and max(reactions) < 0.15
     assert latency["max"] < 1e3 / 100.0 + 20.0  # one 10 ms period, plus scheduling
+
+
+def test_a_fleet_beyond_ten_vehicles_answers_with_every_system_id():
+    n = 12
+    starts = np.zeros((n, 3))
+    starts[:, 0] = 3.0 * np.arange(n)
+    px4 = Lockstep(starts, np.zeros(n))
+    try:
+        px4.run(1.1)
+        assert _accepted(px4.command(n, *ARM))
+        heard = {m.get_srcSystem() for _, m in px4.received if m.get_type() == "HEARTBEAT"}
+        stats = px4.sitl.stats()
+    finally:
+        px4.close()
+    assert heard == set(range(1, n + 1))
+    assert [sid for sid, armed in stats.armed.items() if armed] == [n]
+    with pytest.raises(ValueError, match="1..255 vehicles"):
+        SitlVehicles("udpin:127.0.0.1:0", np.zeros((256, 3)), np.zeros(256))

@@ -24,6 +24,9 @@ from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
 from mavsdk.asyncio.plugins.offboard import OffboardAsync, VelocityNedYaw
 from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryAsync
+from pymavlink.dialects.v20 import common as mavlink2
+
+from bridge.codec.modes import Px4Mode
 
 CLIMB_M_S = 1.0
 """Commanded climb rate (m/s): NED down = -1."""
@@ -252,3 +255,100 @@ def test_the_same_mavsdk_flight_on_the_real_px4(real_px4):
     assert flight["mode"] == FlightMode.OFFBOARD
     assert flight["in_air"] == LandedState.IN_AIR
     assert flight["landed"] == LandedState.ON_GROUND
+
+
+class RawClient:
+    """A pymavlink client that listens on a UDP port (PX4's convention) as 245:190 and talks to
+    one system: commands with their acks, and the latest heartbeat."""
+
+    def __init__(self, port: int, target: int):
+        self.sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        self.sock.bind(("127.0.0.1", port))
+        self.sock.settimeout(0.02)
+        self.target, self.peer = target, None
+        self.encoder, self.parser = mavlink2.MAVLink(None, 245, 190), mavlink2.MAVLink(None)
+        self.received = []
+
+    def close(self):
+        self.sock.close()
+
+    def send(self, msg):
+        self.sock.sendto(msg.pack(self.encoder), self.peer)
+        self.encoder.seq = (self.encoder.seq + 1) % 256
+
+    def pump(self, seconds):
+        end = time.monotonic() + seconds
+        while time.monotonic() < end:
+            try:
+                data, self.peer = self.sock.recvfrom(65536)
+            except TimeoutError:
+                continue
+            for msg in self.parser.parse_buffer(data) or []:
+                if msg.get_srcSystem() == self.target and msg.get_srcComponent() == 1:
+                    self.received.append(msg)
+
+    def heartbeat(self):
+        return next(m for m in reversed(self.received) if m.get_type() == "HEARTBEAT")
+
+    def command(self, command, *params):
+        params = list(params) + [0.0] * (7 - len(params))
+        start = len(self.received)
+        self.send(mavlink2.MAVLink_command_long_message(self.target, 1, command, 0, *params))
+        end = time.monotonic() + 5.0
+        while time.monotonic() < end:
+            self.pump(0.05)
+            acks = [
+                m
+                for m in self.received[start:]
+                if m.get_type() == "COMMAND_ACK" and m.command == command
+            ]
+            if acks:
+                self.pump(1.1)  # the next heartbeat shows the new state
+                beat = self.heartbeat()
+                result = mavlink2.enums["MAV_RESULT"][acks[0].result].name
+                mode = Px4Mode.from_custom_mode(beat.custom_mode).name
+                return (command, result.removeprefix("MAV_RESULT_"), mode, beat.base_mode)
+        return (command, None)
+
+
+def _answers(port: int, target: int) -> list:
+    """The same commands, in the same order, to a PX4 (real or not); what came back."""
+    client = RawClient(port, target)
+    try:
+        end = time.monotonic() + 30.0
+        while time.monotonic() < end:  # a real PX4 is STANDBY (ready) some seconds after boot
+            client.pump(0.5)
+            beats = [m for m in client.received if m.get_type() == "HEARTBEAT"]
+            if beats and beats[-1].system_status == mavlink2.MAV_STATE_STANDBY:
+                break
+        beat = client.heartbeat()
+        answers = [("boot", beat.autopilot, beat.type, beat.base_mode, beat.custom_mode)]
+        for command in [
+            (512, 148),  # REQUEST_MESSAGE AUTOPILOT_VERSION
+            (520, 1),  # REQUEST_AUTOPILOT_CAPABILITIES
+            (512, 242),  # REQUEST_MESSAGE HOME_POSITION
+            (511, 245, 1e6),  # SET_MESSAGE_INTERVAL EXTENDED_SYS_STATE 1 Hz
+            (512, 9999),  # REQUEST_MESSAGE of no message
+            (31000,),  # no such command
+            (400, 0),  # disarm, disarmed
+            (176, 1, 6),  # OFFBOARD, disarmed, no setpoints
+            (176, 1, 4, 3),  # HOLD
+            (400, 1),  # arm
+            (176, 129, 6),  # OFFBOARD, armed, no setpoints
+            (400, 0),  # disarm, on the ground
+        ]:
+            answers.append(client.command(*command))
+        return answers
+    finally:
+        client.close()
+
+
+def test_the_stand_in_answers_commands_as_the_real_px4(real_px4, start_sitl):
+    t0 = time.perf_counter()
+    px4 = _answers(real_px4, PX4_INSTANCE + 1)
+    client_port = _free_udp_port()
+    proc, _ = start_sitl("--listen", "udpin:127.0.0.1:0", "--send-to", f"127.0.0.1:{client_port}")
+    stand_in = _answers(client_port, 1)
+    _stop(proc)
+    print(f"real PX4: {px4}\nstand-in: {stand_in}\n{time.perf_counter() - t0:.1f} s")
+    assert stand_in == px4

@@ -233,6 +233,14 @@ class Commander:
             return LandedState.LANDING
         return LandedState.IN_AIR
 
+    @property
+    def attitude_controlled(self) -> bool:
+        """Whether the attitude is under control (the heartbeat's STABILIZE flag): always but
+        in OFFBOARD without setpoints, as PX4 reports it."""
+        if self.mode != PX4_OFFBOARD:
+            return True
+        return self._fresh_target(self._t, self.settings.offboard_loss_s) is not None
+
     def _hold_here(self) -> Target:
         x, y, z = (float(p) for p in self._position)
         return Target(position=(x, y, z), yaw=self._yaw)

@@ -462,7 +462,9 @@ class Px4Autopilot:
         stamp_ms = int(self._t * 1000.0) % 2**32
         stamp_us = int(self._t * 1e6)
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
-            return px4_messages.heartbeat(commander.mode, commander.armed)
+            return px4_messages.heartbeat(
+                commander.mode, commander.armed, commander.attitude_controlled
+            )
         if mid == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
             return px4_messages.sys_status()
         if mid == mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:

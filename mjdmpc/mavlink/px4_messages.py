@@ -70,15 +70,20 @@ _BATTERY_MV: Final = 16200
 _MANUAL_INPUT: Final = (Px4MainMode.MANUAL, Px4MainMode.ALTCTL, Px4MainMode.POSCTL)
 
 
-def heartbeat(mode: Px4Mode, armed: bool) -> mavlink2.MAVLink_heartbeat_message:
-    """HEARTBEAT of a PX4 quadrotor in ``mode``.
+def heartbeat(
+    mode: Px4Mode, armed: bool, stabilized: bool = True
+) -> mavlink2.MAVLink_heartbeat_message:
+    """HEARTBEAT of a PX4 quadrotor in ``mode``; ``stabilized``: the attitude is under control.
 
-    base_mode as PX4 sets it (measured: HOLD 29, OFFBOARD 17, +128 armed): CUSTOM_MODE_ENABLED
-    and STABILIZE_ENABLED always, AUTO_ENABLED and GUIDED_ENABLED in AUTO modes,
+    base_mode as PX4 sets it (measured: HOLD 29, OFFBOARD 17, OFFBOARD before any setpoint 1,
+    +128 armed): CUSTOM_MODE_ENABLED always, STABILIZE_ENABLED when ``stabilized``,
+    AUTO_ENABLED and GUIDED_ENABLED in AUTO modes,
     MANUAL_INPUT_ENABLED in MANUAL/ALTCTL/POSCTL, SAFETY_ARMED only when armed; system_status is
     ACTIVE when armed, else STANDBY.
     """
-    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
+    base = mavlink2.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+    if stabilized:
+        base |= mavlink2.MAV_MODE_FLAG_STABILIZE_ENABLED
     if mode.main == Px4MainMode.AUTO:
         base |= mavlink2.MAV_MODE_FLAG_AUTO_ENABLED | mavlink2.MAV_MODE_FLAG_GUIDED_ENABLED
     elif mode.main in _MANUAL_INPUT:
