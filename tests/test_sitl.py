@@ -425,6 +425,10 @@ def test_px4_boots_disarmed_and_answers_every_command(px4):
     px4.send(mavlink2.MAVLink_param_request_list_message(1, 1))
     values = px4.of("PARAM_VALUE")[1:]
     assert len(values) == values[0].param_count and values[0].param_count >= 10
+    real32 = mavlink2.MAV_PARAM_TYPE_REAL32
+    px4.send(mavlink2.MAVLink_param_set_message(1, 1, b"COM_OF_LOSS_T", 5.0, real32))
+    refused = px4.of("PARAM_VALUE")[-1]  # read-only: the unchanged value comes back
+    assert refused.param_id == "COM_OF_LOSS_T" and refused.param_value == pytest.approx(1.0)
 
     assert _accepted(px4.command(1, *ARM))
     px4.run(1.1)
