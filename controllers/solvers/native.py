@@ -3,13 +3,17 @@
 A library is named by the SHA-256 of its source, the compiler command and the compiler's
 version, so a changed source or compiler builds anew and an unchanged one is loaded from the
 cache in milliseconds. The cache is ``$MJDMPC_CACHE``, else ``$XDG_CACHE_HOME/mjdmpc``, else
-``~/.cache/mjdmpc``. Builds are written under a temporary name and renamed into place, so
-processes that build the same library at once do not see each other's half-written files.
+``~/.cache/mjdmpc``. Builds are written under a temporary name and renamed into place, so no
+process ever loads a half-written library; a build holds an exclusive lock (``flock``) on a
+lock file beside the library, so when many processes (a campaign's workers) need the same
+library at once, one builds it and the others wait for it and load the one it built.
 """
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
+import fcntl
 import functools
 import hashlib
 import logging
@@ -17,6 +21,7 @@ import os
 import shutil
 import subprocess
 import tempfile
+from collections.abc import Iterator
 from pathlib import Path
 
 import casadi as ca
@@ -99,20 +104,39 @@ def _load(name: str, source: str) -> ctypes.CDLL:
     directory = cache_dir()
     target = directory / f"{name}-{key}.so"
     if not target.exists():
-        log.info("compiling %s with %s (first use; cached in %s)", name, cc, directory)
         directory.mkdir(parents=True, exist_ok=True)
-        with tempfile.TemporaryDirectory(dir=directory) as tmp:
-            src = Path(tmp) / f"{name}.c"
-            src.write_text(source)
-            out = Path(tmp) / f"{name}.so"
-            run = _compile(cc, [OPENMP_FLAG], src, out, name)
-            if run.returncode != 0:
-                run = _compile(cc, [], src, out, name)
-            if run.returncode != 0:
-                raise CompilerError(f"{cc} failed on {name} ({run.returncode}):\n{run.stderr}")
-            os.replace(out, target)
+        with _locked(target.with_suffix(".lock")):
+            if not target.exists():  # another process may have built it while this one waited
+                _build(cc, name, source, directory, target)
     os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
     return ctypes.CDLL(str(target))
+
+
+@contextlib.contextmanager
+def _locked(path: Path) -> Iterator[None]:
+    """Holds an exclusive ``flock`` on ``path`` (created if missing) for the block: one build
+    of a library at a time across processes. The lock goes with the file descriptor, so a
+    builder that dies releases it."""
+    with open(path, "a") as handle:
+        fcntl.flock(handle, fcntl.LOCK_EX)
+        try:
+            yield
+        finally:
+            fcntl.flock(handle, fcntl.LOCK_UN)
+
+
+def _build(cc: str, name: str, source: str, directory: Path, target: Path) -> None:
+    log.info("compiling %s with %s (first use; cached in %s)", name, cc, directory)
+    with tempfile.TemporaryDirectory(dir=directory) as tmp:
+        src = Path(tmp) / f"{name}.c"
+        src.write_text(source)
+        out = Path(tmp) / f"{name}.so"
+        run = _compile(cc, [OPENMP_FLAG], src, out, name)
+        if run.returncode != 0:
+            run = _compile(cc, [], src, out, name)
+        if run.returncode != 0:
+            raise CompilerError(f"{cc} failed on {name} ({run.returncode}):\n{run.stderr}")
+        os.replace(out, target)
 
 
 def _compile(cc: str, extra: list[str], src: Path, out: Path, name: str):

@@ -1,0 +1,239 @@
+"""Where a campaign's runs fly: a local pool of spawned processes, or Ray tasks.
+
+Both engines keep at most twice as many runs in flight as there are workers, hand each finished
+row to ``on_row`` in the calling thread as it arrives, and stop submitting once ``stop`` is
+set. The local pool then asks the runs in progress to end at their next step (their rows,
+outcome ``interrupted``, are not kept); Ray cancels its tasks. Each worker runs its compiled
+solvers on one OpenMP thread (unless ``OMP_NUM_THREADS`` is set), so W workers use W cores and
+the same run gives the same figures on either engine.
+"""
+
+from __future__ import annotations
+
+import logging
+import multiprocessing
+import os
+import signal
+import socket
+from collections.abc import Callable, Sequence
+from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
+from concurrent.futures.process import BrokenProcessPool
+from typing import Any, Protocol
+
+from mjdmpc import loop
+from mjdmpc.experiments.campaign import task as task_module
+from mjdmpc.experiments.campaign.spec import CampaignError
+from mjdmpc.experiments.campaign.task import Task
+
+log = logging.getLogger(__name__)
+
+ENGINES = ("local", "ray")
+RowSink = Callable[[dict[str, Any]], None]
+POLL_S = 0.2
+"""How often an engine looks at the stop flag while it waits for rows [s]."""
+ATTEMPTS = 2
+"""A run whose worker process dies is tried this many times before it counts as failed."""
+
+
+class Engine(Protocol):
+    workers: int
+    name: str
+
+    def start(self) -> None:
+        """Everything that can fail before any run (raises CampaignError)."""
+
+    def run(self, tasks: Sequence[Task], on_row: RowSink, stop: loop.StopSignal) -> None:
+        """Flies the tasks; ``on_row`` gets each finished row."""
+
+    def close(self) -> None: ...
+
+
+def run_task(task: Task, stop: loop.StopSignal | None = None) -> dict[str, Any]:
+    """What a worker calls: one run on one OpenMP thread (the engine gives the parallelism)."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    return task_module.execute(task, stop)
+
+
+_WORKER_STOP: Any = None
+
+
+def _init_local_worker(stop_event: Any) -> None:
+    global _WORKER_STOP
+    _WORKER_STOP = stop_event
+    signal.signal(signal.SIGINT, signal.SIG_IGN)  # the campaign's process decides (Ctrl-C)
+    logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+
+
+def _run_local(task: Task) -> dict[str, Any]:
+    return run_task(task, _WORKER_STOP)
+
+
+def died_row(task: Task, why: str) -> dict[str, Any]:
+    """The row of a run whose worker died."""
+    return {
+        **task_module._failed_summary(task, why),
+        "key": task.key,
+        "command": task.command(),
+        "task": task.as_dict(),
+        "warnings": [],
+        "wall_s": None,
+    }
+
+
+class LocalEngine:
+    """A pool of spawned processes (fresh interpreters: no inherited state)."""
+
+    name = "local"
+
+    def __init__(self, workers: int | None = None):
+        self.workers = workers or os.cpu_count() or 1
+
+    def start(self) -> None:
+        pass
+
+    def close(self) -> None:
+        pass
+
+    def run(self, tasks: Sequence[Task], on_row: RowSink, stop: loop.StopSignal) -> None:
+        spawn = multiprocessing.get_context("spawn")
+        event = spawn.Event()
+        queue = list(reversed(tasks))
+        lost_count: dict[str, int] = {}
+        while queue and not stop.is_set():
+            pool = ProcessPoolExecutor(
+                self.workers, mp_context=spawn, initializer=_init_local_worker, initargs=(event,)
+            )
+            try:
+                lost = self._drain(pool, queue, on_row, stop, event)
+            finally:
+                pool.shutdown(wait=True, cancel_futures=True)
+            for t in lost:  # in flight when a process died: tried again in a new pool
+                lost_count[t.key] = lost_count.get(t.key, 0) + 1
+                if lost_count[t.key] >= ATTEMPTS:
+                    on_row(died_row(t, f"the run's process died ({ATTEMPTS} times)"))
+                elif not stop.is_set():
+                    queue.append(t)
+
+    def _drain(
+        self,
+        pool: ProcessPoolExecutor,
+        queue: list[Task],
+        on_row: RowSink,
+        stop: loop.StopSignal,
+        event: Any,
+    ) -> list[Task]:
+        """Runs from ``queue`` until it is empty or the pool breaks; the runs lost if it broke."""
+        in_flight: dict[Future, Task] = {}
+        while True:
+            while queue and not stop.is_set() and len(in_flight) < 2 * self.workers:
+                t = queue.pop()
+                in_flight[pool.submit(_run_local, t)] = t
+            if not in_flight:
+                return []
+            done, _ = wait(in_flight, timeout=POLL_S, return_when=FIRST_COMPLETED)
+            if stop.is_set():
+                event.set()
+            broken = []
+            for future in done:
+                t = in_flight.pop(future)
+                try:
+                    on_row(future.result())
+                except BrokenProcessPool:
+                    broken.append(t)
+            if broken:
+                lost = broken + list(in_flight.values())
+                log.warning(
+                    "a worker process died: the %d runs in flight are tried again", len(lost)
+                )
+                return lost
+
+
+class RayEngine:
+    """Each run a Ray task: on a local Ray started for the campaign (127.0.0.1, no dashboard),
+    or on the cluster at ``address``."""
+
+    name = "ray"
+
+    def __init__(self, workers: int | None = None, address: str | None = None):
+        self.workers = workers or 0
+        self.address = address
+        self._ray: Any = None
+
+    def start(self) -> None:
+        try:
+            import ray
+        except ImportError as e:
+            raise CampaignError(
+                f"--engine ray: ray is not installed ({e}): pip install -e '.[ray]'"
+            ) from e
+        os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+        if self.address is not None and self.address != "auto":
+            _check_reachable(self.address)
+        options: dict[str, Any] = {
+            "logging_level": logging.WARNING,
+            "log_to_driver": False,
+            "include_dashboard": False,
+        }
+        try:
+            if self.address is None:
+                ray.init(num_cpus=self.workers or None, _node_ip_address="127.0.0.1", **options)
+            else:
+                ray.init(address=self.address, **options)
+        except (ConnectionError, RuntimeError, ValueError) as e:
+            raise CampaignError(f"--address: cannot join Ray at {self.address!r}: {e}") from e
+        self._ray = ray
+        if not self.workers:
+            self.workers = max(1, int(ray.cluster_resources().get("CPU", 1)))
+
+    def close(self) -> None:
+        if self._ray is not None:
+            self._ray.shutdown()
+            self._ray = None
+
+    def run(self, tasks: Sequence[Task], on_row: RowSink, stop: loop.StopSignal) -> None:
+        ray = self._ray
+        remote = ray.remote(num_cpus=1, max_retries=ATTEMPTS - 1)(run_task)
+        queue = list(reversed(tasks))
+        in_flight: dict[Any, Task] = {}
+        while True:
+            while queue and not stop.is_set() and len(in_flight) < 2 * self.workers:
+                t = queue.pop()
+                in_flight[remote.remote(t)] = t
+            if stop.is_set():
+                for ref in in_flight:
+                    ray.cancel(ref, force=True)
+                return
+            if not in_flight:
+                return
+            done, _ = ray.wait(list(in_flight), num_returns=1, timeout=POLL_S)
+            for ref in done:
+                t = in_flight.pop(ref)
+                try:
+                    on_row(ray.get(ref))
+                except ray.exceptions.RayError as e:
+                    on_row(died_row(t, f"the run's Ray task failed: {type(e).__name__}: {e}"))
+
+
+def _check_reachable(address: str, timeout_s: float = 3.0) -> None:
+    """Raises CampaignError unless ``[ray://]host:port`` accepts a TCP connection."""
+    hostport = address.removeprefix("ray://")
+    host, _, port = hostport.rpartition(":")
+    if not host or not port.isdigit():
+        raise CampaignError(f"--address: expected HOST:PORT or ray://HOST:PORT, got {address!r}")
+    try:
+        with socket.create_connection((host, int(port)), timeout=timeout_s):
+            pass
+    except OSError as e:
+        raise CampaignError(f"--address: cannot reach {address!r}: {e}") from e
+
+
+def make(name: str, workers: int | None, address: str | None) -> Engine:
+    if name not in ENGINES:
+        raise CampaignError(
+            f"--engine: unknown value {name!r} (expected one of {', '.join(ENGINES)})"
+        )
+    if name == "local":
+        if address is not None:
+            raise CampaignError(f"--address: only with --engine ray, got {address!r}")
+        return LocalEngine(workers)
+    return RayEngine(workers, address)
