@@ -3,8 +3,10 @@
 Flies the paper's 5-UAV case (distributed MPC, default preset, kinematic plant) for
 ``--seconds`` of simulated time, renders it with :func:`mjdmpc.render.frames.render_run` and reports
 frames per second of rendering plus encoding, and the share of the wall time spent outside
-MuJoCo's renderer calls (``mjr_render`` and ``mjr_readPixels``): posing, scene update, trails,
-text, encoding, and setting up the scene and the GL context.
+MuJoCo's renderer calls (``mjr_render`` and ``mjr_readPixels``): posing, scene update, markers,
+overlay, encoding, and setting up the scene and the GL context. It also reports this process's
+CPU time per frame (all its threads; not ffmpeg's encoder), which other work on a shared machine
+disturbs less than the wall time: compare two versions by it, alternating runs.
 
 Usage: ``.venv/bin/python benchmarks/render_speed.py [--size 640x480] [--fps 30] [--seconds 5]
 [--camera overview] [--format mp4]``
@@ -60,9 +62,9 @@ def main() -> None:
         request = VideoRequest(
             Path(folder) / f"bench.{args.format}", width, height, args.fps, camera=args.camera
         )
-        start = time.perf_counter()
+        start, cpu = time.perf_counter(), time.process_time()
         path = frames.render_run(arrays, summary, request, progress=False)
-        wall = time.perf_counter() - start
+        wall, cpu = time.perf_counter() - start, time.process_time() - cpu
         size_kb = path.stat().st_size / 1024
     n_frames = len(playback(arrays, summary, request).t)
     print(
@@ -75,6 +77,7 @@ def main() -> None:
         f"outside them {wall - spent[0]:.2f} s = {100 * (1 - spent[0] / wall):.1f} % "
         "of the wall time"
     )
+    print(f"CPU time of this process {cpu:.2f} s ({cpu / n_frames * 1e3:.1f} ms/frame)")
 
 
 if __name__ == "__main__":

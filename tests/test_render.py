@@ -14,7 +14,7 @@ from PIL import Image, ImageSequence
 from controllers.kinematics import rotation_entries
 from mjdmpc import palette, runner, scenario
 from mjdmpc.palette import QUALITATIVE as PALETTE
-from mjdmpc.render import frames, gl, overlay, video
+from mjdmpc.render import frames, gl, markers, overlay, video
 from mjdmpc.render.camera import project
 from mjdmpc.render.video import Camera, RunFileError, VideoRequest, VideoRequestError
 from mjdmpc.sim.mujoco_plant import quat_to_euler_zyx
@@ -469,9 +469,10 @@ def colour_near(frame, rgba, centre, radius, tol):
 
 
 @pytest.mark.parametrize("camera", ["overview", "orbit", "follow"])
-def test_each_vehicle_shows_in_its_colour_where_it_is(camera_paths, camera):
+def test_each_vehicle_shows_in_its_colour_where_it_is(camera_paths, camera, monkeypatch):
     """At 320x240, each UAV's colour fills pixels at its projected position, inside its D/2
-    sphere (the first frame: no trails yet; the start pads are translucent)."""
+    sphere. Lines (trails, start rings) are left out: the vehicle alone must show."""
+    monkeypatch.setattr(markers.SceneMarkers, "_line", lambda *args: None)
     arrays, summary = straight_run(n=3)
     request = VideoRequest("v.gif", 320, 240, fps=1.0, camera=camera, follow=2)
     frame = next(iter(frames.frames(arrays, summary, request)))

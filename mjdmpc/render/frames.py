@@ -13,6 +13,7 @@ the camera: :mod:`mjdmpc.render.camera`; the GL backend (``MUJOCO_GL``): :mod:`m
 from __future__ import annotations
 
 import argparse
+import functools
 import logging
 import math
 from collections.abc import Iterator
@@ -30,7 +31,6 @@ from mjdmpc.render.markers import GOAL_HALF_M, MarkerSizes, SceneMarkers
 from mjdmpc.render.overlay import Overlay
 from mjdmpc.render.video import (
     Camera,
-    Playback,
     VideoRequest,
     VideoRequestError,
     VideoWriter,
@@ -51,10 +51,12 @@ from mjdmpc.sim.scene import (
 log = logging.getLogger(__name__)
 
 
-def vehicle_radius(model: mujoco.MjModel, root: int) -> float:
-    """Radius about its origin of the vehicle whose root body is ``root`` (m): the farthest
-    bounding sphere of its geoms."""
-    mine = np.flatnonzero(model.geom_bodyid == root)
+@functools.cache
+def vehicle_radius(model_path: Path = MODEL_PATH) -> float:
+    """Radius of the vehicle model about its origin (m): the farthest bounding sphere of the
+    geoms of its top-level body (body 1; the scene checks that there is one)."""
+    model = mujoco.MjModel.from_xml_path(str(model_path))
+    mine = np.flatnonzero(model.geom_bodyid == 1)
     return float(np.max(np.linalg.norm(model.geom_pos[mine], axis=1) + model.geom_rbound[mine]))
 
 
@@ -73,15 +75,6 @@ def _scaled(spec: mujoco.MjSpec, n: int, scale: float) -> None:
             mesh.scale = scale * np.asarray(mesh.scale)
 
 
-def _scene_model(play: Playback, request: VideoRequest, colors: np.ndarray, scale: float):
-    spec = build_scene(MODEL_PATH, play.positions[0], np.zeros(play.n), colors)
-    if scale != 1.0:
-        _scaled(spec, play.n, scale)
-    spec.visual.global_.offwidth = request.width
-    spec.visual.global_.offheight = request.height
-    return spec.compile()
-
-
 def frames(
     arrays: dict[str, np.ndarray], summary: dict[str, Any], request: VideoRequest
 ) -> Iterator[np.ndarray]:
@@ -98,18 +91,18 @@ def frames(
     """
     play = playback(arrays, summary, request)
     colors = palette.colors(play.n)
-    true_model = _scene_model(play, request, colors, 1.0)
-    radius = vehicle_radius(true_model, uav_root_bodies(true_model, 1)[0])
-    fovy = float(true_model.vis.global_.fovy)
+    spec = build_scene(MODEL_PATH, play.positions[0], np.zeros(play.n), colors)
+    fovy = float(spec.visual.global_.fovy)
+    radius = vehicle_radius()
     pad = max(play.D / 2.0, math.sqrt(3.0) * GOAL_HALF_M)
     cameras = camera_path(play, request, fovy, pad)
     mpp = metres_per_pixel(float(np.median(cameras.distance)), fovy, request.height)
     sizes = MarkerSizes.for_view(mpp, radius, request.height)
-    model = (
-        _scene_model(play, request, colors, sizes.vehicle_scale)
-        if sizes.vehicle_scale > 1.0
-        else true_model
-    )
+    if sizes.vehicle_scale > 1.0:
+        _scaled(spec, play.n, sizes.vehicle_scale)
+    spec.visual.global_.offwidth = request.width
+    spec.visual.global_.offheight = request.height
+    model = spec.compile()
     data = mujoco.MjData(model)
     roots = uav_root_bodies(model, play.n)
     i_pos = model.jnt_qposadr[model.body_jntadr[roots]][:, None] + np.arange(3)

@@ -1,7 +1,7 @@
 """Markers added to the MuJoCo scene of each frame, and how large they are drawn.
 
 Each UAV, in its agent's colour: its flown path up to the frame's time (unlit lines), its start
-(a flat translucent pad under its feet) and goal (a translucent cube with solid edges),
+(a ring on the ground under its feet) and goal (a translucent cube with solid edges),
 optionally a faint sphere of radius D/2 (two spheres overlap exactly when a pair is closer than
 D) and a dotted path through the positions it last shared (its predictions). A pair closer than
 D is joined by a red line and its spheres turn red and stronger. The box around starts, goals and
@@ -11,7 +11,7 @@ Sizes: in a wide shot a 0.5 m vehicle is a few pixels, so the vehicle model is d
 (:attr:`MarkerSizes.vehicle_scale`, about its own origin) until it spans
 :data:`VEHICLE_MIN_HEIGHT` of the frame at the camera's distance, and an opaque ball in its
 colour marks its origin (:data:`BODY_MIN_HEIGHT` across), which reads at any distance where the
-grey arms and rotors do not; pads, cubes and dots likewise keep a least size in pixels. The
+grey arms and rotors do not; rings, cubes and dots likewise keep a least size in pixels. The
 overlay's legend says how much larger the vehicles are drawn.
 """
 
@@ -30,11 +30,11 @@ SPHERE_ALPHA = 0.1
 CLOSE_SPHERE_ALPHA = 0.3
 """Opacity of the D/2 spheres of a pair closer than D."""
 GOAL_HALF_M = 0.4
-"""Half the edge of a goal marker, a cube, and the radius of a start pad, at least (m)."""
+"""Half the edge of a goal marker, a cube, and the radius of a start ring, at least (m)."""
 GOAL_ALPHA = 0.3
-"""Opacity of the goal cubes and start pads (a UAV inside a cube shows through)."""
-PAD_THICKNESS = 0.1
-"""Thickness of a start pad, over its radius."""
+"""Opacity of the goal cubes (a UAV inside a cube shows through)."""
+RING_SEGMENTS = 12
+"""Line segments of a start ring (lines: a translucent solid costs software GL ten times more)."""
 PREDICTION_ALPHA = 0.9
 """Opacity of the dots of a predicted path."""
 PREDICTION_DOTS = 24
@@ -52,7 +52,7 @@ BODY_MIN_PX = 5.0
 BODY_EMISSION = 0.4
 """Emission of the ball (0..1), so that its colour reads on the shaded side too."""
 MARKER_MIN_HEIGHT = 1.0 / 40.0
-"""Least drawn edge of a goal cube (diameter of a start pad), in frame heights."""
+"""Least drawn edge of a goal cube (diameter of a start ring), in frame heights."""
 DOT_MIN_PX = 3.0
 """Least diameter of a prediction dot (pixels); at least a 160th of the frame height."""
 DOT_SPACING = 2.5
@@ -68,7 +68,7 @@ class MarkerSizes:
     body_radius_m: float
     """Radius of the ball marking each vehicle's origin (m); 0 at life size (no ball)."""
     goal_half_m: float
-    """Half the edge of a goal cube, the radius of a start pad (m)."""
+    """Half the edge of a goal cube, the radius of a start ring (m)."""
     dot_radius_m: float
     """Radius of a prediction dot (m)."""
     line_width_px: float
@@ -134,12 +134,15 @@ class SceneMarkers:
             request: What is drawn (``spheres``, ``predictions``).
             colors: RGBA of each UAV, (n, 4), 0..1.
             sizes: How large markers are drawn.
-            feet_m: Height of a vehicle's origin above its feet (m), where its start pad lies.
+            feet_m: Height of a vehicle's origin above its feet (m), where its start ring lies.
         """
         self.play = play
         self.request = request
         self.sizes = sizes
-        self._pads = play.starts - np.array([0.0, 0.0, feet_m + PAD_THICKNESS * sizes.goal_half_m])
+        angle = 2.0 * np.pi * np.arange(RING_SEGMENTS + 1) / RING_SEGMENTS
+        circle = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=1)
+        ground = play.starts - [0.0, 0.0, feet_m]
+        self._rings = ground[:, None] + sizes.goal_half_m * circle  # (n, segments + 1, 3)
         self.colors = np.asarray(colors, dtype=np.float32)
         self.pairs, self.distances = pairwise_distances(play.positions)
         self._identity = np.eye(3).ravel()
@@ -162,7 +165,7 @@ class SceneMarkers:
         n = self.play.n
         dots = n * PREDICTION_DOTS if self.play.predictions is not None else 0
         trails = sum(len(trail.t) for trail in self.play.trails)
-        return trails + 6 * n + len(self.pairs) + dots + 1
+        return trails + (5 + RING_SEGMENTS) * n + len(self.pairs) + dots + 1
 
     def _add(self, scene: mujoco.MjvScene, kind: int, rgba: np.ndarray) -> mujoco.MjvGeom:
         if scene.ngeom >= scene.maxgeom:
@@ -199,7 +202,6 @@ class SceneMarkers:
         box.pos[:] = play.volume.mean(axis=0)
         box.size[:] = 0.5 * (play.volume[1] - play.volume[0])
         half = sizes.goal_half_m
-        pad = (half, half, PAD_THICKNESS * half)
         for i, trail in enumerate(play.trails):
             knots = int(np.searchsorted(trail.t, play.t[j], side="right"))
             path = np.concatenate([trail.positions[:knots], play.positions[j, i][None]])
@@ -207,9 +209,9 @@ class SceneMarkers:
                 self._line(scene, a, b, self.colors[i])
             self._solid(scene, mujoco.mjtGeom.mjGEOM_BOX, play.goals[i], half, self._translucent[i])
             self._solid(scene, mujoco.mjtGeom.mjGEOM_LINEBOX, play.goals[i], half, self._opaque[i])
-            self._solid(
-                scene, mujoco.mjtGeom.mjGEOM_CYLINDER, self._pads[i], pad, self._translucent[i]
-            )
+            ring = self._rings[i]
+            for a, b in zip(ring[:-1], ring[1:], strict=True):
+                self._line(scene, a, b, self.colors[i])
         if sizes.body_radius_m > 0.0:
             for i in range(play.n):
                 centre = play.positions[j, i]

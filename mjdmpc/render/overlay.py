@@ -3,7 +3,7 @@
 At the top, on a band darkened to half: the run, then the simulated time with the minimum
 separation, then (follow camera) which UAV the camera follows, after a square of its colour.
 Beside each UAV (up to :data:`LABELLED_MAX` UAVs) its number 1..n in its colour, as the plots
-number them. At the bottom left, a legend of the markers: flown path, start pad, goal cube, D/2
+number them. At the bottom left, a legend of the markers: flown path, start ring, goal cube, D/2
 sphere, predicted path, a pair closer than D, and how much larger than life the vehicles are
 drawn (left out of frames too small for it to fit in :data:`LEGEND_MAX_HEIGHT` of their height).
 
@@ -89,7 +89,7 @@ def _label(text: str, rgb: tuple[int, int, int], size: int) -> Sprite:
 
 def legend_entries(request: VideoRequest, vehicle_scale: float) -> list[tuple[str, str]]:
     """The legend's (symbol, text) pairs for a request, in order."""
-    entries = [("line", "path"), ("pad", "start"), ("cube", "goal")]
+    entries = [("line", "path"), ("ring", "start"), ("cube", "goal")]
     if request.spheres:
         entries.append(("circle", "D/2 sphere"))
     if request.predictions:
@@ -108,8 +108,8 @@ def _symbol(pen: ImageDraw.ImageDraw, kind: str, x: int, y: int, size: int) -> N
         pen.line((x, mid, x + size, mid), ICON_RGB, w)
     elif kind == "close":
         pen.line((x, mid, x + size, mid), CLOSE_RGB, w)
-    elif kind == "pad":
-        pen.ellipse((x, mid - size // 4, x + size, mid + size // 4), ICON_RGB)
+    elif kind == "ring":
+        pen.ellipse((x, mid - size // 4, x + size, mid + size // 4), outline=ICON_RGB, width=w)
     elif kind == "cube":
         inset = size // 6
         pen.rectangle((x + inset, y + inset, x + size - inset, y + size - inset), ICON_RGB)
