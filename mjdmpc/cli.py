@@ -22,6 +22,7 @@ from controllers.solvers.native import CompilerError
 from controllers.solvers.nlp import Solver
 from mjdmpc import families, interrupt, plots, presets, runner, scenario
 from mjdmpc.experiments import bench, paper, validate
+from mjdmpc.experiments.campaign import command as campaign_cli
 from mjdmpc.mavlink import plant as mavlink_plant
 from mjdmpc.mavlink import sitl_cli, stream
 from mjdmpc.render import frames
@@ -174,14 +175,17 @@ def cmd_run(args: argparse.Namespace) -> int:
     _check_json_path(args.json)
     video = frames.video_request_from_args(args, n_uavs=scn.n)  # and the GL, before the run
     observer = stream.observer_from_args(args, scn.n)
-    with (
-        interrupt.StopRequest() as stop,
-        observer if observer is not None else contextlib.nullcontext(),
-    ):
-        observers = [observer] if observer is not None else []
-        run = runner.execute(req, progress=not args.quiet, observers=observers, stop=stop)
-        saved = _save(run, out, req.stem, args.json)
-        print(runner.summary_line(run.summary()))
+    with interrupt.StopRequest() as stop:
+        with observer if observer is not None else contextlib.nullcontext():
+            observers = [observer] if observer is not None else []
+            run = runner.execute(req, progress=not args.quiet, observers=observers, stop=stop)
+        summary = run.summary()  # the streamed vehicles were handed back as the observer closed
+        if observer is not None:
+            summary["mavlink_stream"] = observer.summary()
+        for line in _takeover_lines(summary["plant_summary"], summary.get("mavlink_stream")):
+            print(line)
+        saved = _save(run, out, req.stem, args.json, summary)
+        print(runner.summary_line(summary))
         print("saved " + ", ".join(str(p) for p in saved))
         if stop.is_set():
             return stop.exit_status or 130
@@ -201,9 +205,40 @@ def run_status(run) -> int:
     return 1
 
 
-def _save(run, out: Path, stem: str, json_path: Path | None) -> list[Path]:
+def _takeover_lines(*summaries: dict | None) -> list[str]:
+    """One line per vehicle taken over by the offboard handshake, and how the run ended."""
+    lines = []
+    for s in summaries:
+        if not s or not s.get("handshakes"):
+            continue
+        for h in s["handshakes"]:
+            lines.append(
+                f"system {h['system_id']} ({h['autopilot']}): {h['mode_before']} -> "
+                f"{h['mode_after']}, armed, in {h['seconds']:.1f} s"
+            )
+        if s.get("control_lost"):
+            lines.append(f"control lost: {s['control_lost']}")
+        if s.get("end"):
+            end = s["end"]
+            parts = []
+            for sid, ok in end["accepted"].items():
+                landed = end["landed_s"].get(sid)
+                if not ok:
+                    parts.append(f"system {sid} refused: {end['errors'].get(sid, '?')}")
+                elif landed is not None:
+                    parts.append(f"system {sid} landed and disarmed in {landed:.1f} s")
+                else:
+                    parts.append(f"system {sid} accepted")
+            lines.append(f"at the end, {end['action']}: " + "; ".join(parts))
+    return lines
+
+
+def _save(
+    run, out: Path, stem: str, json_path: Path | None, summary: dict | None = None
+) -> list[Path]:
     """Writes the run's arrays, summary and plots (and the --json copy); their paths."""
-    npz, js = runner.save_run(run, out, stem)
+    summary = run.summary() if summary is None else summary
+    npz, js = runner.save_run(run, out, stem, summary)
     arrays = run.recorder.arrays()
     title = f"{run.scenario}, {run.controller} MPC ({run.preset}, {run.plant})"
     saved = [npz, js]
@@ -211,7 +246,7 @@ def _save(run, out: Path, stem: str, json_path: Path | None) -> list[Path]:
         saved.append(plots.trajectories(arrays, out / f"{stem}-trajectories.png", title))
         saved.append(plots.distances(arrays, run.params.D, out / f"{stem}-distances.png", title))
     if json_path:
-        _write_json(json_path, run.summary())
+        _write_json(json_path, summary)
         saved.append(json_path)
     return saved
 
@@ -485,6 +520,7 @@ def build_parser() -> argparse.ArgumentParser:
     ben.set_defaults(func=cmd_bench)
 
     sitl_cli.register(sub)
+    campaign_cli.register(sub)
     frames.register(sub)
 
     scn = sub.add_parser("scenarios", help="list the built-in scenarios and presets")

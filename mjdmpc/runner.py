@@ -122,7 +122,11 @@ def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
         from mjdmpc.mavlink.plant import MavlinkPlant
 
         return MavlinkPlant(
-            request.plant.removeprefix("mavlink:"), scn.n, params.T_c, request.plant_settings
+            request.plant.removeprefix("mavlink:"),
+            scn.n,
+            params.T_c,
+            request.plant_settings,
+            starts=scn.starts,
         )
     raise ValueError(f"unknown plant {request.plant!r}: expected one of {list(PLANTS)}")
 
@@ -182,6 +186,9 @@ def execute(
             bar.total = bar.n  # a run that settles early ends its bar at 100 %
             bar.set_postfix_str(outcome.value)
             bar.refresh()
+        finish = getattr(plant, "finish", None)  # vehicles behind MAVLink: hold or land
+        if finish is not None:
+            finish()
         summary = plant.summary()
     finally:
         _close(plant)  # vehicles' links
@@ -207,9 +214,12 @@ def _close(block: object) -> None:
         close()
 
 
-def save_run(run: loop.Run, out_dir: str | Path, stem: str) -> tuple[Path, Path]:
-    """Writes the run's arrays and summary under out_dir."""
-    return recorder.save(Path(out_dir) / stem, run.recorder.arrays(), run.summary())
+def save_run(
+    run: loop.Run, out_dir: str | Path, stem: str, summary: dict | None = None
+) -> tuple[Path, Path]:
+    """Writes the run's arrays and summary (``run.summary()`` unless given) under out_dir."""
+    summary = run.summary() if summary is None else summary
+    return recorder.save(Path(out_dir) / stem, run.recorder.arrays(), summary)
 
 
 def summary_line(s: dict) -> str:

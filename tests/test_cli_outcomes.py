@@ -62,6 +62,9 @@ class _SignalAt:
         if self.count == self.step:
             os.kill(os.getpid(), self.signum)
 
+    def summary(self):
+        return {"handshakes": None}
+
     def __enter__(self):
         return self
 
@@ -77,7 +80,7 @@ def test_a_signal_ends_the_run_after_the_step_and_saves_it(
     monkeypatch.setattr(cli.stream, "observer_from_args", lambda args, n: observer)
     assert main(["run", "paper-3", "--quiet", "--out", str(tmp_path)]) == status
     summary = json.loads((tmp_path / "paper-3-distributed-safe-kinematic.json").read_text())
-    assert summary["outcome"] == "interrupted"
+    assert summary["outcome"] == "interrupted" and summary["mavlink_stream"] == {"handshakes": None}
     assert summary["steps"] == 5  # the step in progress finished, no other began
     assert (tmp_path / "paper-3-distributed-safe-kinematic-trajectories.png").exists()
     assert "outcome interrupted" in capsys.readouterr().out
