@@ -71,6 +71,10 @@ def parse_only_reason(argv: list[str]) -> str | None:
         return "serves MAVLink until stopped (tests/test_sitl.py flies it)"
     if command == "render" or "--video" in flags:
         return "renders off-screen: needs GL and takes 10-20 s (tests/test_render.py renders)"
+    if any(f.startswith("mavlink:udpin:127.0.0.1:145") for f in flags) or any(
+        f.startswith("udpin:127.0.0.1:145") for f in flags
+    ):
+        return "needs PX4 SITL instances (tests/test_px4_sitl.py flies them)"
     if any(f.startswith("mavlink:") for f in flags):
         return "needs an `mjdmpc sitl` listening (tests/test_plant_mavlink.py flies it)"
     if "--realtime" in flags:
