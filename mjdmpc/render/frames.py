@@ -112,6 +112,8 @@ def frames(
     drawn_radius = sizes.vehicle_scale * radius
     focal_px = request.height / (2.0 * math.tan(math.radians(fovy) / 2.0))
     option, camera = mujoco.MjvOption(), mujoco.MjvCamera()
+    # the rotor sites are 5 mm spheres inside the motor hubs: unseen, but each costs a draw
+    option.sitegroup[:] = 0
     with OffscreenRenderer(model, request.width, request.height) as renderer:
         scene = mujoco.MjvScene(model, maxgeom=model.ngeom + markers.budget)
         # a shadow pass draws unlit lines twice (doubling their colour); software GL pays for it
