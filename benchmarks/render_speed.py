@@ -23,7 +23,8 @@ import mujoco
 
 from mjdmpc import runner, scenario
 from mjdmpc.render import frames, gl
-from mjdmpc.render.video import Camera, VideoRequest, playback
+from mjdmpc.render.replay import playback
+from mjdmpc.render.video import Camera, VideoRequest
 
 
 def _timed(function, spent: list[float]):

@@ -14,9 +14,10 @@ from PIL import Image, ImageSequence
 from controllers.kinematics import rotation_entries
 from mjdmpc import palette, runner, scenario
 from mjdmpc.palette import QUALITATIVE as PALETTE
-from mjdmpc.render import frames, gl, markers, overlay, video
+from mjdmpc.render import frames, gl, markers, overlay, replay, video
 from mjdmpc.render.camera import project
-from mjdmpc.render.video import Camera, RunFileError, VideoRequest, VideoRequestError
+from mjdmpc.render.replay import RunFileError
+from mjdmpc.render.video import Camera, VideoRequest, VideoRequestError
 from mjdmpc.sim.mujoco_plant import quat_to_euler_zyx
 
 W, H = 128, 96
@@ -105,7 +106,7 @@ def test_frame_count_is_floor_duration_fps_over_speed_plus_one(duration, fps, sp
 def test_euler_to_quaternion_matches_the_kinematic_rotation_and_inverts():
     rng = np.random.default_rng(0)
     euler = rng.uniform([-3, -1.5, -3], [3, 1.5, 3], size=(50, 3))
-    q = video.euler_zyx_to_quat(euler)
+    q = replay.euler_zyx_to_quat(euler)
     np.testing.assert_allclose(np.linalg.norm(q, axis=1), 1.0)
     for angles, quat in zip(euler, q, strict=True):
         R = np.empty(9)
@@ -118,10 +119,10 @@ def test_quaternion_interpolation_takes_the_short_way_and_stays_unit():
     times = np.array([0.0, 1.0])
     yaw90 = np.array([math.cos(math.pi / 4), 0.0, 0.0, math.sin(math.pi / 4)])
     quats = np.array([[[1.0, 0.0, 0.0, 0.0]], [-yaw90]])  # -q is the same rotation as q
-    mid = video.interpolate_quats(times, quats, np.array([0.5]))[0, 0]
+    mid = replay.interpolate_quats(times, quats, np.array([0.5]))[0, 0]
     expected = np.array([math.cos(math.pi / 8), 0.0, 0.0, math.sin(math.pi / 8)])
     np.testing.assert_allclose(mid, expected, atol=1e-12)
-    p = video.interpolate_positions(
+    p = replay.interpolate_positions(
         times, np.array([[[0.0, 0, 0]], [[2.0, 4, 6]]]), np.array([0.25, 2.0])
     )
     np.testing.assert_allclose(p[:, 0], [[0.5, 1.0, 1.5], [2.0, 4.0, 6.0]])
@@ -129,16 +130,16 @@ def test_quaternion_interpolation_takes_the_short_way_and_stays_unit():
 
 def test_kinematic_attitudes_come_from_the_euler_states():
     arrays, summary = straight_run()
-    play = video.playback(arrays, summary, VideoRequest("v.gif", W, H, fps=5.0))
+    play = replay.playback(arrays, summary, VideoRequest("v.gif", W, H, fps=5.0))
     # frame times 0, 0.2, ... coincide with the control samples
     np.testing.assert_allclose(play.t, arrays["t"], atol=1e-12)
-    expected = video.euler_zyx_to_quat(arrays["states"][:, :, 3:])
+    expected = replay.euler_zyx_to_quat(arrays["states"][:, :, 3:])
     np.testing.assert_allclose(play.quats, expected, atol=1e-9)
 
 
 def test_mujoco_attitudes_are_the_recorded_quaternions(mujoco_run):
     arrays, summary = mujoco_run
-    play = video.playback(arrays, summary, VideoRequest("v.gif", W, H, fps=10.0))
+    play = replay.playback(arrays, summary, VideoRequest("v.gif", W, H, fps=10.0))
     fine = arrays["info_fine_quat"].reshape(-1, 2, 4)
     k = np.searchsorted(arrays["fine_t"], play.t[1:] - 1e-9)  # fine sample at each frame time
     np.testing.assert_allclose(play.quats[1:], fine[k - 1], atol=1e-6)
@@ -148,11 +149,11 @@ def test_mujoco_attitudes_are_the_recorded_quaternions(mujoco_run):
 def test_trails_are_decimated_to_the_budget():
     t = np.linspace(0.0, 1.0, 1001)
     path = np.stack([10.0 * t, 0 * t, 0 * t], axis=1)
-    trail = video.decimate_path(t, path, 1.0)
+    trail = replay.decimate_path(t, path, 1.0)
     np.testing.assert_allclose(trail.positions[:, 0], np.arange(11.0), atol=0.011)
-    assert len(video.decimate_path(t, np.zeros((1001, 3)), 1.0).t) == 1
+    assert len(replay.decimate_path(t, np.zeros((1001, 3)), 1.0).t) == 1
     arrays, summary = straight_run(n=3, m=200)
-    play = video.playback(arrays, summary, VideoRequest("v.gif", 480, 360), trail_knots=60)
+    play = replay.playback(arrays, summary, VideoRequest("v.gif", 480, 360), trail_knots=60)
     assert sum(len(tr.t) for tr in play.trails) <= 60
 
 
@@ -198,7 +199,7 @@ def test_a_saved_run_gives_the_same_frames_as_the_run_in_memory(kinematic_run, t
     npz, _ = runner.save_run(kinematic_run, tmp_path, "run")
     request = VideoRequest(tmp_path / "v.gif", W, H, fps=4.0)
     live = frames.frames(kinematic_run.recorder.arrays(), kinematic_run.summary(), request)
-    saved = frames.frames(*video.load_run_file(npz), request)
+    saved = frames.frames(*replay.load_run_file(npz), request)
     pairs = list(zip(live, saved, strict=True))
     assert len(pairs) == 9
     assert all(np.array_equal(a, b) for a, b in pairs)
@@ -492,7 +493,7 @@ def test_projection_matches_the_reference_camera(camera_paths):
     scene, data = mujoco.MjvScene(model, maxgeom=10), mujoco.MjData(model)
     points = arrays["fine_positions"][::7].reshape(-1, 3)
     for j in (0, 1):
-        frames.camera_path(video.playback(arrays, summary, request), request, 45.0, 1.0)
+        frames.camera_path(replay.playback(arrays, summary, request), request, 45.0, 1.0)
         camera = mujoco.MjvCamera()
         camera_paths[-1].apply(j, camera)
         mujoco.mjv_updateScene(
@@ -566,8 +567,8 @@ def test_predictions_need_the_recorded_array():
     arrays, summary = straight_run()
     del arrays["predictions"]
     with pytest.raises(RunFileError, match="no array 'predictions'"):
-        video.playback(arrays, summary, VideoRequest("v.gif", W, H, predictions=True))
-    assert len(video.playback(arrays, summary, VideoRequest("v.gif", W, H)).t) == 61
+        replay.playback(arrays, summary, VideoRequest("v.gif", W, H, predictions=True))
+    assert len(replay.playback(arrays, summary, VideoRequest("v.gif", W, H)).t) == 61
 
 
 def test_twenty_uavs_have_twenty_colours_in_a_mujoco_scene_video():
@@ -630,7 +631,7 @@ def test_a_file_that_is_not_a_run_is_named_in_one_line(kinematic_run, tmp_path, 
     npz, _ = runner.save_run(kinematic_run, tmp_path, "run")
     path = make(tmp_path, npz)
     with pytest.raises(RunFileError) as e:
-        video.load_run_file(path)
+        replay.load_run_file(path)
     message = str(e.value)
     assert re.match(rf"^{re.escape(str(path))} is not a saved mjdmpc run: {why}", message)
     assert "pickle" not in message and "\n" not in message

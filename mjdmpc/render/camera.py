@@ -14,7 +14,8 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mjdmpc.render.video import Camera, Playback, VideoRequest
+from mjdmpc.render.replay import Playback
+from mjdmpc.render.video import Camera, VideoRequest
 
 OVERVIEW_AZIMUTH_DEG = 120.0
 """Viewing direction of the overview, about world z from +x: matplotlib's default 3-D view."""

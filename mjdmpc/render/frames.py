@@ -1,13 +1,14 @@
 """Frames of a recorded run, drawn off-screen in the MuJoCo scene, and the videos made of them.
 
 A frame shows each UAV (the scene's MJCF vehicle, posed from the record, in its agent's colour,
-drawn larger in wide shots) with the markers of :mod:`mjdmpc.render.markers` (path, start pad,
+drawn larger in wide shots) with the markers of :mod:`mjdmpc.render.markers` (path, start ring,
 goal cube, faint D/2 sphere, optionally the predicted path; a red line joins a pair closer than
 D) and the overlay of :mod:`mjdmpc.render.overlay` (run, time, minimum separation, followed UAV,
 each UAV's number, a legend). UAVs are numbered 1..n everywhere, as in the plots.
 
-What a video shows when (frame times, poses) and its file formats: :mod:`mjdmpc.render.video`;
-the camera: :mod:`mjdmpc.render.camera`; the GL backend (``MUJOCO_GL``): :mod:`mjdmpc.render.gl`.
+Frame times and file formats: :mod:`mjdmpc.render.video`; poses, trails, predictions and the run
+file: :mod:`mjdmpc.render.replay`; the camera: :mod:`mjdmpc.render.camera`; the GL backend
+(``MUJOCO_GL``): :mod:`mjdmpc.render.gl`.
 """
 
 from __future__ import annotations
@@ -29,16 +30,14 @@ from mjdmpc.render.camera import camera_path, metres_per_pixel, project
 from mjdmpc.render.gl import OffscreenRenderer, check_gl
 from mjdmpc.render.markers import GOAL_HALF_M, MarkerSizes, SceneMarkers
 from mjdmpc.render.overlay import Overlay
+from mjdmpc.render.replay import check_run, load_run_file, playback
 from mjdmpc.render.video import (
     Camera,
     VideoRequest,
     VideoRequestError,
     VideoWriter,
-    check_run,
     check_video_request,
     frame_times,
-    load_run_file,
-    playback,
 )
 from mjdmpc.sim.scene import (
     MODEL_PATH,

@@ -23,7 +23,8 @@ import mujoco
 import numpy as np
 
 from mjdmpc.metrics import pairwise_distances
-from mjdmpc.render.video import Playback, VideoRequest
+from mjdmpc.render.replay import Playback
+from mjdmpc.render.video import VideoRequest
 
 SPHERE_ALPHA = 0.1
 """Opacity of the D/2 sphere around each UAV (faint: the vehicle shows through)."""

@@ -19,7 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
 
-from mjdmpc.render.video import Camera, Playback, VideoRequest
+from mjdmpc.render.replay import Playback
+from mjdmpc.render.video import Camera, VideoRequest
 
 TEXT_HEIGHT = 1.0 / 30.0
 """Text size, in frame heights; smaller where a status line would not fit."""
