@@ -251,17 +251,12 @@ def test_command_line_runs_for_its_duration_and_prints_counters(capsys, tmp_path
     assert "paper-2 (px4), system ids 1..2" in out and '"failsafes"' in out
     assert tlog.exists()
     assert main(["paper-2", "--rate-hz", "30", "--duration", "0.1"]) == 2
-    plain = [
-        "paper-2",
-        "--listen",
-        "udpin:127.0.0.1:0",
-        "--duration",
-        "0.1",
-        "--autopilot",
-        "plain",
-    ]
-    assert main(plain) == 0
+    short = ["paper-2", "--listen", "udpin:127.0.0.1:0", "--duration", "0.1"]
+    assert main([*short, "--autopilot", "plain"]) == 0
     assert "paper-2 (plain)" in capsys.readouterr().out
+    px4_options = ["--accept", "245:190,1", "--origin", "47,8,500", "--offboard-loss-s", "2"]
+    assert main([*short, *px4_options, "--send-to", "127.0.0.1:9"]) == 0
+    assert "sending to 127.0.0.1:9, on 127.0.0.1:" in capsys.readouterr().out
     for bad in (["--accept", "77:0"], ["--origin", "95,8,400"], ["--send-to", "127.0.0.1"]):
         with pytest.raises(SystemExit) as exc:
             main(["paper-2", "--duration", "0.1", *bad])
@@ -673,6 +668,21 @@ def test_px4_reaction_time_from_a_setpoint_to_the_vehicle(realtime):
     assert stats.flight_modes[1] == "OFFBOARD" and stats.armed[1]
     assert len(reactions) == 5 and max(reactions) < 0.15
     assert latency["max"] < 1e3 / 100.0 + 20.0  # one 10 ms period, plus scheduling
+
+
+def test_px4_disarms_when_it_does_not_take_off_and_a_forced_disarm_works_in_the_air(px4):
+    assert _accepted(px4.command(1, *ARM))
+    px4.run(9.9)
+    assert px4.sitl.stats().armed[1]
+    px4.run(0.2)  # COM_DISARM_PRFLT = 10 s
+    assert not px4.sitl.stats().armed[1]
+    assert px4.of("STATUSTEXT")[-1].text == "Disarmed (no takeoff)"
+    assert _accepted(px4.command(1, 22, *[NAN] * 7))  # TAKEOFF selected while disarmed
+    assert _accepted(px4.command(1, *ARM))
+    px4.run(1.5)
+    assert px4.sitl.positions()[0, 2] > 1.0
+    assert _accepted(px4.command(1, *DISARM_FORCE))
+    assert not px4.sitl.stats().armed[1]
 
 
 def test_a_fleet_beyond_ten_vehicles_answers_with_every_system_id():
