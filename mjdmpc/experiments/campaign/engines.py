@@ -15,6 +15,8 @@ import multiprocessing
 import os
 import signal
 import socket
+import threading
+import time
 from collections.abc import Callable, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
@@ -33,6 +35,8 @@ POLL_S = 0.2
 """How often an engine looks at the stop flag while it waits for rows [s]."""
 ATTEMPTS = 2
 """A run whose worker process dies is tried this many times before it counts as failed."""
+PARENT_POLL_S = 0.5
+"""How often a local worker checks that the campaign's process is still there [s]."""
 
 
 class Engine(Protocol):
@@ -62,6 +66,15 @@ def _init_local_worker(stop_event: Any) -> None:
     _WORKER_STOP = stop_event
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # the campaign's process decides (Ctrl-C)
     logging.basicConfig(level=logging.WARNING, format="%(levelname)s %(name)s: %(message)s")
+    threading.Thread(target=_exit_with_parent, args=(os.getppid(),), daemon=True).start()
+
+
+def _exit_with_parent(parent: int) -> None:
+    """Ends this worker once the campaign's process is gone (killed with SIGKILL, it cannot
+    say so): a pool worker would otherwise wait for work for ever, holding its terminal."""
+    while os.getppid() == parent:
+        time.sleep(PARENT_POLL_S)
+    os._exit(1)
 
 
 def _run_local(task: Task) -> dict[str, Any]:
@@ -160,6 +173,8 @@ class RayEngine:
         self._ray: Any = None
 
     def start(self) -> None:
+        if self.address is not None and self.address != "auto":
+            _check_reachable(self.address)
         try:
             import ray
         except ImportError as e:
@@ -167,8 +182,6 @@ class RayEngine:
                 f"--engine ray: ray is not installed ({e}): pip install -e '.[ray]'"
             ) from e
         os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
-        if self.address is not None and self.address != "auto":
-            _check_reachable(self.address)
         options: dict[str, Any] = {
             "logging_level": logging.WARNING,
             "log_to_driver": False,

@@ -237,17 +237,24 @@ def tasks(campaign: Campaign, folder: Path) -> list[Task]:
 
 def _scenarios(group: Group, folder: Path, where: str) -> Iterable[tuple[scenario.Scenario, int]]:
     """(scenario, seed) of every scenario the group names, variants included."""
+    expanded = []
     for pattern in group.scenarios:
         m = families.NAME.match(pattern)
         names = [pattern]
         if m is not None and m.group(1) == "random" and m.group(3) is None:
             names = [f"{pattern}-s{k}" for k in range(1, group.seeds + 1)]
-        for name in names:
+        expanded.append((pattern, names))
+    # seed by seed: any prefix of the campaign (one cut short) covers every pattern alike
+    for i in range(max(len(names) for _, names in expanded)):
+        for pattern, names in expanded:
+            if i >= len(names):
+                continue
             try:
-                base = scenario.load(name)
+                base = scenario.load(names[i])
             except (scenario.ScenarioError, OSError) as e:
                 raise CampaignError(f"{where}scenarios: {pattern!r}: {e}") from e
-            seed = int(families.NAME.match(name).group(3) or 0) if families.NAME.match(name) else 0
+            m = families.NAME.match(names[i])
+            seed = int(m.group(3) or 0) if m is not None else 0
             yield from _variants(group, base, seed, folder, where)
 
 
