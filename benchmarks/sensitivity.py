@@ -1,68 +1,75 @@
 """How the paper cases respond to what the paper leaves open or the world perturbs.
 
-Prints, for the distributed MPC, flight time and minimum separation against the Jacobi weight
-w_i (the paper does not give it), and for both controllers of the safe preset the same figures
-when every start is perturbed by a seeded 5 cm (std) offset.
+Runs the campaign ``benchmarks/sensitivity.toml`` (finished runs are kept and not flown again)
+and prints, for the distributed MPC, flight time and minimum separation against the Jacobi
+weight w_i (the paper does not give it), and for both controllers of the safe preset the same
+figures when every start is perturbed by a seeded 5 cm (std) offset.
 
-    python benchmarks/sensitivity.py
+    python benchmarks/sensitivity.py [--workers W] [--engine ray]
 """
 
 from __future__ import annotations
 
-import dataclasses
+import argparse
+import json
+import sys
+import tempfile
+from pathlib import Path
 
-import numpy as np
-
-from controllers.mpc.centralized import CentralizedMPC
-from controllers.mpc.distributed import DistributedMPC
-from mjdmpc import loop, presets, scenario
+from mjdmpc import cli
 from mjdmpc.experiments import paper
-from mjdmpc.sim.plant import KinematicPlant
 
-CONTROLLERS = {"centralized": CentralizedMPC, "distributed": DistributedMPC}
-
-
-def fly(n: int, controller: str, preset: str, seed: int | None = None, **override) -> dict:
-    s = scenario.paper_scenario(n)
-    p = presets.get(preset)
-    params = dataclasses.replace(p.params_for(controller), **override)
-    x0 = s.initial_state()
-    if seed is not None:
-        x0[:, :3] += np.random.default_rng(seed).normal(0.0, 0.05, (n, 3))
-        x0[:, 2] = np.abs(x0[:, 2])
-    ctrl = CONTROLLERS[controller](s.goals, params, p.limits)
-    rec, outcome, err = loop.run_closed_loop(
-        ctrl, KinematicPlant(x0, params.T_c), s.goals, t_max=40.0
-    )
-    return loop.Run(
-        s.name, controller, preset, "kinematic", params, p.limits, rec, outcome, {}, err
-    ).summary()
+STUDY = Path(__file__).with_suffix(".toml")
+SIZES = (2, 3, 4, 5)
 
 
-def cell(s: dict) -> str:
-    ft = s["flight_time_s"]
-    return f"{'-' if ft is None else f'{ft:5.2f}'} s / {s['min_separation_m']:.2f} m"
+def cell(row: dict | None) -> str:
+    if row is None:
+        return "   (not run)   "
+    ft = row["flight_time_s"]
+    sep = row["min_separation_m"]
+    return f"{'-' if ft is None else f'{ft:5.2f}'} s / {'-' if sep is None else f'{sep:.2f}'} m"
 
 
-def main() -> None:
-    print("Jacobi weight w_i, distributed MPC: flight time / min separation")
+def tables(rows: list[dict]) -> list[str]:
+    """The two tables, from the campaign's rows."""
+    by = {(r["scenario"], r["controller"], r["preset"]): r for r in rows}
+    lines = ["Jacobi weight w_i, distributed MPC: flight time / min separation"]
     for preset in ("paper", "safe"):
         for w_i in (1.0, 0.7, 0.5):
-            row = [cell(fly(n, "distributed", preset, w_i=w_i)) for n in (2, 3, 4, 5)]
-            print(f"  {preset:5} w_i = {w_i:3}: " + " | ".join(row))
-    print(
-        "\nStarts perturbed by 5 cm (std), safe preset: flight time / min separation "
-        "(limit 1.2 x Table III)"
-    )
+            cells = [by.get((f"paper-{n}-w_i-{w_i:g}", "distributed", preset)) for n in SIZES]
+            lines.append(f"  {preset:5} w_i = {w_i:3}: " + " | ".join(map(cell, cells)))
+    lines += [
+        "",
+        "Starts perturbed by 5 cm (std), safe preset: flight time / min separation "
+        "(limit 1.2 x Table III)",
+    ]
     for controller in ("centralized", "distributed"):
-        for n in (2, 3, 4, 5):
-            runs = [fly(n, controller, "safe", seed) for seed in (None, 1, 2, 3)]
+        for n in SIZES:
+            names = [f"paper-{n}"] + [f"paper-{n}-start5cm-s{k}" for k in (1, 2, 3)]
+            cells = [by.get((name, controller, "safe")) for name in names]
             limit = 1.2 * paper.paper_flight_time(n, controller)
-            print(
-                f"  {controller:11} n = {n} (limit {limit:5.2f} s): "
-                + " | ".join(cell(r) for r in runs)
+            lines.append(
+                f"  {controller:11} n = {n} (limit {limit:5.2f} s): " + " | ".join(map(cell, cells))
             )
+    return lines
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--workers", help="parallel runs (default: the CPUs)")
+    parser.add_argument("--engine", default="local", help="local or ray")
+    args = parser.parse_args(argv)
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "sensitivity.json"
+        command = ["campaign", str(STUDY), "--engine", args.engine, "--json", str(out)]
+        status = cli.main(command + (["--workers", args.workers] if args.workers else []))
+        if status not in (0, 1):  # 1: some run failed, which the tables show
+            return status
+        rows = json.loads(out.read_text())["rows"]
+    print("\n".join(tables(rows)))
+    return 0
 
 
 if __name__ == "__main__":
-    main()
+    sys.exit(main())

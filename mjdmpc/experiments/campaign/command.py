@@ -172,62 +172,34 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     results_path = folder / store.FILE_NAME
     done = store.read(results_path)
     todo = [t for t in tasks if t.key not in done]
+    started = time.perf_counter()
     engine.start()  # a Ray that cannot start or be reached: a usage error, before any run
-    new: dict[str, dict[str, Any]] = {}
+    start_s = time.perf_counter() - started
     started = time.perf_counter()
     try:
-        with (
-            interrupt.StopRequest() as stop,
-            store.ResultsFile(results_path) as results,
-            tqdm(
-                total=len(todo), desc="campaign", unit="run", disable=args.quiet or not todo
-            ) as bar,
-        ):
-            failures = 0
-
-            def on_row(row: dict[str, Any]) -> None:
-                nonlocal failures
-                if row["outcome"] == "interrupted":
-                    return  # not finished: a resumed campaign flies it again
-                results.append(row)
-                new[row["key"]] = row
-                failures += is_failure(row)
-                bar.set_postfix_str(f"failures {failures}")
-                bar.update()
-
-            if todo:
-                engine.run(todo, on_row, stop)
+        new, stop = _fly(engine, todo, results_path, progress=not args.quiet)
     finally:
         engine.close()
     elapsed = time.perf_counter() - started
-    rows = [new.get(t.key) or done.get(t.key) for t in tasks]
-    rows = [r for r in rows if r is not None]
+    rows = [r for r in (new.get(t.key) or done.get(t.key) for t in tasks) if r is not None]
     summary = summarize(rows)
     rate = len(new) / elapsed * 60.0 if new and elapsed > 0 else None
     speed = (
         f"{len(new)} new runs in {elapsed:.1f} s on {engine.workers} {engine.name} workers"
-        + (f" ({rate:.1f} runs/min)" if rate else "")
+        + (f" ({rate:.1f} runs/min, the engine started in {start_s:.1f} s)" if rate else "")
         + f"; {len(tasks) - len(todo)} already in {results_path.name}"
     )
     saved = report.write(folder, rows, summary, command, speed)
     if args.json is not None:
-        args.json.write_text(
-            json.dumps(
-                {
-                    "engine": {
-                        "name": engine.name,
-                        "workers": engine.workers,
-                        "address": args.address,
-                        "runs_per_min": rate,
-                    },
-                    "settings": campaign.settings(),
-                    "rows": rows,
-                    "summary": summary,
-                },
-                indent=1,
-            )
-            + "\n"
-        )
+        timing = {"runs_per_min": rate, "start_s": start_s, "wall_s": elapsed, "new_runs": len(new)}
+        engine_info = {"name": engine.name, "workers": engine.workers, "address": args.address}
+        document = {
+            "engine": {**engine_info, **timing},
+            "settings": campaign.settings(),
+            "rows": rows,
+            "summary": summary,
+        }
+        args.json.write_text(json.dumps(document, indent=1) + "\n")
         saved.append(args.json)
     print(
         f"campaign: {summary['runs']} of {len(tasks)} runs, {summary['arrived']} arrived, "
@@ -237,3 +209,31 @@ def cmd_campaign(args: argparse.Namespace) -> int:
     if stop.is_set():
         return stop.exit_status or 130
     return 1 if summary["failures"] or len(rows) < len(tasks) else 0
+
+
+def _fly(
+    engine: engines.Engine, todo: list, results_path: Path, progress: bool
+) -> tuple[dict[str, dict[str, Any]], interrupt.StopRequest]:
+    """Flies the runs, appending each finished row to ``results_path`` as it arrives; the new
+    rows by key, and the stop request (set when a signal stopped the campaign)."""
+    new: dict[str, dict[str, Any]] = {}
+    failures = 0
+    with (
+        interrupt.StopRequest() as stop,
+        store.ResultsFile(results_path) as results,
+        tqdm(total=len(todo), desc="campaign", unit="run", disable=not progress or not todo) as bar,
+    ):
+
+        def on_row(row: dict[str, Any]) -> None:
+            nonlocal failures
+            if row["outcome"] == "interrupted":
+                return  # not finished: a resumed campaign flies it again
+            results.append(row)
+            new[row["key"]] = row
+            failures += is_failure(row)
+            bar.set_postfix_str(f"failures {failures}")
+            bar.update()
+
+        if todo:
+            engine.run(todo, on_row, stop)
+    return new, stop

@@ -88,6 +88,26 @@ def _run_table(rows: Sequence[dict[str, Any]]) -> list[str]:
     return lines
 
 
+def _category_table(rows: Sequence[dict[str, Any]]) -> list[str]:
+    """How many runs of each controller, preset and plant fail in each category."""
+    counts: dict[tuple[str, str, str, str, str], list[int]] = {}
+    for r in rows:
+        cat = category(r)
+        if cat is not None:
+            key = (cat, r["controller"], r["preset"], r["plant"], "yes" if disturbed(r) else "no")
+            counts.setdefault(key, []).append(r["n"])
+    if not counts:
+        return []
+    lines = [
+        "| category | controller | preset | plant | disturbed | runs | n |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for key, ns in sorted(counts.items()):
+        sizes = ", ".join(str(n) for n in sorted(set(ns)))
+        lines.append(f"| {' | '.join(key)} | {len(ns)} | {sizes} |")
+    return lines + [""]
+
+
 def _failure_list(rows: Sequence[dict[str, Any]]) -> list[str]:
     failures = [(category(r), r) for r in rows if is_failure(r)]
     if not failures:
@@ -204,7 +224,7 @@ def write(
     ]
     if len(rows) <= MAX_RUN_TABLE:
         lines += ["## Every run", "", *_run_table(rows), ""]
-    lines += ["## Failures, by category", "", *_failure_list(rows), ""]
+    lines += ["## Failures, by category", "", *_category_table(rows), *_failure_list(rows), ""]
     path = folder / "report.md"
     path.write_text("\n".join(lines))
     return [path, sep_png, ft_png]
