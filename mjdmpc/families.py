@@ -1,4 +1,4 @@
-"""Generated scenario families for scale: ``swap-N``, ``grid-N`` and ``random-N[-sSEED]``.
+"""Generated scenario families: ``swap-N``, ``grid-N``, ``random-N[-sSEED]`` and ``wall-N``.
 
 * ``swap-N``: N UAVs spread evenly on a sphere (a Fibonacci lattice), each flying to the
   antipodal point, so that every path crosses the centre.
@@ -6,6 +6,9 @@
   meets its counterpart head on.
 * ``random-N[-sSEED]``: starts and goals drawn uniformly in a box, each set at least
   SPACING apart (rejection sampling, seeded; seed 0 unless given).
+* ``wall-N``: N UAVs abreast in a vertical wall (rows of up to WALL_ROW along y, SPACING
+  apart), all flying WALL_LEG side by side along x: parallel paths that never close in, the
+  formation-flight case beside the crossing ones.
 
 Sizes grow with N so that starts (and goals) keep at least SPACING between them. Everything is
 placed above the ground (z >= Z_MIN), so the scenarios also fly on MuJoCo.
@@ -27,11 +30,17 @@ Z_MIN = 2.0
 BOX_SIDE_MIN = 20.0
 """Smallest box (random-N) or sphere diameter (swap-N) [m]: the paper's cube."""
 
-NAME = re.compile(r"^(swap|grid|random)-(\d+)(?:-s(\d+))?$")
+WALL_ROW = 5
+"""UAVs per row of ``wall-N``."""
+WALL_LEG = 20.0
+"""How far ``wall-N`` flies [m] (the paper's cube side)."""
+
+NAME = re.compile(r"^(swap|grid|random|wall)-(\d+)(?:-s(\d+))?$")
 DESCRIPTIONS = {
     "swap-N": "N UAVs on a sphere, each to the antipodal point (all cross the centre)",
     "grid-N": "two facing grids of N/2 UAVs exchanging places (N even)",
     "random-N[-sSEED]": f"random starts and goals in a box, >= {SPACING:g} m apart (seeded)",
+    "wall-N": f"N UAVs abreast, {SPACING:g} m apart, flying {WALL_LEG:g} m side by side",
 }
 
 
@@ -101,6 +110,16 @@ def random_box(n: int, seed: int = 0) -> Scenario:
     return Scenario(name, starts, draw(), np.zeros((n, 3)), source="generated")
 
 
+def wall(n: int) -> Scenario:
+    """``wall-N``: rows along y at heights Z_MIN + 8 m, + SPACING, ..., all flying +x."""
+    k = np.arange(n)
+    y = (k % WALL_ROW - (min(n, WALL_ROW) - 1) / 2) * SPACING
+    z = Z_MIN + 8.0 + (k // WALL_ROW) * SPACING
+    starts = np.stack([np.zeros(n), y, z], axis=1)
+    goals = starts + [WALL_LEG, 0.0, 0.0]
+    return Scenario(f"wall-{n}", starts, goals, np.zeros((n, 3)), source="generated")
+
+
 def generate(name: str) -> Scenario | None:
     """The generated scenario a name asks for, or None if the name is not a family's."""
     m = NAME.match(name)
@@ -115,4 +134,6 @@ def generate(name: str) -> Scenario | None:
         return swap(n)
     if family == "grid":
         return grid(n)
+    if family == "wall":
+        return wall(n)
     return random_box(n, int(seed or 0))

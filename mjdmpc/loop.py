@@ -99,6 +99,8 @@ class Run:
             "min_separation_pair": list(sep.pair),
             "min_separation_time_s": _num(sep.time_s),
             "D_m": self.params.D,
+            "final_tilt_max_rad": _num(np.max(metrics.tilt(a["states"][-1]))),
+            "final_rate_max_rad_s": _final_rate(a["inputs"]),
             "bound_violations": metrics.bound_violations(a["inputs"], self.params, self.limits),
             "solver_failures": int(a["failures"].sum()),
             "fallback_steps": int(a["fallback"].any(axis=1).sum()),
@@ -115,6 +117,13 @@ class Run:
             "limits": _params_dict(self.limits),
             "plant_summary": self.plant_summary,
         }
+
+
+def _final_rate(inputs: np.ndarray) -> float | None:
+    """The largest |P|, |Q|, |R| of the last applied input [rad/s] (None before any step)."""
+    if not len(inputs):
+        return None
+    return float(np.max(np.abs(inputs[-1][:, 3:6])))
 
 
 def _agent_solve_median(per_step: np.ndarray | None) -> float | None:

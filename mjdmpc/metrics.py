@@ -70,6 +70,14 @@ def _to_later(fine_positions: np.ndarray):
         yield i, np.linalg.norm(fine_positions[:, i + 1 :] - fine_positions[:, i : i + 1], axis=-1)
 
 
+def tilt(states: np.ndarray) -> np.ndarray:
+    """Tilt of each body z axis from the vertical, arccos(cos(phi) cos(theta)) [rad], for
+    (..., 6) states [x, y, z, phi, theta, psi]."""
+    states = np.asarray(states, dtype=float)
+    c = np.cos(states[..., 3]) * np.cos(states[..., 4])
+    return np.arccos(np.clip(c, -1.0, 1.0))
+
+
 def min_separation(fine_t: np.ndarray, fine_positions: np.ndarray) -> Separation:
     """The smallest pairwise distance at the plant's resolution (inf for one UAV)."""
     best = Separation(float("inf"), (-1, -1), float("nan"))

@@ -29,6 +29,17 @@ def test_grid_exchanges_places_head_on(n):
     assert families.min_distance(s.starts) >= families.SPACING - 1e-9
 
 
+@pytest.mark.parametrize("n", [1, 5, 12])
+def test_wall_flies_abreast_on_parallel_paths(n):
+    s = scenario.load(f"wall-{n}")
+    legs = s.goals - s.starts
+    np.testing.assert_allclose(legs, np.broadcast_to([families.WALL_LEG, 0, 0], legs.shape))
+    np.testing.assert_allclose(s.starts[:, 0], 0.0)  # one vertical plane
+    if n > 1:
+        assert families.min_distance(s.starts) == pytest.approx(families.SPACING)
+    assert s.starts[:, 2].min() >= families.Z_MIN
+
+
 @pytest.mark.parametrize("n", [3, 30])
 def test_random_is_reproducible_from_its_seed_and_keeps_spacing(n):
     a, b = scenario.load(f"random-{n}-s7"), scenario.load(f"random-{n}-s7")

@@ -145,11 +145,11 @@ def test_the_cache_builds_once(tmp_path, monkeypatch):
     monkeypatch.setenv("MJDMPC_CACHE", str(tmp_path))
     src = "int mjd_answer(void) { return 42; }\n"
     assert native.load("answer", src).mjd_answer() == 42
-    built = sorted(tmp_path.iterdir())
-    assert len(built) == 1 and built[0].suffix == ".so"
+    built = sorted(tmp_path.glob("*.so"))  # beside it: the build's lock file
+    assert len(built) == 1
     mtime = built[0].stat().st_mtime_ns
     assert native.load("answer", src).mjd_answer() == 42
-    assert sorted(tmp_path.iterdir()) == built and built[0].stat().st_mtime_ns == mtime
+    assert sorted(tmp_path.glob("*.so")) == built and built[0].stat().st_mtime_ns == mtime
 
 
 @pytest.mark.parametrize("cls", ["distributed", "decentralized"])

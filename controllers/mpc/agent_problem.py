@@ -3,6 +3,11 @@
 minimise   sum_k T_i + w_u ||Delta u_i||^2 + G_D      (eq. 18; G_D absent with no neighbours)
 subject to |u| <= u_max, |Delta u| <= du_max
 
+With :class:`controllers.mpc.safe_parameters.SafeMPCParameters` the cost also carries the
+levelling terms (w_att on roll and pitch, w_omega on the body rates), and with half-plane
+separation G_D is replaced by the hard constraints n_jk' X_k >= b_jk, each with a slack
+s >= 0 priced w_slack per metre (an exact penalty: used only where no input meets them).
+
 The problem sees only the agent's own state, goal and previous input, plus the positions its
 neighbours shared (held fixed during the solve).
 """
@@ -16,7 +21,7 @@ import casadi as ca
 import numpy as np
 
 from controllers import kinematics
-from controllers.mpc import formulation
+from controllers.mpc import formulation, safe_parameters
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solvers.gauss_newton import BoxGaussNewton
 from controllers.solvers.nlp import NlpSolver, SolveOutcome, Solver
@@ -40,7 +45,10 @@ class AgentProblem:
     ``casadi.nlpsol`` over
     :data:`controllers.solvers.nlp.IPOPT_OPTIONS`.
 
-    Parameter vector: [x0 (6), goal (3), u_prev (6), neighbours (K x 3 N_D), active (K)].
+    Parameter vector: [x0 (6), goal (3), u_prev (6), neighbours (K x 3 N_D), active (K)],
+    then with the levelling terms sqrt(w_R,i), the agent's yaw-rate weight of this step;
+    with half-plane separation the neighbour rows are planes (K x 4 N_D) and IPOPT's decision
+    vector carries one slack per plane after the moves.
     """
 
     def __init__(
@@ -53,11 +61,13 @@ class AgentProblem:
     ):
         self.params, self.limits, self.n_neighbours = params, limits, n_neighbours
         nk = n_neighbours
+        self.half_planes = planes = safe_parameters.half_planes(params)
+        self.row = 4 if planes else 3
         w = ca.SX.sym("u", kinematics.NU * params.N_c)
         x0 = ca.SX.sym("x0", kinematics.NX)
         goal = ca.SX.sym("goal", 3)
         u_prev = ca.SX.sym("u_prev", kinematics.NU)
-        others = ca.SX.sym("others", nk, 3 * params.N_D)
+        others = ca.SX.sym("others", nk, self.row * params.N_D)
         active = ca.SX.sym("active", nk)
         moves = [w[6 * j : 6 * j + 6] for j in range(params.N_c)]
         states = formulation.predict(x0, moves, params)
@@ -65,16 +75,35 @@ class AgentProblem:
             formulation.tracking_residual(states, goal, params),
             formulation.smoothness_residual(moves, u_prev, params),
         ]
-        if nk:
+        w_att = safe_parameters.attitude_weight(params)
+        w_omega = safe_parameters.rate_weight(params)
+        self.levelling = w_att > 0.0 or w_omega > 0.0
+        sqrt_w_R = ca.SX.sym("sqrt_w_R", int(self.levelling))
+        if w_att > 0.0:
+            r.append(formulation.attitude_residual(states, w_att, params))
+        if self.levelling:
+            r.append(formulation.rate_residual(moves, w_omega, sqrt_w_R))
+        if nk and not planes:
             r.append(formulation.collision_residual(states, others, active, params))
         r = ca.vertcat(*r)
         g = formulation.rate_constraints(moves)
-        p = ca.vertcat(x0, goal, u_prev, ca.vec(others), active)
+        p = ca.vertcat(x0, goal, u_prev, ca.vec(others), active, sqrt_w_R)
         self._lbg, self._ubg = formulation.rate_bounds(params, limits)
+        self.n_slack = nk * params.N_D if planes else 0
+        slack = ca.SX.sym("s", self.n_slack)
+        self._separation = None
+        if self.n_slack:
+            c = formulation.half_plane_constraints(states, others, active, params.N_D)
+            self._separation = ca.Function("separation", [w, p], [c])
+            g = g + [c + slack]
+            self._lbg = np.concatenate([self._lbg, np.zeros(self.n_slack)])
+            self._ubg = np.concatenate([self._ubg, np.full(self.n_slack, np.inf)])
         if solver in (Solver.AUTO, Solver.NATIVE):
             # NATIVE batches a team's agents (solvers.gauss_newton_native); alone, an agent solves
             # with the same algorithm in Python.
             solver = Solver.GAUSS_NEWTON if params.N_c == 1 else Solver.IPOPT
+        if solver is Solver.GAUSS_NEWTON and self.n_slack:
+            solver = Solver.IPOPT  # the Python Gauss-Newton takes box bounds only
         if solver is Solver.GAUSS_NEWTON:
             if g:
                 raise ValueError(
@@ -86,14 +115,20 @@ class AgentProblem:
             self._fast = None
         self._objective = ca.Function("objective", [w, p], [ca.sumsqr(r)])
         g = ca.vertcat(*g) if g else None
-        self._reference = NlpSolver("agent", w, p, ca.sumsqr(r), g, solver_options)
+        f = ca.sumsqr(r)
+        if self.n_slack:
+            f = f + params.w_slack * ca.sum1(slack)
+        xs = ca.vertcat(w, slack)
+        self._reference = NlpSolver("agent", xs, p, f, g, solver_options)
         self.solver = solver
         self.reference_solves = 0
         """Solves where the fast solver did not converge and IPOPT took over."""
 
-    def _parameter_vector(self, x0, goal, u_prev, neighbours, active=None) -> np.ndarray:
+    def _parameter_vector(
+        self, x0, goal, u_prev, neighbours, active=None, yaw_weight=None
+    ) -> np.ndarray:
         p, nk = self.params, self.n_neighbours
-        others = np.zeros((nk, 3 * p.N_D))
+        others = np.zeros((nk, self.row * p.N_D))
         flags = np.zeros(nk)
         if neighbours is not None and len(neighbours):
             k = len(neighbours)
@@ -101,7 +136,10 @@ class AgentProblem:
                 raise ValueError(f"{k} neighbours given, the problem has {nk} slots")
             others[:k] = np.asarray(neighbours)[:, : p.N_D].reshape(k, -1)
             flags[:k] = 1.0 if active is None else np.asarray(active, dtype=float)
-        return np.concatenate([x0, goal, u_prev, others.ravel(order="F"), flags])
+        if yaw_weight is None:
+            yaw_weight = safe_parameters.yaw_weight(p, formation=False)
+        sqrt_w_R = [np.sqrt(yaw_weight)] if self.levelling else []
+        return np.concatenate([x0, goal, u_prev, others.ravel(order="F"), flags, sqrt_w_R])
 
     def cost(
         self,
@@ -123,6 +161,7 @@ class AgentProblem:
         neighbours: np.ndarray | None = None,
         warm: np.ndarray | None = None,
         active: np.ndarray | None = None,
+        yaw_weight: float | None = None,
     ) -> AgentSolution:
         """Solves the agent's problem.
 
@@ -135,19 +174,23 @@ class AgentProblem:
             warm: (N_c, 6) initial guess (default: u_prev held).
             active: (k,) 0/1 flags for the k neighbours given (default: all 1); a 0 row takes
                 no part in the cost.
+            yaw_weight: w_R,i on the yaw rate [s^2/rad^2] (default w_omega; with levelling
+                terms only, ``safe_parameters.yaw_weight``).
         """
         p = self.params
-        pv = self._parameter_vector(x0, goal, u_prev, neighbours, active)
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours, active, yaw_weight)
         lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
         guess = np.tile(u_prev, p.N_c) if warm is None else np.ravel(warm)
         guess = np.clip(guess, lbx, ubx)
         if self._fast is None:
-            out = self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+            out = self._solve_reference(guess, pv, lbx, ubx)
             return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
         out = self._fast.solve(guess, pv, lbx, ubx)
         if out.success:
             return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
-        return self.refine(x0, goal, u_prev, neighbours, out.x, active, spent_s=out.time_s)
+        return self.refine(
+            x0, goal, u_prev, neighbours, out.x, active, spent_s=out.time_s, yaw_weight=yaw_weight
+        )
 
     def refine(
         self,
@@ -158,14 +201,41 @@ class AgentProblem:
         start: np.ndarray,
         active: np.ndarray | None = None,
         spent_s: float = 0.0,
+        yaw_weight: float | None = None,
     ) -> AgentSolution:
         """IPOPT from ``start`` (the last iterate of a fast solver that did not converge);
         ``spent_s`` is added to the solve time. Counted in ``reference_solves``."""
         p = self.params
-        pv = self._parameter_vector(x0, goal, u_prev, neighbours, active)
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours, active, yaw_weight)
         lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
         self.reference_solves += 1
         start = np.clip(np.ravel(start), lbx, ubx)
-        out = self._reference.solve(start, pv, lbx, ubx, self._lbg, self._ubg)
+        out = self._solve_reference(start, pv, lbx, ubx)
         out = dataclasses.replace(out, time_s=out.time_s + spent_s)
         return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
+
+    def _solve_reference(self, guess, pv, lbx, ubx):
+        """IPOPT on the problem (with its slacks, started at the least that makes the guess
+        feasible); the outcome's x holds the moves only, its violation the largest slack."""
+        if not self.n_slack:
+            return self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+        c = np.asarray(self._separation(guess, pv)).ravel()
+        s0 = np.maximum(0.0, -c)
+        lbs, ubs = np.zeros(self.n_slack), np.full(self.n_slack, np.inf)
+        out = self._reference.solve(
+            np.concatenate([guess, s0]),
+            pv,
+            np.concatenate([lbx, lbs]),
+            np.concatenate([ubx, ubs]),
+            self._lbg,
+            self._ubg,
+        )
+        x = out.x[: len(guess)]
+        violation = max(0.0, float(-np.min(np.asarray(self._separation(x, pv)))))
+        return dataclasses.replace(out, x=x, violation=violation)
+
+    def separation(self, neighbours: np.ndarray, moves: np.ndarray, x0, goal, u_prev):
+        """(K N_D,) the half-plane constraint values c >= 0 at the given moves (arguments as
+        in :meth:`solve`; inactive slots give 0)."""
+        pv = self._parameter_vector(x0, goal, u_prev, neighbours)
+        return np.asarray(self._separation(np.ravel(moves), pv)).ravel()

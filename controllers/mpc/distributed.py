@@ -13,6 +13,12 @@ messages, as a radio would::
 
 u_i^0 is the agent's previous applied input, and the messages of iteration 0 are the positions
 predicted by holding it.
+
+With half-plane separation (the safe preset, ``controllers.mpc.safe_parameters``) an agent's
+problem keeps, instead of the paper's soft G_D, to the plane that halves the segment between its
+own last message and each neighbour's (``formulation.separation_planes``): both agents of a pair
+build that plane from the same two messages, so their new iterates keep D_eff between them at
+every look-ahead step wherever both constraints hold (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -22,7 +28,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from controllers.mpc import formulation, neighbours
+from controllers.mpc import formulation, neighbours, safe_parameters
 from controllers.mpc.agent_problem import AgentProblem, AgentSolution
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solvers import gauss_newton_native
@@ -48,6 +54,9 @@ SLOT_CAP = 16
 give it only as many slots as neighbours within the pruning radius (at least SLOT_CAP, rounded
 up to a multiple of SLOT_STEP, so that few problems are built)."""
 SLOT_STEP = 8
+RELAXED_M = 1e-4
+"""A solve whose half-plane constraints are violated by more than this [m] counts as relaxed
+(its slack was used: no input met them)."""
 
 
 class ProblemCache:
@@ -93,9 +102,12 @@ class AgentRequest:
         goal: (3,) its destination [m].
         u_prev: (6,) its previous applied input.
         neighbours: (k, N_D, 3) the positions its neighbours shared, shifted by the
-            right-hand rule, or None.
+            right-hand rule; with half-plane separation the (k, N_D, 4) planes
+            (``formulation.separation_planes``); or None.
         active: (k,) 0/1 flags (a 0 row is an unused slot), or None when every row is used.
         warm: (N_c, 6) initial guess, or None (u_prev held).
+        yaw_weight: w_R,i on its yaw rate this iteration (None: Table I's parameters, no
+            levelling terms).
     """
 
     state: np.ndarray
@@ -104,6 +116,7 @@ class AgentRequest:
     neighbours: np.ndarray | None
     active: np.ndarray | None
     warm: np.ndarray | None
+    yaw_weight: float | None = None
 
 
 class DistributedAgent:
@@ -137,9 +150,11 @@ class DistributedAgent:
         self._shift = np.zeros(3)
         self._moves = np.zeros((params.N_c, 6))
         self._warm: np.ndarray | None = None
+        self._shared = np.zeros((params.horizon, 3))
         self.compute_time_s = 0.0
         self.failures = 0
         self.fell_back = False
+        self.relaxed = False
 
     @property
     def moves(self) -> np.ndarray:
@@ -172,6 +187,7 @@ class DistributedAgent:
         self.compute_time_s = 0.0
         self.failures = 0
         self.fell_back = False
+        self.relaxed = False
         return self.message(positions)
 
     def request(self, inbox: list[PredictionMessage]) -> AgentRequest:
@@ -179,20 +195,43 @@ class DistributedAgent:
         the pruning radius. In a team of up to SLOT_CAP + 1 agents each team-mate has its
         own slot, in sender order (unused slots inactive)."""
         p = self.params
-        shift = self._shift
+        planes = safe_parameters.half_planes(p)
         others = [m for m in inbox if m.sender != self.index]
+        shared = np.array([m.positions for m in others]) if others else np.zeros((0, p.N_D, 3))
+        seen, yaw = self.view(shared)
         rows, active = None, None
         if self.n_agents - 1 <= SLOT_CAP:
-            rows = np.zeros((self.n_agents - 1, p.N_D, 3))
+            rows = np.zeros((self.n_agents - 1, p.N_D, 4 if planes else 3))
             active = np.zeros(self.n_agents - 1)
-            for m in others:
+            for m, row in zip(others, seen, strict=True):
                 slot = m.sender - (m.sender > self.index)
-                rows[slot], active[slot] = m.positions[: p.N_D] + shift, 1.0
+                rows[slot], active[slot] = row, 1.0
         elif others:
-            rows = np.array([m.positions[: p.N_D] + shift for m in others])
+            rows = seen
         if rows is not None and not len(rows):
             rows, active = None, None
-        return AgentRequest(self._state, self.goal, self.u_prev, rows, active, self._warm)
+        return AgentRequest(self._state, self.goal, self.u_prev, rows, active, self._warm, yaw)
+
+    def view(self, positions: np.ndarray) -> tuple[np.ndarray, float]:
+        """What the agent's problem takes of its neighbours' (k, >= N_D, 3) shared positions,
+        and its yaw-rate weight.
+
+        Returns:
+            The rows: the positions shifted by the right-hand rule (with half-plane
+            separation: the (k, N_D, 4) planes between them and the agent's own last message,
+            tilted by the rule only for the pairs closing in); and w_R,i
+            (``safe_parameters.yaw_weight``: in formation where a neighbour holds its distance
+            and none closes in).
+        """
+        p = self.params
+        positions = np.asarray(positions, dtype=float)[:, : p.N_D]
+        change = formulation.distance_change(self._shared, positions, p)
+        closes = change < 0
+        formation = bool((change == 0).any() and not closes.any())
+        yaw = safe_parameters.yaw_weight(p, formation=formation)
+        if safe_parameters.half_planes(p):
+            return formulation.separation_planes(self._shared, positions, p), yaw
+        return positions + self._shift, yaw
 
     def solve(self, request: AgentRequest) -> AgentSolution:
         """Solves a request alone (the per-agent path; a team may batch them instead)."""
@@ -204,12 +243,14 @@ class DistributedAgent:
             request.neighbours,
             request.warm,
             request.active,
+            request.yaw_weight if self.problems.get(k).levelling else None,
         )
 
     def conclude(self, sol: AgentSolution) -> float:
         """Takes the solution of this iteration's problem; returns K_i."""
         p = self.params
         self.compute_time_s += sol.outcome.time_s
+        self.relaxed = sol.outcome.success and sol.outcome.violation > RELAXED_M
         if sol.outcome.success:
             moves_star = sol.moves
             self._warm = sol.moves
@@ -235,6 +276,7 @@ class DistributedAgent:
             positions = formulation.predict_positions(
                 self._state[None], self._moves[None], self.params
             )[0]
+        self._shared = positions
         return PredictionMessage(sender=self.index, positions=positions)
 
     def commit(self) -> np.ndarray:
@@ -289,10 +331,12 @@ class DistributedMPC:
             return [a.solve(a.request([inbox[j] for j in near[a.index]])) for a in agents]
         nd = self.params.N_D
         shared = np.array([m.positions[:nd] for m in inbox])  # inbox[j] is agent j's message
-        rows = [shared[near[a.index]] + a.shift if len(near[a.index]) else None for a in agents]
+        views = [a.view(shared[near[a.index]]) for a in agents]
+        rows = [v[0] if len(v[0]) else None for v in views]
+        yaw = np.array([v[1] for v in views])
         guess = np.array([a.u_prev if a.warm is None else a.warm[0] for a in agents])
         states, u_prev, lb, ub = self._team
-        batch = self.native.solve(states, self._goals, u_prev, lb, ub, guess, rows)
+        batch = self.native.solve(states, self._goals, u_prev, lb, ub, guess, rows, yaw)
         out = []
         for a in agents:
             i = a.index
@@ -311,12 +355,17 @@ class DistributedMPC:
         reach = neighbours.move_box_reach(self.params, self.limits, r.state[4])
         if r.active is None and rows is not None and np.isfinite(reach):
             path = self.native.predict(r.state[None], start[None])[0]
-            rows = rows[neighbours.reachable(path, rows, self.params.D_eff + reach)]
+            if safe_parameters.half_planes(self.params):
+                nd = self.params.N_D
+                c = np.einsum("jkc,kc->jk", rows[..., :3], path[:nd]) - rows[..., 3]
+                rows = rows[(c < reach).any(axis=1)]
+            else:
+                rows = rows[neighbours.reachable(path, rows, self.params.D_eff + reach)]
             rows = rows if len(rows) else None
         k = 0 if rows is None else len(rows)
-        return self.problems.get(k).refine(
-            r.state, r.goal, r.u_prev, rows, start, r.active, spent_s
-        )
+        problem = self.problems.get(k)
+        yaw = r.yaw_weight if problem.levelling else None
+        return problem.refine(r.state, r.goal, r.u_prev, rows, start, r.active, spent_s, yaw)
 
     def _messages(self) -> list[PredictionMessage]:
         if self.native is None:
@@ -361,5 +410,6 @@ class DistributedMPC:
             iterations=iteration,
             failures=sum(a.failures for a in self.agents),
             fallback=np.array([a.fell_back for a in self.agents]),
+            relaxed=int(any(a.relaxed for a in self.agents)),
             agent_solve_median_s=float(np.median(solve_times)) if solve_times else None,
         )

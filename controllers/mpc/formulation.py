@@ -75,6 +75,93 @@ def smoothness_residual(moves: list[Any], u_prev: Any, params: MPCParameters) ->
     return ca.vertcat(*[np.sqrt(params.w_u) * (u - v) for u, v in zip(moves, last, strict=True)])
 
 
+def attitude_residual(states: list[Any], w_att: float, params: MPCParameters) -> Any:
+    """r_A with ||r_A||^2 = w_att sum_{k <= N_p} (phi_k^2 + theta_k^2): levels the UAV."""
+    return ca.vertcat(*[np.sqrt(w_att) * x[3:5] for x in states[: params.N_p]])
+
+
+def rate_residual(moves: list[Any], w_omega: float, sqrt_w_R: Any) -> Any:
+    """r_W with ||r_W||^2 = sum_j w_omega (P_j^2 + Q_j^2) + w_R R_j^2: stops the body rates
+    (``sqrt_w_R`` may be a CasADi parameter: the yaw weight is the agent's own, per step)."""
+    sw = np.sqrt(w_omega)
+    return ca.vertcat(*[ca.vertcat(sw * u[3], sw * u[4], sqrt_w_R * u[5]) for u in moves])
+
+
+CLOSING_SPEED = 0.1
+"""A pair closes in (or opens) when its predicted distance changes faster than this over the
+look-ahead [m/s]; slower (parallel paths, a plant's noise), it holds its distance."""
+
+
+def distance_change(own: np.ndarray, others: np.ndarray, params: MPCParameters) -> np.ndarray:
+    """(k,) how each neighbour's shared (>= N_D, 3) prediction moves relative to the agent's
+    own over the look-ahead: -1 closing in, 0 holding its distance, +1 opening (symmetric in
+    the pair: both agents compute the same)."""
+    nd = params.N_D
+    if not len(others):
+        return np.zeros(0, dtype=int)
+    d = np.linalg.norm(np.asarray(own)[None, :nd] - np.asarray(others)[:, :nd], axis=-1)
+    band = CLOSING_SPEED * (nd - 1) * params.T_c
+    change = d[:, -1] - d[:, 0]
+    return np.where(change < -band, -1, np.where(change > band, 1, 0))
+
+
+def closing(own: np.ndarray, others: np.ndarray, params: MPCParameters) -> np.ndarray:
+    """(k,) whether each neighbour closes in (:func:`distance_change` is -1)."""
+    return distance_change(own, others, params) < 0
+
+
+def separation_planes(own: np.ndarray, others: np.ndarray, params: MPCParameters) -> np.ndarray:
+    """The half-planes an agent keeps to against its neighbours (buffered Voronoi cells).
+
+    For a neighbour j and look-ahead step k, the plane halves the segment between the agent's
+    own shared prediction X_i,k and j's X_j,k, pushed back by D_eff / 2:
+    n'X >= n'(X_i,k + X_j,k) / 2 + D_eff / 2 with n the unit vector from X_j,k to X_i,k.
+    Agent j builds the same plane from the same two messages with -n, so two plans that both
+    keep to their planes are at least D_eff apart at every look-ahead step. The right-hand rule
+    tilts n, antisymmetrically in i and j, by right_hand (left_j - left_i) / 2 (the left of
+    each agent's own predicted motion, so both compute it alike), and only for a pair whose
+    predictions close in over the look-ahead: paths that do not converge keep the plain plane.
+
+    Args:
+        own: (>= N_D, 3) the agent's own last shared positions.
+        others: (k, >= N_D, 3) its neighbours' (unshifted).
+
+    Returns:
+        (k, N_D, 4): n (3) and b per neighbour and step; the constraint is n'X_k >= b.
+    """
+    nd = params.N_D
+    own = np.asarray(own, dtype=float)[:nd]
+    others = np.asarray(others, dtype=float)[:, :nd]
+    rel = own[None] - others
+    if params.right_hand > 0.0 and len(others):
+        closes = closing(own, others, params)
+        left_i = left_unit(own[0], own[-1])
+        left_j = left_unit(others[:, 0], others[:, -1])
+        bias = 0.5 * params.right_hand * (left_j - left_i[None]) * closes[:, None]
+        rel = rel + bias[:, None, :]
+    norm = np.linalg.norm(rel, axis=-1, keepdims=True)
+    n = np.where(norm > 1e-9, rel / np.maximum(norm, 1e-9), [0.0, 0.0, 1.0])
+    mid = 0.5 * (own[None] + others)
+    b = np.sum(n * mid, axis=-1) + 0.5 * params.D_eff
+    return np.concatenate([n, b[..., None]], axis=-1)
+
+
+def half_plane_constraints(positions: list[Any], planes: Any, active: Any, n_d: int) -> Any:
+    """c with c >= 0: active_j (n_jk' X_k - b_jk) for every neighbour j and step k <= N_D.
+
+    Args:
+        positions: the agent's predicted positions (CasADi (3,) each), at least N_D of them.
+        planes: CasADi (K, 4 N_D) matrix: row j holds [n (3), b] for steps 1..N_D.
+        active: CasADi (K,) 0/1 flags for the neighbour slots in use.
+    """
+    terms = []
+    for j in range(planes.shape[0]):
+        for k in range(n_d):
+            row = planes[j, 4 * k : 4 * k + 4].T
+            terms.append(active[j] * (ca.dot(row[0:3], positions[k][0:3]) - row[3]))
+    return ca.vertcat(*terms)
+
+
 def safe_distance(a: Any, b: Any) -> Any:
     """||a - b|| with a gradient defined at a = b."""
     return ca.sqrt(ca.sumsqr(a - b) + DISTANCE_EPS)

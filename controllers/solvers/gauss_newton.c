@@ -8,6 +8,14 @@
      r_T = sqrt(w) (X_k - x_d),                        k = 1..N_p     (tracking)
      r_u = sqrt(w_u) (u - u_prev)                                     (smoothness)
      r_D = sqrt(w_ij) max(0, D_eff - ||X_k - X_j,k||),  k = 1..N_D     (collision, per neighbour)
+     r_A = sqrt(w_att) [phi_k, theta_k],                k = 1..N_p     (levelling, safe preset)
+     r_W = [sqrt(w_omega) P, sqrt(w_omega) Q, sqrt(w_R,i) R]           (body rates, safe preset)
+
+   With half_plane set (the safe preset's hard separation), each neighbour's row at step k is
+   a plane (n, b) instead of a position, the constraint n'X_k >= b, and the collision residual
+   is the augmented-Lagrangian hinge sqrt(w_ij) max(0, b + mu - n'X_k), mu = lambda / (2 w_ij):
+   an outer loop (solve_one) updates the multipliers lambda, capped at w_slack (the exact
+   penalty's price), until the constraints hold to sep_tol or the multipliers stop moving.
 
    The Gauss-Newton quantities f = ||r||^2, g = J^T r and H = J^T J are accumulated directly;
    the iteration (free set, projected Newton step, Armijo backtracking on the projection arc,
@@ -29,22 +37,29 @@ typedef struct {
   double sqrt_w[3], sqrt_wu, sqrt_wij, d_eff, distance_eps;
   double tol, ftol, armijo, regularisation, newton_min_step, cauchy_min_step;
   int max_iter, max_cauchy_steps, finish_max_iter;
+  int half_plane, al_max_iter;
+  double sqrt_watt, sqrt_womega, w_slack, sep_tol;
 } mjd_settings;
+
+#define ROW 4 /* numbers per neighbour and step: a position (x, y, z, unused) or a plane (n, b) */
 
 typedef struct {
   const double *x0, *goal, *u_prev, *lb, *ub; /* (6,), (3,), (6,), (6,), (6,) */
-  const double *others;                       /* (n_others, N_D, 3) shifted positions */
+  const double *others;                       /* (n_others, N_D, ROW) positions or planes */
   int n_others;
+  const double *mu; /* (n_others, N_D) multiplier shifts of the half-plane hinges, or NULL */
+  double sqrt_wr;   /* the agent's own yaw-rate weight, sqrt(w_R,i) */
 } mjd_agent;
 
 typedef struct {
   const mjd_settings *s;
   const mjd_agent *a;
   const double *arg[2];
-  double *res[2];
+  double *res[4];
   casadi_int *iw;
   double *w;
   double *pos, *dpos; /* (3 H,), (3 H x 6) column-major */
+  double *att, *datt; /* (2 H,) roll and pitch, (2 H x 6) column-major */
 } mjd_work;
 
 static double now_s(void) {
@@ -87,16 +102,45 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
     g[i] += s->sqrt_wu * r;
     h[i * NU + i] += s->sqrt_wu * s->sqrt_wu;
   }
+  if (s->sqrt_watt > 0.0) {
+    const int arows = 2 * s->horizon;
+    for (int row = 0; row < 2 * s->n_p; row++) {
+      const double r = s->sqrt_watt * wk->att[row];
+      f += r * r;
+      if (!g) continue;
+      for (int i = 0; i < NU; i++) jrow[i] = s->sqrt_watt * wk->datt[i * arows + row];
+      for (int i = 0; i < NU; i++) {
+        g[i] += jrow[i] * r;
+        for (int j = 0; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
+      }
+    }
+  }
+  for (int i = 3; i < NU; i++) {
+    const double sw = i < 5 ? s->sqrt_womega : a->sqrt_wr;
+    if (sw <= 0.0) continue;
+    const double r = sw * u[i];
+    f += r * r;
+    if (!g) continue;
+    g[i] += sw * r;
+    h[i * NU + i] += sw * sw;
+  }
   for (int j = 0; j < a->n_others; j++) {
     for (int k = 0; k < s->n_d; k++) {
-      const double *o = a->others + 3 * (j * s->n_d + k);
-      const double dx = pos[3 * k] - o[0], dy = pos[3 * k + 1] - o[1], dz = pos[3 * k + 2] - o[2];
-      const double d = sqrt(dx * dx + dy * dy + dz * dz + s->distance_eps);
-      const double r = s->sqrt_wij * (s->d_eff - d);
+      const double *o = a->others + ROW * (j * s->n_d + k);
+      double r, cx, cy, cz;
+      if (s->half_plane) {
+        r = s->sqrt_wij * (o[3] + a->mu[j * s->n_d + k] - o[0] * pos[3 * k] -
+                           o[1] * pos[3 * k + 1] - o[2] * pos[3 * k + 2]);
+        cx = -s->sqrt_wij * o[0], cy = -s->sqrt_wij * o[1], cz = -s->sqrt_wij * o[2];
+      } else {
+        const double dx = pos[3 * k] - o[0], dy = pos[3 * k + 1] - o[1],
+                     dz = pos[3 * k + 2] - o[2];
+        const double d = sqrt(dx * dx + dy * dy + dz * dz + s->distance_eps);
+        r = s->sqrt_wij * (s->d_eff - d);
+        cx = -s->sqrt_wij * dx / d, cy = -s->sqrt_wij * dy / d, cz = -s->sqrt_wij * dz / d;
+      }
       if (r > 0.0) f += r * r;
       if (!g || (r <= 0.0 && !hinge)) continue; /* the term and its Jacobian are zero */
-      const double cx = -s->sqrt_wij * dx / d, cy = -s->sqrt_wij * dy / d,
-                   cz = -s->sqrt_wij * dz / d;
       for (int i = 0; i < NU; i++)
         jrow[i] = cx * dp[i * rows + 3 * k] + cy * dp[i * rows + 3 * k + 1] +
                   cz * dp[i * rows + 3 * k + 2];
@@ -121,8 +165,11 @@ static double evaluate(mjd_work *wk, const double *u, double *g, double *h, doub
   wk->res[0] = wk->pos;
   if (g) {
     wk->res[1] = wk->dpos;
+    wk->res[2] = wk->att;
+    wk->res[3] = wk->datt;
     mjd_pred_sens(wk->arg, wk->res, wk->iw, wk->w, 0);
   } else {
+    wk->res[1] = wk->att;
     mjd_pred(wk->arg, wk->res, wk->iw, wk->w, 0);
   }
   return assemble(wk, u, g, h, hinge);
@@ -310,8 +357,8 @@ static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
   return ok;
 }
 
-static void solve_one(mjd_work *wk, const double *guess, double *x, int *success,
-                      int *iterations, double *cost) {
+static void solve_inner(mjd_work *wk, const double *guess, double *x, int *success,
+                        int *iterations, double *cost) {
   const mjd_settings *s = wk->s;
   const double *lb = wk->a->lb, *ub = wk->a->ub;
   double g[NU], h[NU * NU], xn[NU], gn[NU], hn[NU * NU], dir[NU], fn;
@@ -373,6 +420,76 @@ static void solve_one(mjd_work *wk, const double *guess, double *x, int *success
   *success = ok;
 }
 
+/* One agent's solve. Without half-plane constraints, solve_inner. With them, the
+   augmented-Lagrangian loop: solve with the hinges shifted by mu = lambda / (2 w_ij), then
+   lambda <- min(w_slack, max(0, lambda - 2 w_ij c)), c = n'X_k - b, until every multiplier
+   moves by less than 2 w_ij sep_tol (then min(c, mu) is within sep_tol: feasible and
+   complementary, or held at the price w_slack where the constraints cannot be met).
+   *violation: the largest constraint violation at x [m]. */
+static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x, int *success,
+                      int *iterations, double *cost, double *violation) {
+  const mjd_settings *s = wk->s;
+  const int nt = a->n_others * s->n_d;
+  *violation = 0.0;
+  if (!s->half_plane || nt == 0) {
+    a->mu = NULL;
+    solve_inner(wk, guess, x, success, iterations, cost);
+    return;
+  }
+  double *lam = calloc((size_t)(2 * nt), sizeof(double));
+  double start[NU];
+  if (!lam) {
+    *success = 0;
+    *iterations = 0;
+    *cost = NAN;
+    return;
+  }
+  double *mu = lam + nt;
+  const double two_rho = 2.0 * s->sqrt_wij * s->sqrt_wij;
+  a->mu = mu;
+  memcpy(start, guess, sizeof start);
+  int total = 0, ok = 0;
+  for (int outer = 0; outer < s->al_max_iter; outer++) {
+    int it = 0, inner_ok = 0;
+    for (int t = 0; t < nt; t++) mu[t] = lam[t] / two_rho;
+    solve_inner(wk, start, x, &inner_ok, &it, cost);
+    total += it;
+    if (!inner_ok) {
+      ok = 0;
+      break;
+    }
+    evaluate(wk, x, NULL, NULL, NULL);
+    double moved = 0.0, worst = 0.0;
+    for (int j = 0; j < a->n_others; j++) {
+      for (int k = 0; k < s->n_d; k++) {
+        const double *o = a->others + ROW * (j * s->n_d + k);
+        const double c = o[0] * wk->pos[3 * k] + o[1] * wk->pos[3 * k + 1] +
+                         o[2] * wk->pos[3 * k + 2] - o[3];
+        const int t = j * s->n_d + k;
+        double next = lam[t] - two_rho * c;
+        next = next < 0.0 ? 0.0 : (next > s->w_slack ? s->w_slack : next);
+        moved = fmax(moved, fabs(next - lam[t]));
+        worst = fmax(worst, -c);
+        lam[t] = next;
+      }
+    }
+    *violation = worst;
+    memcpy(start, x, sizeof start);
+    if (moved <= two_rho * s->sep_tol) {
+      ok = 1;
+      break;
+    }
+  }
+  if (ok) { /* the cost of the problem itself: without the multipliers' shifts */
+    for (int t = 0; t < nt; t++) mu[t] = 0.0;
+    *cost = evaluate(wk, x, NULL, NULL, NULL);
+  }
+  a->mu = NULL;
+  free(lam);
+  *iterations = total;
+  *success = ok;
+}
+
 static int work_init(mjd_work *wk, const mjd_settings *s) {
   casadi_int sz_arg, sz_res, sz_iw, sz_w, a2, r2, iw2, w2;
   mjd_pred_sens_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
@@ -384,7 +501,9 @@ static int work_init(mjd_work *wk, const mjd_settings *s) {
   wk->w = malloc((size_t)(sz_w + 1) * sizeof(double));
   wk->pos = malloc((size_t)(3 * s->horizon) * sizeof(double));
   wk->dpos = malloc((size_t)(3 * s->horizon * NU) * sizeof(double));
-  return wk->iw && wk->w && wk->pos && wk->dpos;
+  wk->att = malloc((size_t)(2 * s->horizon) * sizeof(double));
+  wk->datt = malloc((size_t)(2 * s->horizon * NU) * sizeof(double));
+  return wk->iw && wk->w && wk->pos && wk->dpos && wk->att && wk->datt;
 }
 
 static void work_free(mjd_work *wk) {
@@ -392,16 +511,20 @@ static void work_free(mjd_work *wk) {
   free(wk->w);
   free(wk->pos);
   free(wk->dpos);
+  free(wk->att);
+  free(wk->datt);
 }
 
 /* Solves n agents' problems. Per agent i: x0, u_prev, lb, ub, guess (6 each), goal (3), its
-   neighbours' rows others[offsets[i] .. offsets[i+1]) of (N_D, 3) positions. Writes the
-   solution x (6), success, iterations, cost and the solve's wall time [s]. Returns 0, or -1
-   when memory ran out. */
+   neighbours' rows others[offsets[i] .. offsets[i+1]) of (N_D, ROW) positions or planes.
+   sqrt_wr (n,): each agent's sqrt(w_R,i). Writes the solution x (6), success, iterations,
+   cost, the largest half-plane violation [m]
+   and the solve's wall time [s]. Returns 0, or -1 when memory ran out. */
 int mjd_solve(int n, const mjd_settings *s, const double *x0, const double *goal,
               const double *u_prev, const double *lb, const double *ub, const double *guess,
-              const int *offsets, const double *others, double *x, int *success,
-              int *iterations, double *cost, double *time_s, int threads) {
+              const double *sqrt_wr, const int *offsets, const double *others, double *x, int *success,
+              int *iterations, double *cost, double *violation, double *time_s,
+              int threads) {
   int failed = 0;
 #pragma omp parallel num_threads(threads) if (threads > 1 && n > 1)
   {
@@ -414,9 +537,11 @@ int mjd_solve(int n, const mjd_settings *s, const double *x0, const double *goal
       for (int i = 0; i < n; i++) {
         const double t0 = now_s();
         mjd_agent a = {x0 + NU * i, goal + 3 * i, u_prev + NU * i, lb + NU * i, ub + NU * i,
-                       others + 3 * (size_t)s->n_d * offsets[i], offsets[i + 1] - offsets[i]};
+                       others + ROW * (size_t)s->n_d * offsets[i], offsets[i + 1] - offsets[i],
+                       NULL, sqrt_wr[i]};
         wk.a = &a;
-        solve_one(&wk, guess + NU * i, x + NU * i, success + i, iterations + i, cost + i);
+        solve_one(&wk, &a, guess + NU * i, x + NU * i, success + i, iterations + i, cost + i,
+                  violation + i);
         time_s[i] = now_s() - t0;
       }
     }
@@ -438,7 +563,7 @@ int mjd_predict(int n, int horizon, const double *x0, const double *u, double *p
   }
   for (int i = 0; i < n; i++) {
     const double *arg[2] = {x0 + NU * i, u + NU * i};
-    double *res[1] = {pos + 3 * (size_t)horizon * i};
+    double *res[2] = {pos + 3 * (size_t)horizon * i, NULL};
     mjd_pred(arg, res, iw, w, 0);
   }
   free(iw);

@@ -29,7 +29,7 @@ import casadi as ca
 import numpy as np
 
 from controllers import kinematics
-from controllers.mpc import formulation
+from controllers.mpc import formulation, safe_parameters
 from controllers.parameters import MPCParameters
 from controllers.solvers import gauss_newton, native
 from controllers.solvers.nlp import SolveOutcome, Solver
@@ -62,7 +62,22 @@ class _Settings(ctypes.Structure):
         ("max_iter", ctypes.c_int),
         ("max_cauchy_steps", ctypes.c_int),
         ("finish_max_iter", ctypes.c_int),
+        ("half_plane", ctypes.c_int),
+        ("al_max_iter", ctypes.c_int),
+        ("sqrt_watt", ctypes.c_double),
+        ("sqrt_womega", ctypes.c_double),
+        ("w_slack", ctypes.c_double),
+        ("sep_tol", ctypes.c_double),
     ]
+
+
+ROW = 4
+"""Numbers per neighbour and look-ahead step in the C solver: a position padded with one
+unused number, or a half-plane (n, b) (``controllers.mpc.formulation.separation_planes``)."""
+AL_MAX_ITER = 20
+"""Augmented-Lagrangian (multiplier) updates of the half-plane constraints per solve."""
+SEPARATION_TOL = 1e-6
+"""The half-plane constraints hold to this [m] in a converged solve (or are relaxed)."""
 
 
 @dataclass(frozen=True)
@@ -74,6 +89,7 @@ class BatchSolution:
         success: (n,) converged.
         iterations: (n,) Gauss-Newton iterations.
         cost: (n,) ||r||^2 at x.
+        violation: (n,) the largest half-plane violation at x [m] (0 without them).
         time_s: (n,) wall time of each agent's solve [s] (what its own computer would spend).
     """
 
@@ -81,13 +97,19 @@ class BatchSolution:
     success: np.ndarray
     iterations: np.ndarray
     cost: np.ndarray
+    violation: np.ndarray
     time_s: np.ndarray
 
     def outcome(self, i: int) -> SolveOutcome:
         """Agent i's solve as the other solvers report theirs."""
         status = "converged" if self.success[i] else "max iterations"
         return SolveOutcome(
-            self.x[i], bool(self.success[i]), status, int(self.iterations[i]), self.time_s[i]
+            self.x[i],
+            bool(self.success[i]),
+            status,
+            int(self.iterations[i]),
+            self.time_s[i],
+            violation=float(self.violation[i]),
         )
 
 
@@ -97,10 +119,13 @@ def _library(T_c: float, horizon: int) -> ctypes.CDLL:
     x0 = ca.SX.sym("x0", kinematics.NX)
     u = ca.SX.sym("u", kinematics.NU)
     params = MPCParameters(T_c=T_c, N_p=horizon, N_D=horizon)
-    pos = ca.vertcat(*[s[0:3] for s in formulation.predict(x0, [u], params)])
+    states = formulation.predict(x0, [u], params)
+    pos = ca.vertcat(*[s[0:3] for s in states])
+    att = ca.vertcat(*[s[3:5] for s in states])
+    sens = [ca.densify(ca.jacobian(pos, u)), att, ca.densify(ca.jacobian(att, u))]
     functions = [
-        ca.Function("mjd_pred", [x0, u], [pos]),
-        ca.Function("mjd_pred_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]),
+        ca.Function("mjd_pred", [x0, u], [pos, att]),
+        ca.Function("mjd_pred_sens", [x0, u], [pos, *sens]),
     ]
     lib = native.load_generated(
         f"mjdmpc_gn_h{horizon}",
@@ -110,8 +135,8 @@ def _library(T_c: float, horizon: int) -> ctypes.CDLL:
         preamble="#define _POSIX_C_SOURCE 199309L /* clock_gettime */\n",
     )
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-    lib.mjd_solve.argtypes = [ctypes.c_int, ctypes.POINTER(_Settings)] + [dp] * 6 + [ip, dp]
-    lib.mjd_solve.argtypes += [dp, ip, ip, dp, dp, ctypes.c_int]
+    lib.mjd_solve.argtypes = [ctypes.c_int, ctypes.POINTER(_Settings)] + [dp] * 7 + [ip, dp]
+    lib.mjd_solve.argtypes += [dp, ip, ip, dp, dp, dp, ctypes.c_int]
     lib.mjd_solve.restype = ctypes.c_int
     lib.mjd_predict.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp]
     lib.mjd_predict.restype = ctypes.c_int
@@ -174,7 +199,14 @@ class NativeGaussNewton:
             g.MAX_ITER,
             g.MAX_CAUCHY_STEPS,
             FINISH_MAX_ITER if finish_max_iter is None else finish_max_iter,
+            int(safe_parameters.half_planes(params)),
+            AL_MAX_ITER,
+            np.sqrt(safe_parameters.attitude_weight(params)),
+            np.sqrt(safe_parameters.rate_weight(params)),
+            getattr(params, "w_slack", 0.0),
+            SEPARATION_TOL,
         )
+        self.half_planes = safe_parameters.half_planes(params)
 
     def solve(
         self,
@@ -185,6 +217,7 @@ class NativeGaussNewton:
         ub: np.ndarray,
         guess: np.ndarray,
         neighbours: list[np.ndarray | None],
+        yaw_weight: np.ndarray | None = None,
     ) -> BatchSolution:
         """Solves n agents' problems.
 
@@ -193,20 +226,25 @@ class NativeGaussNewton:
                 initial guesses.
             goal: (n, 3) destinations [m].
             neighbours: per agent, the (k_i, >= N_D, 3) positions its neighbours shared
-                (already shifted by the right-hand rule), or None.
+                (already shifted by the right-hand rule), or with half-plane separation the
+                (k_i, N_D, 4) planes (n, b) of ``formulation.separation_planes``; or None.
+            yaw_weight: (n,) each agent's w_R,i on its yaw rate [s^2/rad^2] (default w_omega;
+                ``safe_parameters.yaw_weight``).
         """
         n, nd = len(x0), self.params.N_D
         x0, u_prev = _c_array(x0, (n, 6)), _c_array(u_prev, (n, 6))
         lb, ub, guess = _c_array(lb, (n, 6)), _c_array(ub, (n, 6)), _c_array(guess, (n, 6))
         goal = _c_array(goal, (n, 3))
-        rows = [np.zeros((0, nd, 3)) if o is None else np.asarray(o)[:, :nd] for o in neighbours]
+        base = safe_parameters.rate_weight(self.params)
+        sqrt_wr = np.sqrt(_c_array(base if yaw_weight is None else yaw_weight, (n,)))
+        rows = [_rows(o, nd, self.half_planes) for o in neighbours]
         counts = np.array([len(r) for r in rows], dtype=np.intc)
         offsets = np.zeros(n + 1, dtype=np.intc)
         np.cumsum(counts, out=offsets[1:])
-        others = np.ascontiguousarray(np.concatenate(rows + [np.zeros((1, nd, 3))]), dtype=float)
+        others = np.ascontiguousarray(np.concatenate(rows + [np.zeros((1, nd, ROW))]), dtype=float)
         x = np.empty((n, 6))
         success, iterations = np.empty(n, dtype=np.intc), np.empty(n, dtype=np.intc)
-        cost, time_s = np.empty(n), np.empty(n)
+        cost, violation, time_s = np.empty(n), np.empty(n), np.empty(n)
         threads = self.threads if n >= PARALLEL_MIN_AGENTS else 1
         rc = self._lib.mjd_solve(
             n,
@@ -217,18 +255,22 @@ class NativeGaussNewton:
             native.pointer(lb),
             native.pointer(ub),
             native.pointer(guess),
+            native.pointer(sqrt_wr),
             native.pointer(offsets, ctypes.c_int),
             native.pointer(others),
             native.pointer(x),
             native.pointer(success, ctypes.c_int),
             native.pointer(iterations, ctypes.c_int),
             native.pointer(cost),
+            native.pointer(violation),
             native.pointer(time_s),
             threads,
         )
         if rc != 0:
             raise MemoryError(f"the native Gauss-Newton solver ran out of memory for {n} agents")
-        return BatchSolution(x, success.astype(bool), iterations.astype(int), cost, time_s)
+        return BatchSolution(
+            x, success.astype(bool), iterations.astype(int), cost, violation, time_s
+        )
 
     def predict(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(n, H, 3) positions predicted under the held (n, 6) moves (as
@@ -242,6 +284,18 @@ class NativeGaussNewton:
         ):
             raise MemoryError(f"the native prediction ran out of memory for {n} agents")
         return out
+
+
+def _rows(rows: np.ndarray | None, nd: int, planes: bool) -> np.ndarray:
+    """One agent's neighbour rows as the C solver takes them, (k, N_D, ROW)."""
+    if rows is None:
+        return np.zeros((0, nd, ROW))
+    rows = np.asarray(rows, dtype=float)[:, :nd]
+    if planes:
+        if rows.shape[-1] != ROW:
+            raise ValueError(f"half-plane rows are (k, N_D, {ROW}), got {rows.shape}")
+        return rows
+    return np.concatenate([rows, np.zeros(rows.shape[:-1] + (1,))], axis=-1)
 
 
 def team_solver(params: MPCParameters, solver: Solver) -> NativeGaussNewton | None:

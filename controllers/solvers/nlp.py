@@ -47,6 +47,8 @@ class SolveOutcome:
         status: the solver's return status text.
         iterations: solver iterations.
         time_s: wall time of the call [s].
+        violation: the largest violation of the agents' half-plane separation constraints at
+            x [m]; above zero only where they could not be met and their slack was used.
     """
 
     x: np.ndarray
@@ -54,6 +56,7 @@ class SolveOutcome:
     status: str
     iterations: int
     time_s: float
+    violation: float = 0.0
 
 
 class NlpSolver:

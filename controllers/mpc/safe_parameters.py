@@ -1,0 +1,85 @@
+"""The safe preset's additions to Table I: levelling terms and hard separation constraints.
+
+:class:`SafeMPCParameters` extends :class:`controllers.parameters.MPCParameters` (so every
+controller, scenario override and run record takes it where it takes Table I's), with:
+
+* ``w_att`` and ``w_omega``: costs on the predicted roll and pitch and on the body rates. The
+  paper's cost penalises input changes only; at the goal, at zero speed, the position no longer
+  depends on the body rates, so a UAV that arrives turning keeps turning. These terms level it.
+* ``separation = Separation.HALF_PLANE``: instead of the paper's soft collision term G_D, every
+  agent keeps, at each look-ahead step, to its side of the plane that halves the segment
+  between its own and each neighbour's shared predictions (buffered Voronoi cells, Zhou et al.
+  2017; the linearised constraints of Luis and Schoellig's DMPC), as a hard constraint with an
+  exact-penalty slack priced ``w_slack`` where it cannot be met. Both agents of a pair build
+  the same plane from the same messages, so their new plans are D_eff apart at every look-ahead
+  step whenever both constraints hold (docs/safety.md).
+"""
+
+from __future__ import annotations
+
+import enum
+from dataclasses import dataclass
+
+from controllers.parameters import MPCParameters
+
+
+class Separation(enum.Enum):
+    """How an agent keeps its neighbours at D_eff.
+
+    PENALTY: the paper's G_D, a soft term on the distance to the shifted shared predictions.
+    HALF_PLANE: hard half-plane (buffered Voronoi) constraints with an exact-penalty slack.
+    """
+
+    PENALTY = "penalty"
+    HALF_PLANE = "half-plane"
+
+
+@dataclass(frozen=True)
+class SafeMPCParameters(MPCParameters):
+    """Table I's parameters plus the safe preset's levelling terms and separation mode."""
+
+    w_att: float = 50.0
+    """Weight on phi_k^2 + theta_k^2 at prediction steps 1..N_p [1/rad^2]."""
+    w_omega: float = 100.0
+    """Weight on P^2 + Q^2 + R^2 of every move [s^2/rad^2]."""
+    w_R_formation: float = 5000.0
+    """Added to w_omega on R^2 (the yaw rate) for an agent in formation: a neighbour holds
+    its distance over the look-ahead and none closes in [s^2/rad^2]. In formation the agent
+    holds its heading: the body-velocity box makes a level UAV faster when it yaws 45 deg off
+    its path, a saddle that a real plant's noise tips either way, and a yawing multirotor's
+    world velocity turns with its heading error, bending parallel paths together. In a
+    conflict, turning is how it swerves at full speed, and the term is off."""
+    separation: Separation = Separation.PENALTY
+    """How neighbours are kept at D_eff: the paper's soft G_D (PENALTY), or HALF_PLANE."""
+    w_slack: float = 1e6
+    """Price of one metre of half-plane violation (exact l1 penalty) [cost units/m]: the slack
+    is used only where no input meets the constraints."""
+
+    def __post_init__(self) -> None:
+        super().__post_init__()
+        if not isinstance(self.separation, Separation):
+            raise ValueError(
+                f"SafeMPCParameters.separation must be one of "
+                f"{[s.value for s in Separation]}, got {self.separation!r}"
+            )
+
+
+def attitude_weight(params: MPCParameters) -> float:
+    """w_att of ``params`` (0 for Table I's parameters)."""
+    return getattr(params, "w_att", 0.0)
+
+
+def rate_weight(params: MPCParameters) -> float:
+    """w_omega of ``params`` (0 for Table I's parameters)."""
+    return getattr(params, "w_omega", 0.0)
+
+
+def yaw_weight(params: MPCParameters, formation: bool) -> float:
+    """The weight on an agent's yaw rate R^2: w_omega, plus w_R_formation in formation; 0 for
+    Table I's parameters."""
+    return rate_weight(params) + (getattr(params, "w_R_formation", 0.0) if formation else 0.0)
+
+
+def half_planes(params: MPCParameters) -> bool:
+    """Whether ``params`` ask for hard half-plane separation constraints."""
+    return getattr(params, "separation", Separation.PENALTY) is Separation.HALF_PLANE
