@@ -14,7 +14,6 @@ frame, so a frame costs a few array operations beyond the status text.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import numpy as np
 from PIL import Image, ImageDraw, ImageFont
@@ -32,8 +31,6 @@ ICON_RGB = (215, 215, 215)
 """Colour of the legend's symbols (each marker takes its UAV's colour in the scene)."""
 CLOSE_RGB = (255, 0, 0)
 """Colour of the legend's close-pair line (the scene's close-pair colour)."""
-BAND_ALPHA = 0.5
-"""How much the bands behind the status lines and the legend darken the frame."""
 LABELLED_MAX = 20
 """Up to this many UAVs each is labelled with its number."""
 LEGEND_MAX_HEIGHT = 0.15
@@ -48,28 +45,35 @@ def _rgb(rgba: np.ndarray) -> tuple[int, int, int]:
     return tuple(int(round(255 * c)) for c in rgba[:3])
 
 
-@dataclass(frozen=True)
 class Sprite:
-    """A small RGBA image to blend into frames."""
+    """A small RGBA image to blend into frames, optionally on a band that darkens the frame to
+    half behind it. Only its non-transparent pixels are blended."""
 
-    rgb: np.ndarray
-    """(h, w, 3) float, 0..255."""
-    alpha: np.ndarray
-    """(h, w, 1) float, 0..1."""
-
-    @staticmethod
-    def of(image: Image.Image) -> Sprite:
-        """The sprite of an RGBA image."""
+    def __init__(self, image: Image.Image, band: bool = False) -> None:
         array = np.asarray(image.convert("RGBA"), dtype=np.float32)
-        return Sprite(array[..., :3], array[..., 3:] / 255.0)
+        self.shape = array.shape[:2]
+        """(h, w) pixels."""
+        self.band = band
+        self.rgb, self.alpha = array[..., :3], array[..., 3:] / 255.0
+        self._rows, self._columns = np.nonzero(self.alpha[..., 0])
+        a = self.alpha[self._rows, self._columns]
+        self._weighted = self.rgb[self._rows, self._columns] * a + 0.5
+        self._keep = 1.0 - a
 
     def blend(self, frame: np.ndarray, column: int, row: int) -> None:
         """Blends into ``frame`` (H, W, 3) uint8 with the top-left corner at (column, row),
         clipped to the frame."""
-        h, w = self.alpha.shape[:2]
+        h, w = self.shape
         r0, c0 = max(row, 0), max(column, 0)
         r1, c1 = min(row + h, frame.shape[0]), min(column + w, frame.shape[1])
         if r0 >= r1 or c0 >= c1:
+            return
+        if self.band:
+            np.right_shift(frame[r0:r1, c0:c1], 1, out=frame[r0:r1, c0:c1])
+        if (r0, c0, r1, c1) == (row, column, row + h, column + w):
+            region = frame[r0:r1, c0:c1]
+            dst = region[self._rows, self._columns]
+            region[self._rows, self._columns] = (self._weighted + dst * self._keep).astype(np.uint8)
             return
         a = self.alpha[r0 - row : r1 - row, c0 - column : c1 - column]
         src = self.rgb[r0 - row : r1 - row, c0 - column : c1 - column]
@@ -85,7 +89,7 @@ def _label(text: str, rgb: tuple[int, int, int], size: int) -> Sprite:
     image = Image.new("RGBA", (right - left + 2, bottom - top + 2), (0, 0, 0, 0))
     pen = ImageDraw.Draw(image)
     pen.text((1 - left, 1 - top), text, rgb, font, stroke_width=stroke, stroke_fill=(0, 0, 0))
-    return Sprite.of(image)
+    return Sprite(image)
 
 
 def legend_entries(request: VideoRequest, vehicle_scale: float) -> list[tuple[str, str]]:
@@ -139,7 +143,6 @@ def legend(entries: list[tuple[str, str]], width: int, size: int) -> Sprite:
         x += item + gap
     line = round(1.25 * size)
     image = Image.new("RGBA", (min(width, used + margin), len(rows) * line + 2 * margin))
-    image.paste((0, 0, 0, round(255 * BAND_ALPHA)), (0, 0, *image.size))
     pen = ImageDraw.Draw(image)
     for r, row in enumerate(rows):
         y = margin + r * line
@@ -148,7 +151,7 @@ def legend(entries: list[tuple[str, str]], width: int, size: int) -> Sprite:
                 _symbol(pen, kind, x0, y + (line - size) // 2, size)
             tx = x0 + (size + margin if kind else 0)
             pen.text((tx, y), text, TEXT_RGB + (255,), font)
-    return Sprite.of(image)
+    return Sprite(image, band=True)
 
 
 class Overlay:
@@ -201,7 +204,24 @@ class Overlay:
             else []
         )
         key = legend(legend_entries(request, vehicle_scale), request.width, size)
-        self.legend = key if key.alpha.shape[0] <= LEGEND_MAX_HEIGHT * request.height else None
+        self.legend = key if key.shape[0] <= LEGEND_MAX_HEIGHT * request.height else None
+        self.status = self._static_lines(
+            min(request.height, len(self.lines) * self.line + 2 * self.margin)
+        )
+
+    def _static_lines(self, rows: int) -> Sprite:
+        """The status band with the lines that do not change: the run, the followed UAV."""
+        image = Image.new("RGBA", (self.band_width, rows))
+        pen = ImageDraw.Draw(image)
+        for k, text in enumerate(self.lines):
+            x, y = self.margin, self.margin + k * self.line
+            if k == 2:
+                side = self.line - 2
+                pen.rectangle((x, y, x + side, y + side), self.follow_rgb)
+                x += side + 2 * self.margin
+            if k != 1:
+                pen.text((x, y), text, TEXT_RGB, self.font)
+        return Sprite(image, band=True)
 
     def text(self, j: int) -> str:
         """Frame j's time and minimum-separation line."""
@@ -223,21 +243,12 @@ class Overlay:
         """
         for sprite, (column, row), shown in zip(self.labels, anchors, visible, strict=False):
             if shown:
-                sprite.blend(frame, round(column), round(row) - sprite.alpha.shape[0])
+                sprite.blend(frame, round(column), round(row) - sprite.shape[0])
         if self.legend is not None:
-            self.legend.blend(frame, 0, frame.shape[0] - self.legend.alpha.shape[0])
-        lines = list(self.lines)
-        lines[1] = self.text(j)
-        rows = min(frame.shape[0], len(lines) * self.line + 2 * self.margin)
-        band = frame[:rows, : self.band_width]
-        np.right_shift(band, 1, out=band)
-        strip = Image.fromarray(frame[:rows])
-        pen = ImageDraw.Draw(strip)
-        for k, text in enumerate(lines):
-            x, y = self.margin, self.margin + k * self.line
-            if k == 2:
-                side = self.line - 2
-                pen.rectangle((x, y, x + side, y + side), self.follow_rgb)
-                x += side + 2 * self.margin
-            pen.text((x, y), text, TEXT_RGB, self.font)
-        frame[:rows] = np.asarray(strip)
+            self.legend.blend(frame, 0, frame.shape[0] - self.legend.shape[0])
+        self.status.blend(frame, 0, 0)
+        top = self.margin + self.line  # the time line, the only one drawn each frame
+        rows = slice(top, min(self.status.shape[0], top + self.line))
+        strip = Image.fromarray(frame[rows, : self.band_width])
+        ImageDraw.Draw(strip).text((self.margin, 0), self.text(j), TEXT_RGB, self.font)
+        frame[rows, : self.band_width] = np.asarray(strip)
