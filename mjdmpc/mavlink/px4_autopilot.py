@@ -14,10 +14,7 @@ Per vehicle (system id ``i + 1``, component 1), as PX4 does it:
 * SET_POSITION_TARGET_LOCAL_NED is read as PX4 does (:func:`~mjdmpc.mavlink.targets.decode_target`).
 * PING requests are answered; PARAM_REQUEST_LIST / _READ / PARAM_SET by the vehicle's
   :class:`~mjdmpc.mavlink.params.ParameterTable`.
-* Streams, at rates SET_MESSAGE_INTERVAL can change: HEARTBEAT and SYS_STATUS 1 Hz,
-  EXTENDED_SYS_STATE 5 Hz, LOCAL_POSITION_NED and ATTITUDE at ``telemetry_hz``,
-  GLOBAL_POSITION_INT and ATTITUDE_QUATERNION 10 Hz, HOME_POSITION and GPS_GLOBAL_ORIGIN
-  0.5 Hz. Intervals are whole inner-loop periods.
+* Streams and messages: :class:`~mjdmpc.mavlink.px4_telemetry.Px4Telemetry`.
 
 Target system 0 (broadcast) addresses every vehicle; a target component other than 0 or 1 is
 not the autopilot's and is counted (``wrong_component``), unanswered.
@@ -38,30 +35,18 @@ from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge import InvalidSetpointError, MavIdentity, SetpointLimits, UnsupportedSetpointError
 from bridge.codec.modes import CUSTOM_MODE_ENABLED, PX4_OFFBOARD, Px4Mode
-from bridge.frames import attitude_enu_to_ned, enu_to_ned, flu_to_frd
 from mjdmpc.mavlink import px4_messages
 from mjdmpc.mavlink.access import Source
 from mjdmpc.mavlink.commander import Commander, CommanderSettings, Outcome
 from mjdmpc.mavlink.geodetic import PX4_SITL_ORIGIN, GeodeticOrigin
 from mjdmpc.mavlink.params import ParameterTable
+from mjdmpc.mavlink.px4_telemetry import Px4Telemetry
 from mjdmpc.mavlink.sitl_stats import VehicleMode
 from mjdmpc.mavlink.targets import decode_target
 
-__all__ = ["DEFAULT_STREAMS_HZ", "Px4Autopilot", "Px4Settings"]
+__all__ = ["Px4Autopilot", "Px4Settings"]
 
 logger = logging.getLogger(__name__)
-
-DEFAULT_STREAMS_HZ: Final = {
-    mavlink2.MAVLINK_MSG_ID_HEARTBEAT: 1.0,
-    mavlink2.MAVLINK_MSG_ID_SYS_STATUS: 1.0,
-    mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE: 5.0,
-    mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT: 10.0,
-    mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION: 10.0,
-    mavlink2.MAVLINK_MSG_ID_HOME_POSITION: 0.5,
-    mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN: 0.5,
-}
-"""Default stream rates (Hz) by message id; LOCAL_POSITION_NED and ATTITUDE come at
-``telemetry_hz``."""
 
 _STATUSTEXT_LEN: Final = 50
 _FORCE_DISARM: Final = 21196
@@ -140,11 +125,6 @@ class Px4Autopilot:
         self._params = [
             ParameterTable(ident.system_id, settings.commander, limits) for ident in self._ids
         ]
-        defaults = dict(DEFAULT_STREAMS_HZ)
-        defaults[mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED] = telemetry_hz
-        defaults[mavlink2.MAVLINK_MSG_ID_ATTITUDE] = telemetry_hz
-        self._default_periods = {mid: self._periods(1.0 / hz) for mid, hz in defaults.items()}
-        self._periods_of = [dict(self._default_periods) for _ in self._ids]
         self.setpoints: Counter[int] = Counter()
         self.clamped: Counter[int] = Counter()
         self.rejected: Counter[str] = Counter()
@@ -152,28 +132,13 @@ class Px4Autopilot:
         self.acks: Counter[str] = Counter()
         self.pings = 0
         self._warned: set[str] = set()
-        n = self.n
-        self._t = 0.0
-        euler = np.zeros((n, 3))
+        self.telemetry = Px4Telemetry(
+            self._ids, self.commanders, settings.origin, f_inner, telemetry_hz
+        )
+        euler = np.zeros((self.n, 3))
         euler[:, 2] = yaws
-        self._observe(np.asarray(starts, dtype=float), np.zeros((n, 3)), euler, np.zeros((n, 3)))
-
-    def _observe(
-        self,
-        positions: np.ndarray,
-        velocities: np.ndarray,
-        euler: np.ndarray,
-        body_rates: np.ndarray,
-    ) -> None:
-        """Keep the state the messages report, in the frames they carry (all vehicles at
-        once, so that building a message is only a lookup)."""
-        self._positions, self._velocities = positions.copy(), velocities.copy()
-        self._yaws = euler[:, 2].copy()
-        self._position_ned = enu_to_ned(positions)
-        self._velocity_ned = enu_to_ned(velocities)
-        self._attitude_ned = attitude_enu_to_ned(euler)
-        self._rates_frd = flu_to_frd(body_rates)
-        self._quaternion_ned = px4_messages.quaternion_from_euler(self._attitude_ned)
+        zeros = np.zeros((self.n, 3))
+        self.telemetry.observe(0.0, np.asarray(starts, dtype=float), zeros, euler, zeros)
 
     def counters(self) -> dict[str, Any]:
         """This face's fields of :class:`~mjdmpc.mavlink.sitl_stats.SitlStats`."""
@@ -197,9 +162,6 @@ class Px4Autopilot:
             "failsafes": {i: commanders[i - 1].failsafes for i in ids},
             "releases": dict.fromkeys(ids, 0),
         }
-
-    def _periods(self, interval_s: float) -> int:
-        return max(1, round(interval_s * self._f_inner))
 
     def _warn_once(self, key: str, message: str, *args: object) -> None:
         if key in self._warned:
@@ -235,7 +197,6 @@ class Px4Autopilot:
 
     def handle(self, msg: mavlink2.MAVLink_message, t: float) -> None:
         """Act on one received message (at simulated time ``t``, s)."""
-        self._t = t
         kind = msg.get_type()
         source = Source(msg.get_srcSystem(), msg.get_srcComponent())
         if kind == "SET_POSITION_TARGET_LOCAL_NED":
@@ -254,7 +215,7 @@ class Px4Autopilot:
     def _on_setpoint(self, msg: mavlink2.MAVLink_message, source: Source, t: float) -> None:
         for i in self._addressed(msg):
             try:
-                target = decode_target(msg, float(self._yaws[i]))
+                target = decode_target(msg, float(self.telemetry.yaws[i]))
             except UnsupportedSetpointError as exc:
                 self._reject("unsupported_setpoint", "%s", exc)
                 return
@@ -384,21 +345,14 @@ class Px4Autopilot:
         return Outcome(mavlink2.MAV_RESULT_DENIED, reason)
 
     def _set_interval(self, i: int, msg_id: float, interval_us: float) -> Outcome:
-        mid = int(msg_id) if math.isfinite(msg_id) else -1
-        if mid not in self._default_periods:
-            streams = ", ".join(str(m) for m in sorted(self._default_periods))
-            return self._denied(i, f"message id {msg_id!r} is not streamed; ids: {streams}")
-        if not math.isfinite(interval_us) or interval_us == 0.0:
-            self._periods_of[i][mid] = self._default_periods[mid]
-        elif interval_us < 0.0:
-            self._periods_of[i][mid] = 0
-        else:
-            self._periods_of[i][mid] = self._periods(interval_us * 1e-6)
+        problem = self.telemetry.set_interval(i, msg_id, interval_us)
+        if problem is not None:
+            return self._denied(i, problem)
         return Outcome(mavlink2.MAV_RESULT_ACCEPTED)
 
     def _request(self, i: int, msg_id: float) -> Outcome:
         mid = int(msg_id) if math.isfinite(msg_id) else -1
-        message = self._message(i, mid)
+        message = self.telemetry.message(i, mid)
         if message is None:
             return self._denied(i, f"REQUEST_MESSAGE of message id {msg_id!r}: not available")
         self._send(message, self._ids[i])
@@ -447,55 +401,9 @@ class Px4Autopilot:
             euler: ENU/FLU attitudes, (n, 3) (rad).
             body_rates: FLU body rates, (n, 3) (rad/s).
         """
-        self._t = t
-        self._observe(positions, velocities, euler, body_rates)
-        for i, periods in enumerate(self._periods_of):
-            for mid, period in periods.items():
-                if period and (ticks - 1) % period == 0:
-                    message = self._message(i, mid)
-                    if message is not None:
-                        self._send(message, self._ids[i])
-
-    def _message(self, i: int, mid: int) -> mavlink2.MAVLink_message | None:
-        """The message with id ``mid`` of vehicle ``i`` now; None for ids it does not send."""
-        commander, origin = self.commanders[i], self.settings.origin
-        stamp_ms = int(self._t * 1000.0) % 2**32
-        stamp_us = int(self._t * 1e6)
-        if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
-            return px4_messages.heartbeat(
-                commander.mode, commander.armed, commander.attitude_controlled
-            )
-        if mid == mavlink2.MAVLINK_MSG_ID_SYS_STATUS:
-            return px4_messages.sys_status()
-        if mid == mavlink2.MAVLINK_MSG_ID_EXTENDED_SYS_STATE:
-            return px4_messages.extended_sys_state(commander.landed_state)
-        if mid == mavlink2.MAVLINK_MSG_ID_HOME_POSITION:
-            return px4_messages.home_position(origin, commander.home, stamp_us)
-        if mid == mavlink2.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN:
-            return px4_messages.gps_global_origin(origin, stamp_us)
-        if mid == mavlink2.MAVLINK_MSG_ID_AUTOPILOT_VERSION:
-            return px4_messages.autopilot_version(self._ids[i].system_id)
-        attitude, rates = self._attitude_ned[i], self._rates_frd[i]
-        if mid == mavlink2.MAVLINK_MSG_ID_GLOBAL_POSITION_INT:
-            return px4_messages.global_position(
-                origin,
-                stamp_ms,
-                self._positions[i],
-                self._velocities[i],
-                commander.home,
-                attitude[2],
-            )
-        if mid == mavlink2.MAVLINK_MSG_ID_LOCAL_POSITION_NED:
-            return mavlink2.MAVLink_local_position_ned_message(
-                stamp_ms, *self._position_ned[i], *self._velocity_ned[i]
-            )
-        if mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE:
-            return mavlink2.MAVLink_attitude_message(stamp_ms, *attitude, *rates)
-        if mid == mavlink2.MAVLINK_MSG_ID_ATTITUDE_QUATERNION:
-            return mavlink2.MAVLink_attitude_quaternion_message(
-                stamp_ms, *self._quaternion_ned[i], *rates
-            )
-        return None
+        self.telemetry.observe(t, positions, velocities, euler, body_rates)
+        for sender, message in self.telemetry.due(ticks):
+            self._send(message, sender)
 
     def _status(self, i: int, severity: int, text: str) -> None:
         message = mavlink2.MAVLink_statustext_message(severity, text[:_STATUSTEXT_LEN].encode())
