@@ -21,6 +21,7 @@ from bridge import BridgeError
 from controllers.solvers.native import CompilerError
 from controllers.solvers.nlp import Solver
 from mjdmpc import families, interrupt, plots, presets, runner, scenario
+from mjdmpc.agents import cli as agents_cli
 from mjdmpc.experiments import bench, paper, validate
 from mjdmpc.experiments.campaign import command as campaign_cli
 from mjdmpc.mavlink import plant as mavlink_plant
@@ -168,6 +169,7 @@ def cmd_run(args: argparse.Namespace) -> int:
             mavlink_plant.settings_from_args(args) if args.plant.startswith("mavlink:") else None
         ),
         hold_s=args.hold,
+        agents=agents_cli.settings_from_args(args),
     )
     for warning in req.preflight():  # and the overrides, before any work
         log.warning("%s", warning)
@@ -452,6 +454,7 @@ def build_parser() -> argparse.ArgumentParser:
     _add_output_arguments(run, "runs", "also write the JSON summary here")
     _add_plant_arguments(run, "MuJoCo plant disturbances (with --plant mujoco)")
     mavlink_plant.add_arguments(run)
+    agents_cli.add_arguments(run)
     stream.add_arguments(run)
     frames.add_video_arguments(run)
     run.set_defaults(func=cmd_run)
@@ -520,6 +523,7 @@ def build_parser() -> argparse.ArgumentParser:
     ben.set_defaults(func=cmd_bench)
 
     sitl_cli.register(sub)
+    agents_cli.register(sub)
     campaign_cli.register(sub)
     frames.register(sub)
 
