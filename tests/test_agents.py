@@ -3,16 +3,25 @@ neighbours, errors, separate launch. Everything on 127.0.0.1, every process ende
 
 from __future__ import annotations
 
+import dataclasses
+import json
+import math
+import os
+import signal
 import socket
+import subprocess
+import sys
+import threading
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from mjdmpc import runner, scenario
 from mjdmpc.agents import codec, faults, stale, transport
-from mjdmpc.agents.proxy import ProcessAgents
-from mjdmpc.agents.settings import TeamSettings
+from mjdmpc.agents.proxy import AgentCrashed, AgentsNotReady, ProcessAgents
+from mjdmpc.agents.settings import Clock, Launch, TeamSettings
 
 T_C = 0.2
 
@@ -121,3 +130,178 @@ def test_lockstep_processes_equal_in_process(name):
     assert m["messages"]["lost"] == m["messages"]["late"] == m["messages"]["stale_used"] == 0
     assert m["messages"]["sent"] == m["messages"]["delivered"] > 0
     print(f"{name}: processes {wall:.1f} s wall, flight {s['flight_time_s']} s")
+
+
+# -- faults ----------------------------------------------------------------------------------
+
+
+def within_binomial(lost: int, n: int, p: float, sigmas: float = 4.0) -> bool:
+    return abs(lost - n * p) <= sigmas * math.sqrt(n * p * (1 - p))
+
+
+@pytest.mark.parametrize("name", ["paper-5", "random-10-s3"])
+def test_loss_and_delay_keep_D(name):
+    n = scenario.load(name).n
+    f = faults.FaultSettings(loss=0.2, delay_s=0.05, seed=1)
+    launcher = ProcessAgents(team(name, n, faults=f))
+    s = fly(name, launcher).summary()
+    assert ended(launcher)
+    assert s["reached"], s["error"]
+    assert s["min_separation_m"] >= s["D_m"]
+    m = launcher.controller.summary()["messages"]
+    arrived = m["lost"] + m["delivered"] + m["late"]
+    assert arrived <= m["sent"]
+    assert within_binomial(m["lost"], arrived, 0.2), m
+    assert m["late"] > 0 and m["stale_used"] > 0  # 50 ms is longer than a 40 ms round
+
+
+def test_dropped_agent_hovers_and_the_others_keep_D_and_arrive():
+    name, n = "paper-5", 5
+    f = faults.FaultSettings(drop_agent=faults.DropAgent(2, 4.0))
+    launcher = ProcessAgents(team(name, n, faults=f))
+    run = fly(name, launcher, t_max=20.0)
+    s = run.summary()
+    assert ended(launcher)
+    arrive = s["arrival_times_s"]
+    assert arrive[2] is None and all(arrive[i] is not None for i in (0, 1, 3, 4))
+    assert s["min_separation_m"] >= s["D_m"]
+    a = run.recorder.arrays()
+    k4 = int(round(4.0 / T_C))
+    speed = np.linalg.norm(np.diff(a["states"][:, 2, :3], axis=0), axis=-1) / T_C
+    assert speed[-10:].max() < 1e-6  # braked and hovering
+    assert np.all(a["fallback"][k4:, 2])
+    assert launcher.controller.summary()["dropped"] == {"2": 4.0}
+
+
+def test_realtime_clock_flies_paper_2():
+    name = "paper-2"
+    launcher = ProcessAgents(team(name, 2, clock=Clock.REALTIME))
+    t0 = time.perf_counter()
+    s = fly(name, launcher).summary()
+    wall = time.perf_counter() - t0
+    assert ended(launcher)
+    assert s["reached"] and s["min_separation_m"] >= s["D_m"]
+    assert wall >= s["duration_s"] - 0.5  # paced at T_c of wall clock per step
+    m = launcher.controller.summary()
+    assert m["clock"] == "realtime" and m["messages"]["delivered"] > 0
+
+
+# -- errors: clear, no orphans, the partial run kept ------------------------------------------
+
+
+def agent_processes(run_name: str) -> list[int]:
+    """Pids of live processes whose command line names this run."""
+    out = []
+    for d in Path("/proc").iterdir():
+        if not d.name.isdigit():
+            continue
+        try:
+            cmd = (d / "cmdline").read_bytes().split(b"\0")
+            stat = (d / "stat").read_text()
+        except OSError:
+            continue
+        if run_name.encode() in cmd and "mjdmpc.agents" in b" ".join(cmd).decode(errors="replace"):
+            if stat.split(") ")[1][0] != "Z":
+                out.append(int(d.name))
+    return out
+
+
+def test_crashed_agent_fails_the_run_keeps_it_and_ends_every_process(tmp_path):
+    name = "paper-2"
+    settings = dataclasses.replace(team(name, 2), run="crash")
+    launcher = ProcessAgents(settings)
+
+    def kill_agent_1():
+        deadline = time.monotonic() + 60
+        while time.monotonic() < deadline:
+            c = launcher.controller
+            if c is not None and c.processes is not None and c._k >= 5:
+                os.kill(c.processes.procs[1].pid, signal.SIGKILL)
+                return
+            time.sleep(0.01)
+
+    killer = threading.Thread(target=kill_agent_1)
+    killer.start()
+    run = fly(name, launcher)
+    killer.join()
+    assert run.outcome is runner.loop.Outcome.FAILED
+    assert "AgentCrashed" in run.error and "agent 1" in run.error and "status -9" in run.error
+    assert len(run.recorder.arrays()["step_time_s"]) >= 5
+    npz, js = runner.save_run(run, tmp_path, "crash")
+    assert npz.exists() and js.exists()
+    assert ended(launcher) and not agent_processes("crash")
+
+
+def test_plant_endpoint_in_use_is_a_clear_error():
+    settings = dataclasses.replace(team("paper-2", 2), run="inuse")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", settings.port))
+        s.listen()
+        with pytest.raises(transport.EndpointInUse, match=f"127.0.0.1:{settings.port}"):
+            fly("paper-2", ProcessAgents(settings))
+    assert not agent_processes("inuse")
+
+
+def test_agent_endpoint_in_use_fails_the_start_and_ends_the_others():
+    settings = dataclasses.replace(team("paper-2", 2), run="agentinuse")
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", settings.port + 2))  # agent 1's
+        s.listen()
+        with pytest.raises(AgentCrashed, match="agent 1.*already in use"):
+            fly("paper-2", ProcessAgents(settings))
+    assert not agent_processes("agentinuse")
+
+
+def test_agents_that_never_come_are_a_timeout():
+    settings = dataclasses.replace(team("paper-2", 2), run="nobody", startup_timeout_s=1.5)
+    with pytest.raises(AgentsNotReady, match=r"never heard from: \[0, 1\]"):
+        fly("paper-2", ProcessAgents(settings, Launch.EXTERNAL))
+
+
+def agent_command(name: str, i: int, port: int, run_name: str, *extra: str) -> list[str]:
+    return [
+        sys.executable, "-m", "mjdmpc", "agent", name, "--id", str(i), "--zenoh-port", str(port),
+        "--run-name", run_name, *extra,
+    ]  # fmt: skip
+
+
+def test_agent_without_a_plant_exits_with_a_clear_error():
+    port = free_port_block(4)
+    cmd = agent_command("paper-2", 0, port, "silent", "--startup-timeout", "1",
+                        "--plant-timeout", "1")  # fmt: skip
+    out = subprocess.run(cmd, capture_output=True, text=True, timeout=60)
+    assert out.returncode == 1
+    assert "no state from the plant" in out.stderr and "mjdmpc/silent/agent/0/state" in out.stderr
+
+
+# -- separate launch -------------------------------------------------------------------------
+
+
+def test_separately_launched_agents_and_plant_equal_the_in_process_run(tmp_path):
+    name, n = "paper-2", 2
+    port = free_port_block(n + 2)
+    agents = [
+        subprocess.Popen(
+            agent_command(name, i, port, "apart"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+        )
+        for i in range(n)
+    ]
+    try:
+        plant = subprocess.run(
+            [sys.executable, "-m", "mjdmpc", "run", name, "--agents", "external", "--quiet",
+             "--zenoh-port", str(port), "--run-name", "apart", "--out", str(tmp_path),
+             "--json", str(tmp_path / "s.json")],
+            capture_output=True, text=True, timeout=120,
+        )  # fmt: skip
+        assert plant.returncode == 0, plant.stderr
+        for a in agents:
+            assert a.wait(timeout=20) == 0
+    finally:
+        for a in agents:
+            if a.poll() is None:
+                a.kill()
+                a.wait()
+    s = json.loads((tmp_path / "s.json").read_text())
+    ref = fly(name).summary()
+    assert abs(s["flight_time_s"] - ref["flight_time_s"]) <= T_C + 1e-9
+    assert abs(s["min_separation_m"] - ref["min_separation_m"]) <= 0.01
