@@ -4,9 +4,10 @@ Flies the paper's 5-UAV case (distributed MPC, default preset, kinematic plant) 
 ``--seconds`` of simulated time, renders it with :func:`mjdmpc.render.frames.render_run` and reports
 frames per second of rendering plus encoding, and the share of the wall time spent outside
 MuJoCo's renderer calls (``mjr_render`` and ``mjr_readPixels``): posing, scene update, markers,
-overlay, encoding, and setting up the scene and the GL context. It also reports this process's
-CPU time per frame (all its threads; not ffmpeg's encoder), which other work on a shared machine
-disturbs less than the wall time: compare two versions by it, alternating runs.
+overlay, encoding, and setting up the scene and the GL context. It also reports the CPU time
+per frame of this process (all its threads) and of ffmpeg's encoder (a child process), which
+other work on a shared machine disturbs less than the wall time: compare two versions by them,
+alternating runs.
 
 Usage: ``.venv/bin/python benchmarks/render_speed.py [--size 640x480] [--fps 30] [--seconds 5]
 [--camera overview] [--format mp4]``
@@ -15,6 +16,7 @@ Usage: ``.venv/bin/python benchmarks/render_speed.py [--size 640x480] [--fps 30]
 from __future__ import annotations
 
 import argparse
+import resource
 import tempfile
 import time
 from pathlib import Path
@@ -63,9 +65,12 @@ def main() -> None:
         request = VideoRequest(
             Path(folder) / f"bench.{args.format}", width, height, args.fps, camera=args.camera
         )
+        children = resource.getrusage(resource.RUSAGE_CHILDREN)
         start, cpu = time.perf_counter(), time.process_time()
         path = frames.render_run(arrays, summary, request, progress=False)
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu
+        after = resource.getrusage(resource.RUSAGE_CHILDREN)
+        encoder = after.ru_utime + after.ru_stime - children.ru_utime - children.ru_stime
         size_kb = path.stat().st_size / 1024
     n_frames = len(playback(arrays, summary, request).t)
     print(
@@ -78,7 +83,10 @@ def main() -> None:
         f"outside them {wall - spent[0]:.2f} s = {100 * (1 - spent[0] / wall):.1f} % "
         "of the wall time"
     )
-    print(f"CPU time of this process {cpu:.2f} s ({cpu / n_frames * 1e3:.1f} ms/frame)")
+    print(
+        f"CPU time: this process {cpu:.2f} s ({cpu / n_frames * 1e3:.1f} ms/frame), "
+        f"the encoder {encoder:.2f} s ({encoder / n_frames * 1e3:.1f} ms/frame)"
+    )
 
 
 if __name__ == "__main__":
