@@ -8,6 +8,7 @@ from mjdmpc import palette
 from mjdmpc.sim.meshes import MESH_DIR, write_meshes
 from mjdmpc.sim.scene import (
     MODEL_PATH,
+    VehicleFileError,
     build_scene,
     compile_scene,
     ground_height,
@@ -88,14 +89,110 @@ def test_bad_scene_arguments_are_refused(starts, yaws, colors, message):
         build_scene(MODEL_PATH, starts, yaws, colors)
 
 
-def test_model_without_a_single_root_body_is_refused(tmp_path):
+def test_model_with_two_free_bodies_is_refused(tmp_path):
     path = tmp_path / "two.xml"
     path.write_text(
         "<mujoco><worldbody><body name='a'><freejoint/><geom size='0.1'/></body>"
         "<body name='b'><freejoint/><geom size='0.1'/></body></worldbody></mujoco>"
     )
-    with pytest.raises(ValueError, match="exactly one top-level body, found 2"):
+    with pytest.raises(VehicleFileError, match=r"2 bodies have a free joint \(a, b\)"):
         build_scene(path, np.zeros((1, 3)), np.zeros(1))
+
+
+def test_model_without_a_free_joint_is_refused_naming_its_bodies(tmp_path):
+    path = tmp_path / "welded.xml"
+    path.write_text(
+        "<mujoco><worldbody><body name='craft'><geom size='0.1'/></body></worldbody></mujoco>"
+    )
+    with pytest.raises(VehicleFileError, match=r"no body has a free joint.*bodies: craft"):
+        build_scene(path, np.zeros((1, 3)), np.zeros(1))
+
+
+@pytest.mark.parametrize(
+    ("text", "message"),
+    [
+        ("<mujoco><worldbody><body></mujoco>", r"broken.xml'.*[Ee]rror"),
+        (None, "no such file"),
+    ],
+    ids=["malformed", "missing"],
+)
+def test_broken_file_is_one_line_naming_the_file(tmp_path, text, message):
+    path = tmp_path / "broken.xml"
+    if text is not None:
+        path.write_text(text)
+    with pytest.raises(VehicleFileError, match=message) as info:
+        build_scene(path, np.zeros((1, 3)), np.zeros(1))
+    assert "\n" not in str(info.value)
+
+
+PUBLISHED = """
+<mujoco model="published">
+  <option timestep="0.005" integrator="RK4" density="1.225" viscosity="1.8e-5"/>
+  <compiler autolimits="true"/>
+  <default>
+    <default class="pub">
+      <default class="visual"><geom group="2" contype="0" conaffinity="0"/></default>
+      <default class="collision"><geom group="3"/></default>
+    </default>
+  </default>
+  <asset>
+    <material name="shiny" rgba="0.2 0.3 0.4 1"/>
+  </asset>
+  <worldbody>
+    <light name="spot" mode="targetbodycom" target="craft" pos="0 -1 2"/>
+    <geom name="floor" type="plane" size="5 5 0.1"/>
+    <frame pos="1 2 0.5" euler="0 0 30">
+      <body name="craft" pos="0 0 0.1" childclass="pub">
+        <freejoint/>
+        <camera name="track" pos="-1 0 .5" xyaxes="0 -1 0 1 0 2" mode="trackcom"/>
+        <geom class="visual" type="box" size="0.1 0.1 0.02" material="shiny"/>
+        <geom class="collision" type="box" size="0.1 0.1 0.02" mass="1.0"/>
+      </body>
+    </frame>
+  </worldbody>
+  <keyframe><key name="hover" qpos="0 0 .3 1 0 0 0"/></keyframe>
+</mujoco>
+"""
+"""A model as published: a root pos inside a rotated frame, no livery, its own options, a
+floor, a world light aimed at it, a camera on it, a keyframe."""
+
+
+def test_published_model_starts_exactly_and_takes_the_palette(tmp_path):
+    path = tmp_path / "published.xml"
+    path.write_text(PUBLISHED)
+    starts = np.array([[0.0, 0.0, 0.0], [4.0, -1.0, 2.5]])
+    yaws = np.array([0.0, 1.2])
+    model = compile_scene(path, starts, yaws, timestep=None)
+    roots = uav_root_bodies(model, 2)
+    for i in range(2):
+        qadr = model.jnt_qposadr[model.body_jntadr[roots[i]]]
+        np.testing.assert_allclose(model.qpos0[qadr : qadr + 3], starts[i], atol=1e-12)
+        np.testing.assert_allclose(
+            model.qpos0[qadr + 3 : qadr + 7],
+            [np.cos(yaws[i] / 2), 0, 0, np.sin(yaws[i] / 2)],
+            atol=1e-12,
+        )
+        np.testing.assert_allclose(
+            model.material(f"{uav_prefix(i)}shiny").rgba, palette.colors(2)[i], atol=1e-6
+        )
+    assert model.opt.timestep == 0.005  # the model's options are kept
+    assert model.opt.integrator == mujoco.mjtIntegrator.mjINT_RK4
+    assert model.opt.density == pytest.approx(1.225)
+    assert model.nkey == 0 and model.ncam == 2
+    assert [model.geom(g).name for g in range(model.ngeom) if model.geom_type[g] == 0] == [
+        "ground"
+    ]  # the model's floor is left out
+    assert model.geom("ground").pos[2] == pytest.approx(-0.02)
+
+
+def test_geoms_without_materials_are_tinted(tmp_path):
+    path = tmp_path / "plain.xml"
+    path.write_text(
+        "<mujoco><worldbody><body name='b'><freejoint/><geom size='0.1' mass='1'/></body>"
+        "</worldbody></mujoco>"
+    )
+    model = compile_scene(path, np.zeros((1, 3)), np.zeros(1))
+    np.testing.assert_allclose(model.geom_rgba[1], palette.colors(1)[0])
 
 
 def test_visual_geoms_carry_no_mass_and_no_contacts():

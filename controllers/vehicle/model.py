@@ -59,6 +59,8 @@ class VehicleModel:
     """Upper control limits, (n_act,)."""
     actuator_ids: tuple[int, ...]
     """Indices of this vehicle's actuators in the MuJoCo model (columns of ``B``)."""
+    actuator_names: tuple[str, ...] = ()
+    """Names of those actuators (``#i`` for an unnamed one), for messages."""
     T_max: float = field(init=False)
     """Largest collective thrust along body z with zero torque (N), from the control ranges."""
 
@@ -110,9 +112,11 @@ class VehicleModel:
             if np.linalg.norm(M @ np.linalg.lstsq(M, e, rcond=None)[0] - e) > 1e-6 * scale
         ]
         if missing:
+            names = ", ".join(self.actuator_names) or f"{self.n_act} unnamed"
             raise UnflyableModelError(
-                f"{where}: its actuators cannot produce {', '.join(missing)} on their own "
-                f"(rows Fz, tau_x, tau_y, tau_z of B have rank {np.linalg.matrix_rank(M)} of 4)"
+                f"{where}: its actuators ({names}) cannot produce {', '.join(missing)} on their "
+                f"own (rows Fz, tau_x, tau_y, tau_z of B have rank {np.linalg.matrix_rank(M)} "
+                "of 4: check the sites' positions and the gears' signs)"
             )
         # Controls per newton of collective thrust with zero torque (minimum-norm solution).
         a = np.linalg.lstsq(M, np.array([1.0, 0.0, 0.0, 0.0]), rcond=None)[0]
@@ -179,7 +183,7 @@ class VehicleModel:
             )
 
         sites_in_subtree = set(np.flatnonzero(np.isin(model.site_bodyid, subtree)).tolist())
-        actuator_ids, columns = [], []
+        actuator_ids, names, columns = [], [], []
         for i in range(model.nu):
             if model.actuator_trntype[i] != mujoco.mjtTrn.mjTRN_SITE:
                 continue
@@ -202,6 +206,7 @@ class VehicleModel:
             force = R @ gear[:3]
             torque = R @ gear[3:] + np.cross(data.site_xpos[site] - r_com, force)
             actuator_ids.append(i)
+            names.append(name)
             columns.append(np.concatenate([force, torque]))
         ids = np.array(actuator_ids, dtype=int)
         return cls(
@@ -214,6 +219,7 @@ class VehicleModel:
             ctrl_min=model.actuator_ctrlrange[ids, 0],
             ctrl_max=model.actuator_ctrlrange[ids, 1],
             actuator_ids=tuple(actuator_ids),
+            actuator_names=tuple(names),
         )
 
 

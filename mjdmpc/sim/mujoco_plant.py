@@ -20,9 +20,11 @@ targets; the SITL endpoint (``mjdmpc.mavlink.sitl``) flies it with targets recei
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 import math
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -30,15 +32,29 @@ import mujoco
 import numpy as np
 
 from controllers import kinematics
+from controllers.parameters import VehicleLimits
 from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.tuning import Tuning, derive_gains
 from controllers.vehicle.velocity_loops import (
-    LoopOutput,
     LoopRates,
     VelocityLoopController,
     VelocityLoopGains,
 )
+from mjdmpc.sim import vehicle_limits, vehicles
 from mjdmpc.sim.plant import PlantStep
-from mjdmpc.sim.scene import MODEL_PATH, build_scene, uav_prefix, uav_root_bodies
+from mjdmpc.sim.scene import (
+    MODEL_PATH,
+    build_scene,
+    stated_timestep,
+    uav_prefix,
+    uav_root_bodies,
+)
+
+DEFAULT_DT = 0.0025
+"""Physics step when neither the caller nor the vehicle model states one (s)."""
+
+M_REF = 1.2
+"""Mass of the reference quadrotor, for which ``Disturbances.c_d`` is stated (kg)."""
 
 logger = logging.getLogger(__name__)
 
@@ -58,8 +74,10 @@ class Disturbances:
     gust_tau: float = 2.0
     """Correlation time of the gusts (first-order Gauss-Markov process) (s)."""
     c_d: float = 0.25
-    """Linear drag coefficient on the air-relative velocity, F = c_d (w - v), applied at the
-    centre of mass in still air too; 0 gives a vacuum (N s/m)."""
+    """Linear drag coefficient on the air-relative velocity, F = c_d (m / M_REF) (w - v), of the
+    1.2 kg reference quadrotor (other vehicles' scale with their mass, so the drag's time constant
+    stays the same), applied at the centre of mass in still air too; 0 gives a vacuum
+    (N s/m)."""
     mass_scale: float = 1.0
     """Simulated mass and inertia over the MJCF's (the loops keep the MJCF's values)."""
     motor_tau: float = 0.0
@@ -124,29 +142,92 @@ def quat_to_euler_zyx(quat: np.ndarray) -> np.ndarray:
     return np.stack([phi, np.arcsin(sin_theta), psi], axis=-1)
 
 
+@dataclass(frozen=True)
+class FleetOutput:
+    """One inner-loop update of every vehicle of a (possibly mixed) fleet."""
+
+    a_cmd: np.ndarray
+    """Acceleration commands after the limits, world frame, (n, 3) (m/s^2)."""
+    accel_limited: np.ndarray
+    """Whether an acceleration or tilt limit was active, (n,) bool."""
+    saturated: np.ndarray
+    """Whether the allocation had to change the demand to fit the controls, (n,) bool."""
+
+
+@dataclass(frozen=True)
+class VehicleGroup:
+    """The vehicles of one model in the scene and the loops that fly them."""
+
+    entry: vehicles.VehicleEntry
+    """The vehicle (name, MJCF, explicit tuning)."""
+    uavs: np.ndarray
+    """Their indices in the fleet, (k,)."""
+    vehicle: VehicleModel
+    """The nominal model the loops assume."""
+    tuning: Tuning
+    """Gains derived from the model and the authority behind them."""
+    controller: VelocityLoopController
+    """The loops of these k vehicles."""
+    c_d: float
+    """Still-air drag coefficient of each of them (N s/m)."""
+
+
+def resolve_timestep(paths: Sequence[Path], f_inner: float, dt: float | None) -> float:
+    """The physics step: ``dt`` if given, else the first model's when it divides the loop
+    period, else :data:`DEFAULT_DT`; a model's own step that is not used is logged once, with
+    the reason."""
+    stated = stated_timestep(paths[0])
+    T_inner = 1.0 / f_inner
+    if dt is None:
+        if stated is not None:
+            ratio = T_inner / stated
+            if ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio:
+                return stated
+            logger.warning(
+                "%s: timestep %g s overridden by %g s: the %g Hz velocity loops need a whole "
+                "number of physics steps per period",
+                paths[0].name,
+                stated,
+                DEFAULT_DT,
+                f_inner,
+            )
+        return DEFAULT_DT
+    if stated is not None and stated != dt:
+        logger.warning(
+            "%s: timestep %g s overridden by the requested physics step %g s",
+            paths[0].name,
+            stated,
+            dt,
+        )
+    return dt
+
+
 class MujocoVehicles:
     """n multirotors in one MuJoCo scene, flown by velocity loops toward world-frame targets.
 
     The core shared by :class:`MujocoPlant` and the SITL endpoint (``mavlink.sitl``): it owns the
-    scene, the nominal vehicle model, the velocity loops and the simulated air. One :meth:`step`
-    is one inner-loop period ``rates.T_inner``: run the loops on the last measurement, apply
-    controls and air forces, ``mj_step`` the physics ``rates.n_physics`` times, measure, check
-    for divergence and contacts.
+    scene, the nominal vehicle models, the velocity loops and the simulated air. One
+    :meth:`step` is one inner-loop period ``rates.T_inner``: run the loops on the last
+    measurement, apply controls and air forces, ``mj_step`` the physics ``rates.n_physics``
+    times, measure, check for divergence and contacts. A mixed fleet has one group of loops per
+    vehicle model.
 
     Args:
         starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
         yaws: Start yaws, (n,) (rad).
         rates: Physics step and inner-loop rate (its ``T_c`` is the caller's business).
-        model_path: Vehicle MJCF.
-        gains: Velocity-loop gains.
+        model_path: Vehicle: a built-in name or an MJCF path, or one per vehicle.
+        gains: Velocity-loop gains for every vehicle; None: each vehicle's explicit tuning, or
+            gains derived from its model (:func:`controllers.vehicle.tuning.derive_gains`).
         disturbances: Wind, gusts, drag, mass mismatch, motor lag.
         bounds: Divergence bounds.
         rng: Source of the gusts; a fixed seed when not given.
         colors: RGBA per vehicle, (n, 4).
 
     Raises:
-        ValueError: bad shapes, or vehicles that differ.
-        UnflyableModelError: the model cannot fly.
+        ValueError: bad shapes, or vehicles of one model that differ.
+        VehicleFileError: a model file that cannot be read or holds no single free body.
+        UnflyableModelError: a model that cannot fly.
     """
 
     def __init__(
@@ -155,7 +236,7 @@ class MujocoVehicles:
         yaws: np.ndarray,
         rates: LoopRates,
         *,
-        model_path: Path | str = MODEL_PATH,
+        model_path: Path | str | Sequence[Path | str] = MODEL_PATH,
         gains: VelocityLoopGains | None = None,
         disturbances: Disturbances | None = None,
         bounds: SafetyBounds | None = None,
@@ -174,24 +255,21 @@ class MujocoVehicles:
                 f"UAV {i + 1}'s start z = {float(starts[i][2]):g} m is below the ground: the "
                 "MuJoCo vehicles stand on the ground at z = 0 (start at z >= 0)"
             )
-        spec = build_scene(model_path, starts, yaws, colors, timestep=rates.dt)
         self.n = len(starts)
+        entries = vehicle_entries(model_path, self.n)
+        paths = [e.path for e in entries]
+        spec = build_scene(paths, starts, yaws, colors, timestep=rates.dt)
 
         nominal = spec.compile()
         roots = uav_root_bodies(nominal, self.n)
-        vehicles = [VehicleModel.from_mujoco(nominal, nominal.body(b).name) for b in roots]
-        self.vehicle = vehicles[0]
-        for other in vehicles[1:]:
-            same = all(
-                np.allclose(getattr(other, f), getattr(self.vehicle, f))
-                for f in ("m", "J", "r_com", "B", "ctrl_min", "ctrl_max")
-            )
-            if not same:
-                raise ValueError(f"the loops assume identical vehicles; {other.name} differs")
+        models = [VehicleModel.from_mujoco(nominal, nominal.body(b).name) for b in roots]
         self._apply_disturbances(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
-        self.controller = VelocityLoopController(self.vehicle, self.n, gains, rates)
+        self.groups = self._make_groups(entries, models, gains)
+        self.vehicle = self.groups[0].vehicle
+        self.controller = self.groups[0].controller
+        self.entries = tuple(entries)
 
         m = self.model
         joints = m.body_jntadr[roots]
@@ -200,11 +278,61 @@ class MujocoVehicles:
         self._i_pos = qadr[:, None] + np.arange(3)
         self._i_quat = qadr[:, None] + np.arange(3, 7)
         self._i_twist = vadr[:, None] + np.arange(6)
-        self._i_ctrl = np.array([v.actuator_ids for v in vehicles])
+        self._i_ctrl = [np.array([models[i].actuator_ids for i in g.uavs]) for g in self.groups]
+        self._c_d = np.zeros((self.n, 1))
+        for g in self.groups:
+            self._c_d[g.uavs] = g.c_d
         uav_of_root = np.full(m.nbody, -1)
         uav_of_root[roots] = np.arange(self.n)
         self._geom_uav = uav_of_root[m.body_rootid[m.geom_bodyid]]
         self.reset()
+
+    def _make_groups(
+        self,
+        entries: Sequence[vehicles.VehicleEntry],
+        models: Sequence[VehicleModel],
+        gains: VelocityLoopGains | None,
+    ) -> tuple[VehicleGroup, ...]:
+        groups = []
+        for path in dict.fromkeys(e.path for e in entries):
+            uavs = np.array([i for i, e in enumerate(entries) if e.path == path])
+            vehicle = models[uavs[0]]
+            for i in uavs[1:]:
+                other = models[i]
+                same = all(
+                    np.allclose(getattr(other, f), getattr(vehicle, f))
+                    for f in ("m", "J", "r_com", "B", "ctrl_min", "ctrl_max")
+                )
+                if not same:
+                    raise ValueError(f"the loops assume identical vehicles; {other.name} differs")
+            entry = entries[uavs[0]]
+            tuning = derive_gains(vehicle, self.rates)
+            chosen = gains or entry.gains or tuning.gains
+            c_d = self.disturbances.c_d * vehicle.m / M_REF
+            groups.append(
+                VehicleGroup(
+                    entry=entry,
+                    uavs=uavs,
+                    vehicle=vehicle,
+                    tuning=tuning,
+                    controller=VelocityLoopController(vehicle, len(uavs), chosen, self.rates),
+                    c_d=c_d,
+                )
+            )
+        return tuple(groups)
+
+    def capabilities(self) -> list[vehicle_limits.Capability]:
+        """What each vehicle model of the fleet can follow behind its loops."""
+        return [
+            vehicle_limits.capability(
+                g.entry.name,
+                dataclasses.replace(g.tuning, gains=g.controller.gains),
+                g.vehicle.m,
+                g.vehicle.g,
+                g.c_d,
+            )
+            for g in self.groups
+        ]
 
     def _apply_disturbances(self, spec: mujoco.MjSpec) -> None:
         """Edit the simulated spec (never the nominal model): inertial scale, actuator lag."""
@@ -225,7 +353,8 @@ class MujocoVehicles:
         mujoco.mj_resetData(self.model, self.data)
         mujoco.mj_forward(self.model, self.data)
         self._R, self._twist = self._measure()
-        self.controller.reset(self._R)
+        for g in self.groups:
+            g.controller.reset(self._R[g.uavs])
         self.t = 0.0
         dist = self.disturbances
         self._wind = np.asarray(dist.wind, dtype=float)
@@ -255,7 +384,7 @@ class MujocoVehicles:
         measurement, (n, 6); do not modify."""
         return self._twist
 
-    def step(self, v_cmd: np.ndarray, psi_dot_cmd: np.ndarray) -> LoopOutput:
+    def step(self, v_cmd: np.ndarray, psi_dot_cmd: np.ndarray) -> FleetOutput:
         """Fly one inner-loop period toward a world velocity and a yaw rate.
 
         Args:
@@ -269,15 +398,26 @@ class MujocoVehicles:
             SimulationUnstableError: the simulation diverged (the vehicle, what, when).
         """
         R, twist, d = self._R, self._twist, self.data
-        T, v, c_d = self.rates.T_inner, twist[:, :3], self.disturbances.c_d
-        out = self.controller.update(R, v, twist[:, 3:], v_cmd, psi_dot_cmd)
-        d.ctrl[self._i_ctrl] = out.ctrl
-        if c_d > 0.0:
-            d.xfrc_applied[self._roots, :3] = c_d * (self._air(T) - v)
+        T, v = self.rates.T_inner, twist[:, :3]
+        if len(self.groups) == 1:
+            one = self.controller.update(R, v, twist[:, 3:], v_cmd, psi_dot_cmd)
+            d.ctrl[self._i_ctrl[0]] = one.ctrl
+            out = FleetOutput(one.a_cmd, one.accel_limited, one.allocation.saturated)
+        else:
+            out = FleetOutput(np.empty((self.n, 3)), np.empty(self.n, bool), np.empty(self.n, bool))
+            for g, i_ctrl in zip(self.groups, self._i_ctrl, strict=True):
+                k = g.uavs
+                part = g.controller.update(R[k], v[k], twist[k, 3:], v_cmd[k], psi_dot_cmd[k])
+                d.ctrl[i_ctrl] = part.ctrl
+                out.a_cmd[k] = part.a_cmd
+                out.accel_limited[k] = part.accel_limited
+                out.saturated[k] = part.allocation.saturated
+        if self.disturbances.c_d > 0.0:
+            d.xfrc_applied[self._roots, :3] = self._c_d * (self._air(T) - v)
         mujoco.mj_step(self.model, d, self.rates.n_physics)
         mujoco.mj_kinematics(self.model, d)
         self.t += T
-        self._saturation_time += T * out.allocation.saturated
+        self._saturation_time += T * out.saturated
         self._R, self._twist = self._measure()
         self._check_stable(self.positions, self._R, self._twist)
         if d.ncon:
@@ -366,11 +506,26 @@ class MujocoVehicles:
                 logger.warning("uav%d and uav%d touched at t = %.3f s", i, j, self.t)
 
     def summary(self) -> dict:
-        """Saturation, UAV-UAV contacts and rates (JSON-ready)."""
+        """Vehicles, saturation, UAV-UAV contacts and rates (JSON-ready)."""
         first = self._first_contact
         return {
+            "vehicle": [e.name for e in self.entries],
+            "vehicle_paths": [str(e.path) for e in self.entries],
+            "vehicle_gains": {
+                g.entry.name: {
+                    "K_v_xy": g.controller.gains.K_v_xy,
+                    "K_R": g.controller.gains.K_R,
+                    "K_omega_xy": g.controller.gains.K_omega_xy,
+                    "derived": g.entry.gains is None,
+                    "c_d": g.c_d,
+                }
+                for g in self.groups
+            },
             "saturation_time_s": float(self._saturation_time.sum()),
             "saturation_time_max_uav_s": float(self._saturation_time.max()),
+            "saturation_fraction_max_uav": (
+                float(self._saturation_time.max() / self.t) if self.t > 0.0 else 0.0
+            ),
             "uav_collision": first is not None,
             "uav_contact_samples": self._contact_samples,
             "first_uav_contact_time_s": None if first is None else first[0],
@@ -394,34 +549,44 @@ class MujocoPlant:
         yaws: np.ndarray,
         T_c: float,
         *,
-        model_path: Path | str = MODEL_PATH,
+        model_path: Path | str | Sequence[Path | str] = MODEL_PATH,
         gains: VelocityLoopGains | None = None,
-        dt: float = 0.0025,
+        dt: float | None = None,
         f_inner: float = 100.0,
         disturbances: Disturbances | None = None,
         bounds: SafetyBounds | None = None,
         rng: np.random.Generator | None = None,
         colors: np.ndarray | None = None,
+        limits: VehicleLimits | None = None,
     ) -> None:
-        """Build the scene, the nominal vehicle model and the loops.
+        """Build the scene, the nominal vehicle models and the loops.
 
         Args:
             starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
             yaws: Start yaws, (n,) (rad).
             T_c: MPC sampling time (s).
-            model_path: Vehicle MJCF.
-            gains: Velocity-loop gains.
-            dt: Physics time step (s).
+            model_path: Vehicle: a built-in name (:mod:`mjdmpc.sim.vehicles`) or an MJCF path,
+                or one per vehicle (a mixed fleet).
+            gains: Velocity-loop gains for every vehicle; None: each vehicle's own (explicit or
+                derived from its model).
+            dt: Physics time step (s); None: the model's own where it divides the loop period,
+                else 2.5 ms (an override is logged).
             f_inner: Velocity-loop rate (Hz).
             disturbances: Wind, gusts, drag, mass mismatch, motor lag.
             bounds: Divergence bounds.
             rng: Source of the gusts; a fixed seed when not given.
             colors: RGBA per vehicle, (n, 4).
+            limits: The MPC's vehicle limits, checked against what each vehicle can follow;
+                None checks nothing.
 
         Raises:
             ValueError: rates that do not divide, bad shapes, or vehicles that differ.
+            VehicleFileError: a model file that cannot be read or holds no single free body.
             UnflyableModelError: the model cannot fly.
+            VehicleLimitsError: ``limits`` ask more than a vehicle can follow.
         """
+        paths = [e.path for e in vehicle_entries(model_path, len(starts))]
+        dt = resolve_timestep(paths, f_inner, dt)
         self.rates = LoopRates(dt=dt, f_inner=f_inner, T_c=T_c)
         self.T_c = self.rates.T_c
         self.vehicles = MujocoVehicles(
@@ -442,6 +607,8 @@ class MujocoPlant:
         self.model = self.vehicles.model
         self.data = self.vehicles.data
         self.controller = self.vehicles.controller
+        if limits is not None:
+            vehicle_limits.check(limits, self.T_c, self.vehicles.capabilities())
         self.reset()
 
     @property
@@ -504,7 +671,7 @@ class MujocoPlant:
             err_sq += e_sq
             np.maximum(err_peak, e_sq, out=err_peak)
             np.minimum(cos_tilt_min, R[:, 2, 2], out=cos_tilt_min)
-            saturated |= out.allocation.saturated
+            saturated |= out.saturated
             fine[k] = vehicles.positions
             fine_quat[k] = vehicles.quats
         kinematics.check_pitch(self._virtual[:, 1])
@@ -539,3 +706,20 @@ class MujocoPlant:
             "tilt_max_deg": math.degrees(self._tilt_max),
             **self.vehicles.summary(),
         }
+
+
+def vehicle_entries(
+    model_path: Path | str | Sequence[Path | str], n: int
+) -> list[vehicles.VehicleEntry]:
+    """One vehicle entry per UAV from a name or path, or one per UAV.
+
+    Raises:
+        VehicleFileError: an unknown name or a missing file.
+        ValueError: a sequence whose length is not ``n``.
+    """
+    if isinstance(model_path, str | Path):
+        return [vehicles.resolve(model_path)] * n
+    entries = [vehicles.resolve(p) for p in model_path]
+    if len(entries) != n:
+        raise ValueError(f"need one vehicle per start ({n}), got {len(entries)}")
+    return entries

@@ -1,0 +1,100 @@
+"""The MPC's vehicle limits against what a MuJoCo vehicle behind its loops can follow.
+
+The MPC moves its body-velocity input by at most ``dv_max`` per step; the velocity loop follows
+such a ramp of ``a`` m/s^2 about ``a / K_v_xy`` behind (the lag of its proportional term), and a
+lag beyond :data:`LAG_MAX` leaves the MPC's predictions far from the flight (the quadrotor's
+1.25 m/s^2 ramps lag 0.36 m/s, measured 0.4 m/s RMS). The ramp also needs its acceleration
+within the loop's bounds, and the top speed (``sqrt(3) v_max`` in the world, any attitude)
+within what thrust at the tilt bound holds against the drag.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from controllers.parameters import RateReading, VehicleLimits
+from controllers.vehicle.tuning import Tuning
+
+LAG_MAX = 0.5
+"""Largest velocity lag behind the MPC's steepest ramp (m/s)."""
+
+
+class VehicleLimitsError(ValueError):
+    """The MPC's limits ask more of a vehicle than it can follow; the message gives the numbers
+    and the way out."""
+
+
+@dataclass(frozen=True)
+class Capability:
+    """What one vehicle behind its loops can follow."""
+
+    name: str
+    """The vehicle's name."""
+    a_ramp_max: float
+    """Steepest velocity ramp per body axis it follows within LAG_MAX (m/s^2)."""
+    speed_max: float
+    """Largest steady world speed at the tilt bound against the drag (m/s)."""
+    yaw_rate_max: float
+    """The loops' yaw-rate bound (rad/s)."""
+
+
+def capability(name: str, tuning: Tuning, m: float, g: float, c_d: float) -> Capability:
+    """What the vehicle ``name`` with these gains, mass (kg), gravity and drag (N s/m) follows."""
+    gains = tuning.gains
+    a_ramp = min(LAG_MAX * gains.K_v_xy, gains.a_max_xy / math.sqrt(2.0), gains.a_max_z)
+    a_hold = min(gains.a_max_xy, g * math.tan(gains.tilt_max))
+    speed = math.inf if c_d == 0.0 else m * a_hold / c_d
+    return Capability(name, a_ramp, speed, gains.omega_max_z)
+
+
+def ramp(limits: VehicleLimits, T_c: float) -> float:
+    """The MPC's steepest velocity ramp per axis (m/s^2)."""
+    return float(limits.du_max(T_c)[0]) / T_c
+
+
+def check(limits: VehicleLimits, T_c: float, capabilities: Sequence[Capability]) -> None:
+    """Refuse limits a vehicle cannot follow.
+
+    Raises:
+        VehicleLimitsError: naming the vehicle, the limit, the numbers, and ``--limits
+            from-vehicle``.
+    """
+    a = ramp(limits, T_c)
+    for cap in capabilities:
+        where = f"vehicle {cap.name!r} cannot follow the MPC's limits"
+        hint = "; fly it with --limits from-vehicle (limits derived for it) or a stronger model"
+        if a > cap.a_ramp_max * (1.0 + 1e-9):
+            raise VehicleLimitsError(
+                f"{where}: dv_max = {limits.dv_max:g} ({a:.3g} m/s^2 per axis) is above the "
+                f"{cap.a_ramp_max:.3g} m/s^2 its loops follow within {LAG_MAX} m/s (its "
+                "actuators' angular authority sets the loop bandwidth)" + hint
+            )
+        world = math.sqrt(3.0) * limits.v_max
+        if world > cap.speed_max:
+            raise VehicleLimitsError(
+                f"{where}: v_max = {limits.v_max:g} m/s per axis ({world:.3g} m/s in the "
+                f"world) is above its top speed {cap.speed_max:.3g} m/s" + hint
+            )
+        if limits.omega_max > cap.yaw_rate_max:
+            raise VehicleLimitsError(
+                f"{where}: omega_max = {limits.omega_max:g} rad/s is above its loops' yaw-rate "
+                f"bound {cap.yaw_rate_max:.3g} rad/s" + hint
+            )
+
+
+def derive(limits: VehicleLimits, T_c: float, capabilities: Sequence[Capability]) -> VehicleLimits:
+    """``limits`` lowered (never raised) to what every vehicle of the fleet can follow."""
+    a_max = min(c.a_ramp_max for c in capabilities)
+    speed = min(c.speed_max for c in capabilities)
+    yaw = min(c.yaw_rate_max for c in capabilities)
+    a = min(ramp(limits, T_c), a_max)
+    dv = a * T_c if limits.rate_reading is RateReading.PER_STEP else a
+    return dataclasses.replace(
+        limits,
+        dv_max=min(limits.dv_max, dv),
+        v_max=min(limits.v_max, 0.9 * speed / math.sqrt(3.0)),
+        omega_max=min(limits.omega_max, yaw),
+    )
