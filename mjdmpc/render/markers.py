@@ -36,8 +36,6 @@ GOAL_ALPHA = 0.3
 """Opacity of the goal cubes (a UAV inside a cube shows through)."""
 RING_SEGMENTS = 12
 """Line segments of a start ring (lines: a translucent solid costs software GL ten times more)."""
-PREDICTION_ALPHA = 0.9
-"""Opacity of the dots of a predicted path."""
 PREDICTION_DOTS = 24
 """Most dots of one UAV's predicted path (more dots are spaced wider)."""
 CLOSE_RGBA = (1.0, 0.0, 0.0, 1.0)
@@ -55,7 +53,8 @@ BODY_EMISSION = 0.4
 MARKER_MIN_HEIGHT = 1.0 / 40.0
 """Least drawn edge of a goal cube (diameter of a start ring), in frame heights."""
 DOT_MIN_PX = 3.0
-"""Least diameter of a prediction dot (pixels); at least a 160th of the frame height."""
+"""Least size of a prediction dot (pixels); at least a 120th of the frame height. A dot is a
+line as long as it is wide (a sphere costs software GL fifty times more)."""
 DOT_SPACING = 2.5
 """Spacing of prediction dots along the path, in dot diameters."""
 
@@ -70,8 +69,10 @@ class MarkerSizes:
     """Radius of the ball marking each vehicle's origin (m); 0 at life size (no ball)."""
     goal_half_m: float
     """Half the edge of a goal cube, the radius of a start ring (m)."""
-    dot_radius_m: float
-    """Radius of a prediction dot (m)."""
+    dot_px: float
+    """Size of a prediction dot (pixels)."""
+    dot_m: float
+    """Size of a prediction dot at the camera's distance (m)."""
     line_width_px: float
     """Width of trails and close-pair lines (pixels)."""
 
@@ -85,36 +86,40 @@ class MarkerSizes:
             height: Frame height (pixels).
         """
         frame_m = metres_per_px * height
-        dot_px = max(DOT_MIN_PX, height / 160.0)
+        dot_px = max(DOT_MIN_PX, height / 120.0)
         scale = max(1.0, VEHICLE_MIN_HEIGHT * frame_m / (2.0 * vehicle_radius_m))
         body_px = max(BODY_MIN_PX, BODY_MIN_HEIGHT * height)
         return MarkerSizes(
             vehicle_scale=scale,
             body_radius_m=0.5 * body_px * metres_per_px if scale > 1.0 else 0.0,
             goal_half_m=max(GOAL_HALF_M, 0.5 * MARKER_MIN_HEIGHT * frame_m),
-            dot_radius_m=0.5 * dot_px * metres_per_px,
+            dot_px=dot_px,
+            dot_m=dot_px * metres_per_px,
             line_width_px=max(2.0, height / 180.0),
         )
 
 
-def dotted(path: np.ndarray, spacing: float, most: int) -> np.ndarray:
-    """Points along a polyline every ``spacing`` of length (wider if that gives more than
-    ``most``), starting one spacing from its first point.
+def dotted(path: np.ndarray, spacing: float, most: int, size: float) -> np.ndarray:
+    """Dots along a polyline every ``spacing`` of length (wider if that gives more than
+    ``most``), starting one spacing from its first point: each the piece of the path ``size``
+    long about its place.
 
     Args:
         path: (m, 3) vertices (m).
         spacing: Length between dots (m), > 0.
         most: Most dots.
+        size: Length of a dot along the path (m).
 
     Returns:
-        (k, 3) dots, k <= most.
+        (k, 2, 3) the ends of each dot, k <= most.
     """
     if len(path) < 2:
-        return np.zeros((0, 3))
+        return np.zeros((0, 2, 3))
     length = np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(path, axis=0), axis=1))])
     spacing = max(spacing, length[-1] / most)
     s = np.arange(1, int(length[-1] / spacing) + 1) * spacing
-    return np.stack([np.interp(s, length, path[:, c]) for c in range(3)], axis=-1)
+    ends = np.stack([s - 0.5 * size, s + 0.5 * size], axis=-1)
+    return np.stack([np.interp(ends, length, path[:, c]) for c in range(3)], axis=-1)
 
 
 class SceneMarkers:
@@ -150,8 +155,6 @@ class SceneMarkers:
         self._zero = np.zeros(3)
         self._translucent = self.colors.copy()
         self._translucent[:, 3] = GOAL_ALPHA
-        self._dots = self.colors.copy()
-        self._dots[:, 3] = PREDICTION_ALPHA
         self._halo = self.colors.copy()
         self._halo[:, 3] = SPHERE_ALPHA
         self._red = np.array(CLOSE_RGBA, dtype=np.float32)
@@ -178,9 +181,17 @@ class SceneMarkers:
         scene.ngeom += 1
         return geom
 
-    def _line(self, scene: mujoco.MjvScene, a: np.ndarray, b: np.ndarray, rgba: np.ndarray) -> None:
+    def _line(
+        self,
+        scene: mujoco.MjvScene,
+        a: np.ndarray,
+        b: np.ndarray,
+        rgba: np.ndarray,
+        width_px: float | None = None,
+    ) -> None:
         geom = self._add(scene, mujoco.mjtGeom.mjGEOM_LINE, rgba)
-        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, self.sizes.line_width_px, a, b)
+        width = self.sizes.line_width_px if width_px is None else width_px
+        mujoco.mjv_connector(geom, mujoco.mjtGeom.mjGEOM_LINE, width, a, b)
 
     def _solid(
         self,
@@ -235,9 +246,9 @@ class SceneMarkers:
             self._line(scene, play.positions[j, a], play.positions[j, b], self._red)
 
     def _add_predictions(self, scene: mujoco.MjvScene, j: int) -> None:
-        play, r = self.play, self.sizes.dot_radius_m
+        play, size = self.play, self.sizes.dot_m
         predicted, ahead = play.predictions.ahead(play.t[j])
         for i in range(play.n):
             path = np.concatenate([play.positions[j, i][None], predicted[i, ahead]])
-            for dot in dotted(path, 2.0 * r * DOT_SPACING, PREDICTION_DOTS):
-                self._solid(scene, mujoco.mjtGeom.mjGEOM_SPHERE, dot, r, self._dots[i])
+            for a, b in dotted(path, size * DOT_SPACING, PREDICTION_DOTS, size):
+                self._line(scene, a, b, self.colors[i], self.sizes.dot_px)
