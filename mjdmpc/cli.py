@@ -28,6 +28,7 @@ from mjdmpc.mavlink import plant as mavlink_plant
 from mjdmpc.mavlink import sitl_cli, stream
 from mjdmpc.render import frames
 from mjdmpc.render.gl import RenderSetupError
+from mjdmpc.sim import vehicles_cli
 
 log = logging.getLogger(__name__)
 
@@ -170,6 +171,8 @@ def cmd_run(args: argparse.Namespace) -> int:
         ),
         hold_s=args.hold,
         agents=agents_cli.settings_from_args(args),
+        vehicle=args.vehicle,
+        limits_from_vehicle=args.limits == "from-vehicle",
     )
     for warning in req.preflight():  # and the overrides, before any work
         log.warning("%s", warning)
@@ -281,16 +284,19 @@ def cmd_validate(args: argparse.Namespace) -> int:
     out = _writable_dir(args.out)
     _check_json_path(args.json)
     kind = runner.ControllerKind(args.controller)
+    fleet = {"vehicle": args.vehicle, "limits_from_vehicle": args.limits == "from-vehicle"}
     requests = [
-        runner.RunRequest(scn, kind, args.preset, "kinematic", args.t_max),
-        runner.RunRequest(scn, kind, args.preset, "mujoco", args.t_max),
+        runner.RunRequest(scn, kind, args.preset, "kinematic", args.t_max, **fleet),
+        runner.RunRequest(scn, kind, args.preset, "mujoco", args.t_max, **fleet),
     ]
     disturbed = _disturbances(args)
     if disturbed is None and args.disturbed:
         disturbed = Disturbances(**VALIDATE_DISTURBANCES)
     if disturbed is not None:
         requests.append(
-            runner.RunRequest(scn, kind, args.preset, "mujoco", args.t_max, disturbed, args.seed)
+            runner.RunRequest(
+                scn, kind, args.preset, "mujoco", args.t_max, disturbed, args.seed, **fleet
+            )
         )
     for warning in requests[0].preflight():
         log.warning("%s", warning)
@@ -388,6 +394,7 @@ def _add_flight_arguments(parser: argparse.ArgumentParser) -> None:
         dest="t_max",
         help="time limit [s] (default: 60)",
     )
+    vehicles_cli.add_vehicle_arguments(parser)
 
 
 def _add_output_arguments(parser: argparse.ArgumentParser, out: str, json_help: str) -> None:
@@ -526,6 +533,7 @@ def build_parser() -> argparse.ArgumentParser:
     agents_cli.register(sub)
     campaign_cli.register(sub)
     frames.register(sub)
+    vehicles_cli.register(sub)
 
     scn = sub.add_parser("scenarios", help="list the built-in scenarios and presets")
     scn.set_defaults(func=cmd_scenarios)

@@ -69,10 +69,28 @@ class RunRequest:
     """How the distributed MPC's agents run: None in this process; otherwise an object whose
     ``build(goals, params, limits, solver)`` returns the controller (e.g. agents in processes
     of their own)."""
+    vehicle: str | tuple[str, ...] | None = None
+    """MuJoCo plant: the vehicle, a built-in name (``mjdmpc vehicles``) or an MJCF path, or one
+    per UAV; None: the scenario's ``vehicle`` keys, else the quadrotor."""
+    limits_from_vehicle: bool = False
+    """Lower the preset's vehicle limits to what the vehicles can follow (``--limits
+    from-vehicle``); otherwise the MuJoCo plant refuses limits they cannot follow."""
+
+    def fleet(self) -> list:
+        """The vehicle entry of each UAV (:func:`mjdmpc.sim.vehicles.fleet`)."""
+        from mjdmpc.sim import vehicles
+
+        chosen = self.vehicle if self.vehicle is not None else self.scenario.vehicles or None
+        return vehicles.fleet(chosen, self.scenario.n)
 
     def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
         p = presets.get(self.preset)
-        return self.scenario.apply(p.params_for(self.controller.value), p.limits)
+        params, limits = self.scenario.apply(p.params_for(self.controller.value), p.limits)
+        if self.limits_from_vehicle:
+            from mjdmpc.sim import vehicles
+
+            limits = vehicles.limits_for(self.fleet(), limits, params.T_c)
+        return params, limits
 
     @property
     def stem(self) -> str:
@@ -84,6 +102,11 @@ class RunRequest:
         stem = f"{self.scenario.name}-{self.controller.value}-{self.preset}-{plant}"
         if self.solver is not Solver.AUTO:
             stem += f"-{self.solver.value}"
+        names = sorted({e.name for e in self.fleet()}) if self.plant == "mujoco" else []
+        if names and names != ["quadrotor"]:
+            stem += "-" + "+".join(names)
+        if self.limits_from_vehicle:
+            stem += "-vehicle-limits"
         if self.disturbances is not None:
             key = repr((dataclasses.astuple(self.disturbances), self.seed)).encode()
             stem += f"-disturbed-{hashlib.sha1(key).hexdigest()[:6]}"
@@ -115,8 +138,10 @@ def make_plant(request: RunRequest, params: MPCParameters) -> Plant:
             scn.starts,
             scn.attitudes[:, 2],
             params.T_c,
+            model_path=[e.path for e in request.fleet()],
             disturbances=request.disturbances,
             rng=np.random.default_rng(request.seed),
+            limits=request.parameters()[1],
         )
     if request.plant.startswith("mavlink:") and len(request.plant) > len("mavlink:"):
         from mjdmpc.mavlink.plant import MavlinkPlant

@@ -3,6 +3,8 @@
 A scenario file::
 
     name = "crossing"              # optional, defaults to the file's stem
+    vehicle = "hexarotor"          # optional MuJoCo vehicle of every UAV: a built-in name
+                                   # (`mjdmpc vehicles`) or an MJCF path (relative to this file)
     [mpc]                          # optional overrides of controllers.parameters.MPCParameters
     N_p = 5
     [limits]                       # optional overrides of controllers.parameters.VehicleLimits
@@ -11,8 +13,10 @@ A scenario file::
     start = [0.0, 0.0, 0.0]        # ENU [m]
     goal = [20.0, 20.0, 20.0]      # ENU [m]
     attitude = [0.0, 0.0, 0.0]     # optional initial [phi, theta, psi] [rad]
+    vehicle = "nanoquad"           # optional, this UAV's vehicle (a mixed fleet)
 
-Overrides apply on top of the preset chosen on the command line.
+Overrides apply on top of the preset chosen on the command line; ``--vehicle`` on the command
+line overrides the file's vehicles.
 """
 
 from __future__ import annotations
@@ -60,6 +64,8 @@ class Scenario:
         mpc_overrides: MPCParameters fields to override on top of the preset.
         limit_overrides: VehicleLimits fields to override on top of the preset.
         source: the file it was read from, or "built-in".
+        vehicles: the MuJoCo vehicle of each UAV (built-in names or MJCF paths), or () for
+            the default.
     """
 
     name: str
@@ -69,6 +75,7 @@ class Scenario:
     mpc_overrides: dict[str, Any] = field(default_factory=dict)
     limit_overrides: dict[str, Any] = field(default_factory=dict)
     source: str = "built-in"
+    vehicles: tuple[str, ...] = ()
 
     @property
     def n(self) -> int:
@@ -120,8 +127,8 @@ def load(name_or_path: str | Path) -> Scenario:
     return load_file(path)
 
 
-_TOP_KEYS = {"name", "mpc", "limits", "agents"}
-_AGENT_KEYS = {"start", "goal", "attitude"}
+_TOP_KEYS = {"name", "mpc", "limits", "agents", "vehicle"}
+_AGENT_KEYS = {"start", "goal", "attitude", "vehicle"}
 
 
 def load_file(path: str | Path) -> Scenario:
@@ -160,7 +167,8 @@ def load_file(path: str | Path) -> Scenario:
         raise fail("agents", f"must be an array of tables ([[agents]]), got {agents!r}")
     if not agents:
         raise fail("agents", "no agents: give at least one [[agents]] table")
-    starts, goals, attitudes = [], [], []
+    fleet_vehicle = _vehicle(data, "vehicle", path, fail)
+    starts, goals, attitudes, vehicles = [], [], [], []
     for i, agent in enumerate(agents):
         where = f"agents[{i}]"
         unknown = sorted(set(agent) - _AGENT_KEYS)
@@ -172,6 +180,7 @@ def load_file(path: str | Path) -> Scenario:
         starts.append(_position(agent["start"], f"{where}.start", fail))
         goals.append(_position(agent["goal"], f"{where}.goal", fail))
         attitudes.append(_vector(agent.get("attitude", [0.0, 0.0, 0.0]), f"{where}.attitude", fail))
+        vehicles.append(_vehicle(agent, f"{where}.vehicle", path, fail) or fleet_vehicle)
     mpc = _overrides(data.get("mpc", {}), "mpc", MPCParameters, fail)
     limits = _overrides(data.get("limits", {}), "limits", VehicleLimits, fail)
     for section, cls, values in (("mpc", MPCParameters, mpc), ("limits", VehicleLimits, limits)):
@@ -180,7 +189,14 @@ def load_file(path: str | Path) -> Scenario:
         except ValueError as e:
             raise fail(section, str(e)) from e
     scenario = Scenario(
-        name, np.array(starts), np.array(goals), np.array(attitudes), mpc, limits, str(path)
+        name,
+        np.array(starts),
+        np.array(goals),
+        np.array(attitudes),
+        mpc,
+        limits,
+        str(path),
+        tuple(v or "quadrotor" for v in vehicles) if any(vehicles) else (),
     )
     for i, att in enumerate(scenario.attitudes):
         if abs(math.cos(att[1])) < 1e-3:
@@ -198,6 +214,31 @@ def load_file(path: str | Path) -> Scenario:
                 f"{scenario.starts[i].tolist()}, closer than D = {d_min} m",
             )
     return scenario
+
+
+def _vehicle(table: dict, where: str, path: Path, fail: Any) -> str | None:
+    """A ``vehicle`` key: a built-in name, or an MJCF path made absolute against the file's
+    folder; None when absent."""
+    key = where.rpartition(".")[2]
+    if key not in table:
+        return None
+    value = table[key]
+    if not isinstance(value, str) or not value:
+        raise fail(where, f"must be a built-in vehicle name or an MJCF path, got {value!r}")
+    from mjdmpc.sim import vehicles  # the MuJoCo side is imported only when a file names one
+
+    if value in vehicles.BUILTIN:
+        return value
+    candidate = Path(value).expanduser()
+    if not candidate.is_absolute():
+        candidate = path.parent / candidate
+    if not candidate.is_file():
+        raise fail(
+            where,
+            f"{value!r} is not a built-in vehicle ({', '.join(vehicles.BUILTIN)}) nor an MJCF "
+            f"file (looked for {candidate})",
+        )
+    return str(candidate.resolve())
 
 
 def _vector(value: Any, where: str, fail: Any) -> list[float]:

@@ -13,8 +13,9 @@ a margin of what the actuators give at hover thrust:
     s_yaw = min(1, sqrt(MARGIN_YAW * alpha_z  / (K_omega_z  * omega_max_z)))
 
 with ``alpha_rp`` the smaller of the roll and pitch accelerations and the reference gains in the
-denominators. Roll and pitch keep half their authority in reserve (they must never saturate);
-yaw may ask for twice its own (the allocation gives yaw up before roll and pitch, and yaw rate
+denominators. A full roll/pitch rate command from rest, the largest demand the rate loop makes in
+normal flight, may ask 80 % of the authority (roll and pitch must not saturate); yaw may ask
+for twice its own (the allocation gives yaw up before roll and pitch, and yaw rate
 commands are small). Vertical gains act on thrust directly and are kept; the vertical
 acceleration and tilt bounds follow the thrust-to-weight ratio. For the reference quadrotor
 ``s_rp = s_yaw = 1``: the derived gains are the defaults.
@@ -32,7 +33,7 @@ import numpy as np
 from controllers.vehicle.model import ALLOCATED_ROWS, FZ, TX, TY, VehicleModel
 from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
 
-MARGIN_RP = 0.5
+MARGIN_RP = 0.8
 """Share of the roll/pitch angular acceleration at hover that a full rate command may ask."""
 MARGIN_YAW = 2.0
 """Yaw angular acceleration a full yaw-rate command may ask, over what the actuators give."""

@@ -39,9 +39,11 @@ from mjdmpc.render.video import (
     check_video_request,
     frame_times,
 )
+from mjdmpc.sim import vehicles
 from mjdmpc.sim.scene import (
     MODEL_PATH,
     build_scene,
+    compile_vehicle,
     ground_height,
     uav_prefix,
     uav_root_bodies,
@@ -53,10 +55,21 @@ log = logging.getLogger(__name__)
 @functools.cache
 def vehicle_radius(model_path: Path = MODEL_PATH) -> float:
     """Radius of the vehicle model about its origin (m): the farthest bounding sphere of the
-    geoms of its top-level body (body 1; the scene checks that there is one)."""
-    model = mujoco.MjModel.from_xml_path(str(model_path))
-    mine = np.flatnonzero(model.geom_bodyid == 1)
+    geoms of its free body."""
+    model, body = compile_vehicle(model_path)
+    mine = np.flatnonzero(model.geom_bodyid == body)
     return float(np.max(np.linalg.norm(model.geom_pos[mine], axis=1) + model.geom_rbound[mine]))
+
+
+def run_vehicles(summary: dict[str, Any], n: int, vehicle: str | None = None) -> list[Path]:
+    """The MJCF of each of the run's n UAVs: ``vehicle`` when given, else those the run's MuJoCo
+    plant flew (its summary's ``vehicle_paths``), else the default quadrotor."""
+    if vehicle is not None:
+        return [e.path for e in vehicles.fleet(vehicle, n)]
+    flown = (summary.get("plant_summary") or {}).get("vehicle_paths")
+    if flown and len(flown) == n and all(Path(p).is_file() for p in flown):
+        return [Path(p) for p in flown]
+    return [MODEL_PATH] * n
 
 
 def _scaled(spec: mujoco.MjSpec, n: int, scale: float) -> None:
@@ -75,7 +88,10 @@ def _scaled(spec: mujoco.MjSpec, n: int, scale: float) -> None:
 
 
 def frames(
-    arrays: dict[str, np.ndarray], summary: dict[str, Any], request: VideoRequest
+    arrays: dict[str, np.ndarray],
+    summary: dict[str, Any],
+    request: VideoRequest,
+    vehicle: str | None = None,
 ) -> Iterator[np.ndarray]:
     """The video's frames, each (height, width, 3) uint8 RGB, in order.
 
@@ -83,6 +99,7 @@ def frames(
         arrays: The run's arrays (``Recorder.arrays()`` or ``recorder.load_run``).
         summary: The run's summary (``Run.summary()``).
         request: Frame size, rate, speed, camera and what is drawn.
+        vehicle: The vehicle drawn (a built-in name or an MJCF); None: the run's own.
 
     Raises:
         RunFileError: the run lacks what a video needs.
@@ -90,9 +107,10 @@ def frames(
     """
     play = playback(arrays, summary, request)
     colors = palette.colors(play.n)
-    spec = build_scene(MODEL_PATH, play.positions[0], np.zeros(play.n), colors)
+    paths = run_vehicles(summary, play.n, vehicle)
+    spec = build_scene(paths, play.positions[0], np.zeros(play.n), colors)
     fovy = float(spec.visual.global_.fovy)
-    radius = vehicle_radius()
+    radius = max(vehicle_radius(p) for p in set(paths))
     pad = max(play.D / 2.0, math.sqrt(3.0) * GOAL_HALF_M)
     cameras = camera_path(play, request, fovy, pad)
     mpp = metres_per_pixel(float(np.median(cameras.distance)), fovy, request.height)
@@ -106,7 +124,8 @@ def frames(
     roots = uav_root_bodies(model, play.n)
     i_pos = model.jnt_qposadr[model.body_jntadr[roots]][:, None] + np.arange(3)
     i_quat = i_pos[:, :1] + np.arange(3, 7)
-    markers = SceneMarkers(play, request, colors, sizes, feet_m=-ground_height(MODEL_PATH))
+    feet_m = -min(ground_height(p) for p in set(paths))
+    markers = SceneMarkers(play, request, colors, sizes, feet_m=feet_m)
     overlay = Overlay(play, markers.distances, request, colors, sizes.vehicle_scale)
     drawn_radius = sizes.vehicle_scale * radius
     focal_px = request.height / (2.0 * math.tan(math.radians(fovy) / 2.0))
@@ -140,8 +159,10 @@ def render_run(
     summary: dict[str, Any],
     request: VideoRequest,
     progress: bool = True,
+    vehicle: str | None = None,
 ) -> Path:
-    """Renders and encodes the run's video; everything is checked before the first frame.
+    """Renders and encodes the run's video (``vehicle``: as :func:`frames`); everything is
+    checked before the first frame.
 
     Returns:
         The video's path.
@@ -166,7 +187,7 @@ def render_run(
             disable=not progress,
         ) as bar,
     ):
-        for frame in frames(arrays, summary, request):
+        for frame in frames(arrays, summary, request, vehicle):
             writer.write(frame)
             bar.update()
     log.info("wrote %d frames to %s", writer.frames, request.path)
@@ -300,7 +321,7 @@ def cmd_render(args: argparse.Namespace) -> int:
     """
     arrays, summary = load_run_file(args.run_file)
     request = video_request_from_args(args, n_uavs=len(arrays["goals"]))
-    path = render_run(arrays, summary, request, progress=not args.quiet)
+    path = render_run(arrays, summary, request, progress=not args.quiet, vehicle=args.vehicle)
     print(f"saved {path}")
     return 0
 
@@ -314,6 +335,11 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     )
     parser.add_argument("run_file", type=Path, metavar="RUN_FILE", help="a saved run (.npz)")
     add_video_arguments(parser, required=True)
+    parser.add_argument(
+        "--vehicle",
+        metavar="PATH_OR_NAME",
+        help="draw this vehicle (a built-in name or an MJCF; default: the one the run flew)",
+    )
     parser.add_argument("--quiet", action="store_true", help="no progress bar")
     parser.set_defaults(func=cmd_render)
     return parser

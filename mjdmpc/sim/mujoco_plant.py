@@ -256,7 +256,7 @@ class MujocoVehicles:
                 "MuJoCo vehicles stand on the ground at z = 0 (start at z >= 0)"
             )
         self.n = len(starts)
-        entries = vehicle_entries(model_path, self.n)
+        entries = vehicles.fleet(model_path, self.n)
         paths = [e.path for e in entries]
         spec = build_scene(paths, starts, yaws, colors, timestep=rates.dt)
 
@@ -585,7 +585,7 @@ class MujocoPlant:
             UnflyableModelError: the model cannot fly.
             VehicleLimitsError: ``limits`` ask more than a vehicle can follow.
         """
-        paths = [e.path for e in vehicle_entries(model_path, len(starts))]
+        paths = [e.path for e in vehicles.fleet(model_path, len(starts))]
         dt = resolve_timestep(paths, f_inner, dt)
         self.rates = LoopRates(dt=dt, f_inner=f_inner, T_c=T_c)
         self.T_c = self.rates.T_c
@@ -706,20 +706,3 @@ class MujocoPlant:
             "tilt_max_deg": math.degrees(self._tilt_max),
             **self.vehicles.summary(),
         }
-
-
-def vehicle_entries(
-    model_path: Path | str | Sequence[Path | str], n: int
-) -> list[vehicles.VehicleEntry]:
-    """One vehicle entry per UAV from a name or path, or one per UAV.
-
-    Raises:
-        VehicleFileError: an unknown name or a missing file.
-        ValueError: a sequence whose length is not ``n``.
-    """
-    if isinstance(model_path, str | Path):
-        return [vehicles.resolve(model_path)] * n
-    entries = [vehicles.resolve(p) for p in model_path]
-    if len(entries) != n:
-        raise ValueError(f"need one vehicle per start ({n}), got {len(entries)}")
-    return entries

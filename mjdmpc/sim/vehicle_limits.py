@@ -4,8 +4,8 @@ The MPC moves its body-velocity input by at most ``dv_max`` per step; the veloci
 such a ramp of ``a`` m/s^2 about ``a / K_v_xy`` behind (the lag of its proportional term), and a
 lag beyond :data:`LAG_MAX` leaves the MPC's predictions far from the flight (the quadrotor's
 1.25 m/s^2 ramps lag 0.36 m/s, measured 0.4 m/s RMS). The ramp also needs its acceleration
-within the loop's bounds, and the top speed (``sqrt(3) v_max`` in the world, any attitude)
-within what thrust at the tilt bound holds against the drag.
+within the loop's bounds with a reserve, and the top speed (``sqrt(3) v_max`` in the world,
+any attitude) within what thrust at the tilt bound holds against the drag.
 """
 
 from __future__ import annotations
@@ -20,6 +20,12 @@ from controllers.vehicle.tuning import Tuning
 
 LAG_MAX = 0.5
 """Largest velocity lag behind the MPC's steepest ramp (m/s)."""
+
+
+ACCEL_RESERVE = 1.5
+"""The loops' acceleration bounds over the steepest ramp they follow: a third is kept for the
+loop's own corrections (a vehicle whose bound the ramp uses up lags further behind at each
+correction; the quadrotor's 4 m/s^2 bound is 3.2 times its 1.25 m/s^2 ramps)."""
 
 
 class VehicleLimitsError(ValueError):
@@ -39,15 +45,31 @@ class Capability:
     """Largest steady world speed at the tilt bound against the drag (m/s)."""
     yaw_rate_max: float
     """The loops' yaw-rate bound (rad/s)."""
+    why: str = ""
+    """What sets ``a_ramp_max``, with its numbers."""
 
 
 def capability(name: str, tuning: Tuning, m: float, g: float, c_d: float) -> Capability:
     """What the vehicle ``name`` with these gains, mass (kg), gravity and drag (N s/m) follows."""
     gains = tuning.gains
-    a_ramp = min(LAG_MAX * gains.K_v_xy, gains.a_max_xy / math.sqrt(2.0), gains.a_max_z)
+    alpha = float(min(tuning.authority.alpha_max[:2]))
+    bounds = {
+        LAG_MAX * gains.K_v_xy: (
+            f"a lag of {LAG_MAX} m/s at K_v_xy = {gains.K_v_xy:.3g} 1/s, the bandwidth its "
+            f"roll/pitch authority of {alpha:.3g} rad/s^2 allows"
+        ),
+        gains.a_max_xy / (math.sqrt(2.0) * ACCEL_RESERVE): (
+            f"its horizontal acceleration bound {gains.a_max_xy:.3g} m/s^2 with a reserve"
+        ),
+        gains.a_max_z / ACCEL_RESERVE: (
+            f"its vertical acceleration bound {gains.a_max_z:.3g} m/s^2 with a reserve "
+            f"(thrust-to-weight {tuning.authority.twr:.3g})"
+        ),
+    }
+    a_ramp = min(bounds)
     a_hold = min(gains.a_max_xy, g * math.tan(gains.tilt_max))
     speed = math.inf if c_d == 0.0 else m * a_hold / c_d
-    return Capability(name, a_ramp, speed, gains.omega_max_z)
+    return Capability(name, a_ramp, speed, gains.omega_max_z, bounds[a_ramp])
 
 
 def ramp(limits: VehicleLimits, T_c: float) -> float:
@@ -69,8 +91,7 @@ def check(limits: VehicleLimits, T_c: float, capabilities: Sequence[Capability])
         if a > cap.a_ramp_max * (1.0 + 1e-9):
             raise VehicleLimitsError(
                 f"{where}: dv_max = {limits.dv_max:g} ({a:.3g} m/s^2 per axis) is above the "
-                f"{cap.a_ramp_max:.3g} m/s^2 its loops follow within {LAG_MAX} m/s (its "
-                "actuators' angular authority sets the loop bandwidth)" + hint
+                f"{cap.a_ramp_max:.3g} m/s^2 ramp its loops follow ({cap.why})" + hint
             )
         world = math.sqrt(3.0) * limits.v_max
         if world > cap.speed_max:

@@ -8,11 +8,17 @@ carries an explicit tuning.
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
-from controllers.vehicle.velocity_loops import VelocityLoopGains
-from mjdmpc.sim.scene import MODEL_DIR, MODEL_PATH, VehicleFileError
+from controllers.parameters import VehicleLimits
+from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.tuning import Tuning, derive_gains
+from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
+from mjdmpc.sim import vehicle_limits
+from mjdmpc.sim.scene import MODEL_DIR, MODEL_PATH, VehicleFileError, compile_vehicle
 
 
 @dataclass(frozen=True)
@@ -70,3 +76,52 @@ def resolve(name_or_path: str | Path | None) -> VehicleEntry:
             f"unknown vehicle {key!r}: not a built-in ({', '.join(BUILTIN)}) nor an MJCF file"
         )
     return VehicleEntry(path.stem, path.resolve(), f"MJCF {path}")
+
+
+def fleet(vehicle: str | Path | Sequence[str | Path] | None, n: int) -> list[VehicleEntry]:
+    """One entry per UAV: ``vehicle`` for all, or one per UAV (None: the default).
+
+    Raises:
+        VehicleFileError: an unknown name or a missing file.
+        ValueError: a sequence whose length is not ``n``.
+    """
+    if vehicle is None or isinstance(vehicle, str | Path):
+        return [resolve(vehicle)] * n
+    entries = [resolve(v) for v in vehicle]
+    if len(entries) != n:
+        raise ValueError(f"need one vehicle per UAV ({n}), got {len(entries)}")
+    return entries
+
+
+def tuning_of(entry: VehicleEntry, rates: LoopRates | None = None) -> tuple[VehicleModel, Tuning]:
+    """The vehicle's nominal model and its derived tuning, with the entry's explicit gains in
+    place of the derived ones where it has them.
+
+    Raises:
+        VehicleFileError, UnflyableModelError: a model that cannot be read or cannot fly.
+    """
+    model, body = compile_vehicle(entry.path)
+    vehicle = VehicleModel.from_mujoco(model, model.body(body).name)
+    tuning = derive_gains(vehicle, rates)
+    if entry.gains is not None:
+        tuning = dataclasses.replace(tuning, gains=entry.gains)
+    return vehicle, tuning
+
+
+def capabilities(
+    entries: Sequence[VehicleEntry], c_d_ref: float = 0.25, m_ref: float = 1.2
+) -> list[vehicle_limits.Capability]:
+    """What each distinct vehicle of ``entries`` follows behind its loops (100 Hz), with the
+    still-air drag ``c_d_ref`` of an ``m_ref`` vehicle scaled by its mass."""
+    out = []
+    for entry in {e.path: e for e in entries}.values():
+        vehicle, tuning = tuning_of(entry)
+        c_d = c_d_ref * vehicle.m / m_ref
+        out.append(vehicle_limits.capability(entry.name, tuning, vehicle.m, vehicle.g, c_d))
+    return out
+
+
+def limits_for(entries: Sequence[VehicleEntry], limits: VehicleLimits, T_c: float) -> VehicleLimits:
+    """``limits`` lowered to what every vehicle of the fleet can follow (``--limits
+    from-vehicle``)."""
+    return vehicle_limits.derive(limits, T_c, capabilities(entries))
