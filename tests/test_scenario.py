@@ -153,3 +153,46 @@ def test_singular_initial_pitch(tmp_path):
     text = "[[agents]]\nstart = [0, 0, 0]\ngoal = [1, 1, 1]\nattitude = [0, 1.5707963, 0]"
     with pytest.raises(ScenarioError, match=r"agents\[0\]\.attitude: pitch"):
         scenario.load(write(tmp_path, text))
+
+
+TWO_AGENTS = """
+[[agents]]
+start = [0.0, 0.0, 0.0]
+goal = [5.0, 0.0, 5.0]
+{first}
+[[agents]]
+start = [10.0, 0.0, 0.0]
+goal = [0.0, 5.0, 5.0]
+{second}
+"""
+
+
+def test_vehicle_keys_top_level_and_per_agent(tmp_path):
+    model = tmp_path / "models" / "mine.xml"
+    model.parent.mkdir()
+    model.write_text("<mujoco/>")  # only its existence is checked here
+    path = tmp_path / "fleet.toml"
+    path.write_text(
+        'vehicle = "hexarotor"\n'
+        + TWO_AGENTS.format(first='vehicle = "models/mine.xml"', second="")
+    )
+    scn = scenario.load(path)
+    assert scn.vehicles == (str(model.resolve()), "hexarotor")
+    path.write_text(TWO_AGENTS.format(first="", second=""))
+    assert scenario.load(path).vehicles == ()
+    path.write_text(TWO_AGENTS.format(first="", second='vehicle = "nanoquad"'))
+    assert scenario.load(path).vehicles == ("quadrotor", "nanoquad")
+
+
+@pytest.mark.parametrize(
+    ("line", "field", "match"),
+    [
+        ('vehicle = "nope.xml"', "vehicle", r"'nope.xml' is not a built-in vehicle .*looked for"),
+        ("vehicle = 3", "vehicle", "must be a built-in vehicle name or an MJCF path"),
+    ],
+)
+def test_bad_vehicle_keys(tmp_path, line, field, match):
+    path = tmp_path / "bad.toml"
+    path.write_text(line + "\n" + TWO_AGENTS.format(first="", second=""))
+    with pytest.raises(ScenarioError, match=rf"bad.toml: {field}: {match}"):
+        scenario.load(path)
