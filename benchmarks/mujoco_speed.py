@@ -5,6 +5,11 @@ rendering and splits the wall time into the MPC (controller steps), the physics 
 and the rest of the plant (velocity loops, allocation, measurements, checks).
 
     python benchmarks/mujoco_speed.py [--n 5] [--controller distributed] [--preset safe]
+        [--vehicle NAME_OR_PATH] [--classes]
+
+``--classes`` flies the case once per built-in vehicle (and once as a mixed fleet of them, in
+turn) and prints the real-time factor of each, so that a heavier model's cost shows: the whole
+run, the plant alone (physics, loops, allocation, checks) and the physics alone.
 """
 
 from __future__ import annotations
@@ -17,6 +22,7 @@ import numpy as np
 
 from mjdmpc import runner, scenario
 from mjdmpc.runner import ControllerKind, RunRequest
+from mjdmpc.sim import vehicles
 
 
 def main() -> None:
@@ -24,7 +30,12 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=5)
     ap.add_argument("--controller", default="distributed")
     ap.add_argument("--preset", default="safe")
+    ap.add_argument("--vehicle", default=None, help="a built-in name or an MJCF (default: quad)")
+    ap.add_argument("--classes", action="store_true", help="one row per vehicle class")
     args = ap.parse_args()
+    if args.classes:
+        classes(args)
+        return
 
     physics = [0.0]
     mj_step = mujoco.mj_step
@@ -51,6 +62,7 @@ def main() -> None:
         args.preset,
         "mujoco",
         t_max=40.0,
+        vehicle=args.vehicle,
     )
     t0 = time.perf_counter()
     run = runner.execute(req, progress=False)
@@ -82,6 +94,55 @@ def main() -> None:
         f"{st['max'] * 1e3:.0f} ms; reached {s['reached']}, flight {s['flight_time_s']:.2f} s, "
         f"min separation {s['min_separation_m']:.3f} m"
     )
+
+
+def classes(args: argparse.Namespace) -> None:
+    """Print one row per vehicle class: real-time factors of the run, plant and physics."""
+    physics = [0.0]
+    mj_step = mujoco.mj_step
+
+    def timed_step(*a):
+        t0 = time.perf_counter()
+        mj_step(*a)
+        physics[0] += time.perf_counter() - t0
+
+    names = list(vehicles.BUILTIN)
+    fleets = {name: name for name in names}
+    fleets["mixed"] = tuple(names[i % len(names)] for i in range(args.n))
+    print(f"paper-{args.n} {args.controller} ({args.preset}) on MuJoCo, one row per vehicle class")
+    print(
+        f"{'vehicle':10} {'act.':>4} {'dt [ms]':>7} {'sim [s]':>7} {'wall [s]':>8} "
+        f"{'run':>6} {'plant':>6} {'physics':>7}  flight, separation"
+    )
+    mujoco.mj_step = timed_step
+    try:
+        for label, fleet in fleets.items():
+            physics[0] = 0.0
+            req = RunRequest(
+                scenario.paper_scenario(args.n),
+                ControllerKind(args.controller),
+                args.preset,
+                "mujoco",
+                t_max=40.0,
+                vehicle=fleet,
+            )
+            t0 = time.perf_counter()
+            run = runner.execute(req, progress=False)
+            wall = time.perf_counter() - t0
+            s = run.summary()
+            p = s["plant_summary"]
+            sim = s["duration_s"]
+            acts = sorted({vehicles.tuning_of(e)[0].n_act for e in req.fleet()})
+            flight = "-" if s["flight_time_s"] is None else f"{s['flight_time_s']:.2f} s"
+            sep = "-" if s["min_separation_m"] is None else f"{s['min_separation_m']:.3f} m"
+            print(
+                f"{label:10} {'/'.join(map(str, acts)):>4} {p['physics_dt_s'] * 1e3:7.2f} "
+                f"{sim:7.1f} {wall:8.2f} {sim / wall:5.1f}x {sim / p['wall_time_s']:5.0f}x "
+                f"{sim / physics[0]:6.0f}x  {flight}, {sep}"
+                + (f" ({s['error']})" if s["error"] else "")
+            )
+    finally:
+        mujoco.mj_step = mj_step
 
 
 if __name__ == "__main__":

@@ -15,13 +15,14 @@ import pytest
 
 from controllers.vehicle.allocation import ControlAllocator
 from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.tuning import derive_gains
 from controllers.vehicle.velocity_loops import (
     LoopRates,
     VelocityLoopController,
     VelocityLoopGains,
     yaw_of,
 )
-from tests.test_vehicle_model import MODEL_NAMES, models
+from tests.test_vehicle_model import MODEL_NAMES, SINGLE_SITE_XML, models
 
 
 @dataclass
@@ -235,3 +236,30 @@ def test_vertical_acceleration_limit_must_leave_thrust_positive():
     vehicle = VehicleModel.from_mujoco(model, root)
     with pytest.raises(ValueError, match="a_max_z must be below g"):
         VelocityLoopController(vehicle, 1, VelocityLoopGains(a_max_z=10.0))
+
+
+def test_derived_gains_slow_the_cascade_in_time_by_s():
+    """Theory (controllers/vehicle/tuning.py): scaling every horizontal bandwidth by s and the
+    integral gain by s^2 makes the horizontal response the reference's, slowed by 1/s. The
+    single-site model with a tenth of its roll/pitch moment range has a tenth of the angular
+    acceleration, so s = sqrt(0.8 alpha / 80); a small U step (no acceleration limit) then
+    follows v_weak(t) = v_ref(s t)."""
+    strong_model = mujoco.MjModel.from_xml_string(SINGLE_SITE_XML)
+    weak_model = mujoco.MjModel.from_xml_string(
+        SINGLE_SITE_XML.replace(
+            'gear="0 0 0 1 0 0" ctrlrange="-1 1"', 'gear="0 0 0 1 0 0" ctrlrange="-0.1 0.1"'
+        ).replace('gear="0 0 0 0 1 0" ctrlrange="-1 1"', 'gear="0 0 0 0 1 0" ctrlrange="-0.1 0.1"')
+    )
+    strong = derive_gains(VehicleModel.from_mujoco(strong_model, "craft"))
+    weak = derive_gains(VehicleModel.from_mujoco(weak_model, "craft"))
+    assert strong.s_rp == 1.0
+    alpha = min(weak.authority.alpha_max[:2])
+    assert alpha == pytest.approx(0.1 / VehicleModel.from_mujoco(weak_model, "craft").J[0, 0])
+    s = weak.s_rp
+    assert s == pytest.approx(np.sqrt(0.8 * alpha / 80.0)) and 0.3 < s < 0.7
+    step = np.array([0.3, 0.0, 0.0])
+    ref = fly(strong_model, "craft", 4.0, step, gains=strong.gains)
+    slow = fly(weak_model, "craft", 4.0 / s, step, gains=weak.gains)
+    v_slow_at = np.interp(ref.t / s, slow.t, slow.v[:, 0])
+    np.testing.assert_allclose(v_slow_at / 0.3, ref.v[:, 0] / 0.3, atol=0.02)  # measured 0.007
+    assert np.all(np.abs(slow.ctrl[:, 1:3]) < 0.1 - 1e-9)  # roll/pitch never saturate
