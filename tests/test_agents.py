@@ -7,6 +7,7 @@ import dataclasses
 import json
 import math
 import os
+import random
 import signal
 import socket
 import subprocess
@@ -20,6 +21,7 @@ import pytest
 
 from mjdmpc import runner, scenario
 from mjdmpc.agents import codec, faults, stale, transport
+from mjdmpc.agents.mailbox import Mailbox
 from mjdmpc.agents.proxy import AgentCrashed, AgentsNotReady, ProcessAgents
 from mjdmpc.agents.settings import Clock, Launch, TeamSettings
 
@@ -27,13 +29,11 @@ T_C = 0.2
 
 
 def free_port_block(size: int) -> int:
-    """A base port with ``size`` free TCP ports above it on 127.0.0.1."""
+    """A base port with ``size`` free TCP ports above it on 127.0.0.1, below the ephemeral
+    range (where the mesh's own outgoing connections take their ports)."""
+    rng = random.Random(os.getpid() ^ time.monotonic_ns())
     for _ in range(200):
-        with socket.socket() as s:
-            s.bind(("127.0.0.1", 0))
-            base = s.getsockname()[1]
-        if base + size >= 65000:
-            continue
+        base = rng.randrange(20000, 32000 - size)
         socks = []
         try:
             for p in range(base, base + size):
@@ -96,6 +96,25 @@ def test_stale_prediction_is_shifted_held_and_widened():
     near = stale.widened(own, own + [0.2, 0, 0], 5.0)  # never pushed through the agent
     assert np.all(near[:, 0] > own[:, 0])
     assert np.array_equal(stale.as_seen(own, other, 0, T_C, 2.5, False), other)
+
+
+def test_lockstep_mailbox_delivers_by_simulated_arrival():
+    f = faults.FaultSettings(delay_s=0.05)  # longer than a 40 ms round
+    box = Mailbox(0, Clock.LOCKSTEP, f, T_C, 0.04)
+    x = np.zeros((8, 3))
+    box.receive(codec.Prediction(1, 3, 2, x + 1, 0.5, False))
+    box.receive(codec.Prediction(1, 3, 2, x + 1, 0.5, True))  # its last of step 3
+    box.receive(codec.Prediction(1, 4, 0, x + 2, 1.0, False))
+    assert box.wait_round(4, 1, [1], time.monotonic() + 1.0)
+    used = box.inbox(4, 1)[1]  # (4, 0) arrives 10 ms after round 1 starts: step 3's plan
+    assert used.pred.step == 3 and used.pred.final and used.age_steps == 1 and not used.fresh
+    used = box.inbox(4, 2)[1]
+    assert (used.pred.step, used.pred.round, used.age_steps) == (4, 0, 0)
+    assert not used.fresh  # round 2 wants round 1's message
+    c = box.take_counts()
+    assert (c.delivered, c.late, c.lost, c.stale_used, c.max_age_s) == (0, 2, 0, 2, T_C)
+    assert not box.wait_round(4, 2, [1], time.monotonic() + 0.05)  # (4, 1) never comes
+    box.close()
 
 
 def test_zenoh_config_has_no_scouting_and_only_given_endpoints():

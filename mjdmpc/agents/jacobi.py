@@ -90,8 +90,10 @@ class AgentSolver:
 
     def _solve_native(self, near: list[PredictionMessage]) -> AgentSolution:
         a, p = self.agent, self.params
-        shared = np.array([m.positions[: p.N_D] for m in near]).reshape(len(near), p.N_D, 3)
-        rows, yaw = a.view(shared)
+        if near:
+            rows, yaw = a.view(np.array([m.positions[: p.N_D] for m in near]))
+        else:  # what view() gives for no neighbours (it takes at least one)
+            rows, yaw = np.zeros((0, p.N_D, 3)), safe_parameters.yaw_weight(p, formation=False)
         guess = a.u_prev if a.warm is None else a.warm[0]
         lb, ub = self._bounds
         batch = self.native.solve(

@@ -2,8 +2,10 @@
 
 Each agent runs as ``python -m mjdmpc.agents SCENARIO --id I ...`` (the ``mjdmpc agent``
 command), its output in a log file of its own. On Linux a child is killed with its parent
-(``PR_SET_PDEATHSIG``), so a plant that dies leaves no agent behind; :meth:`AgentProcesses.stop`
-ends them in order: asked to stop over Zenoh, then SIGTERM, then SIGKILL.
+(``PR_SET_PDEATHSIG``), so a plant that dies leaves no agent behind, and a child ignores
+SIGINT (a Ctrl-C reaches the whole process group; the plant finishes its step and ends them).
+:meth:`AgentProcesses.stop` ends them in order: asked to stop over Zenoh, then SIGTERM, then
+SIGKILL.
 """
 
 from __future__ import annotations
@@ -26,6 +28,9 @@ PR_SET_PDEATHSIG = 1
 
 
 def _die_with_parent() -> None:  # runs in the child between fork and exec
+    # Ctrl-C in the terminal reaches the whole process group: the plant ends its run after
+    # the step in progress and then stops the agents, which must not die first.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     try:
         libc = ctypes.CDLL("libc.so.6", use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGKILL)

@@ -52,6 +52,7 @@ class AgentNode:
         self.n = len(goals)
         self.keys = settings.keys
         self.solver = AgentSolver(index, goals, params, limits, Solver(settings.solver))
+        self._warm_up(goals)
         self.round_s = settings.round_length(params)
         self.v_stale = settings.stale_speed(limits)
         self.digest = digest(settings, np.asarray(goals, dtype=float), params, limits)
@@ -63,6 +64,17 @@ class AgentNode:
         self._started = threading.Event()
         self._stop = threading.Event()
         self._session = None
+
+    def _warm_up(self, goals: np.ndarray) -> None:
+        """One throw-away solve, so that the first step does not pay for loading the solver
+        (which would make the first rounds late on the realtime clock)."""
+        if self.n < 2:
+            return
+        w = AgentSolver(self.index, goals, self.params, self.limits, Solver(self.settings.solver))
+        state = np.zeros(6)
+        state[:3] = np.asarray(goals, dtype=float)[self.index] - [3.0, 0.0, 0.0]
+        own = w.begin(state)
+        w.iterate({(self.index + 1) % self.n: own + [3.0, 0.0, 0.0]})
 
     def run(self) -> None:
         """Serves until the plant says stop.

@@ -274,17 +274,17 @@ class AgentTeamController:
         return self._record(k, t, alive, got, time.perf_counter() - t_start)
 
     def _collect(self, k: int, alive: list[int], deadline: float, wait_all: bool = True):
+        """The inputs of step ``k`` that came by the monotonic ``deadline`` (lockstep: all of
+        them, or InputTimeout)."""
         while True:
             with self._cond:
-                got = {i: self._inputs.pop((i, k)) for i in alive if (i, k) in self._inputs}
-                for i, body in got.items():
-                    self._inputs[(i, k)] = body
-                if len(got) == len(alive):
-                    break
+                got = {i: self._inputs[(i, k)] for i in alive if (i, k) in self._inputs}
                 left = deadline - time.monotonic()
-                if left <= 0:
-                    break
-                self._cond.wait(timeout=min(left, POLL_S))
+                if len(got) < len(alive) and left > 0:
+                    self._cond.wait(timeout=min(left, POLL_S))
+                    got = None
+            if got is not None:
+                break
             self._check_processes(f"during step {k}")
         if len(got) < len(alive) and wait_all:
             missing = sorted(set(alive) - set(got))
@@ -293,11 +293,17 @@ class AgentTeamController:
                 f"{self.settings.step_timeout_s:g} s"
             )
         with self._cond:
-            for i in got:
-                self._inputs.pop((i, k), None)
-            for key in [key for key in self._inputs if key[1] < k]:
-                del self._inputs[key]  # realtime: inputs that came after their step
+            for key in [key for key in self._inputs if key[1] <= k]:
+                body = self._inputs.pop(key)
+                if key[1] < k:  # realtime: an input that came after its step; keep its counts
+                    self._amend(key[1], key[0], body)
         return got
+
+    def _amend(self, step: int, i: int, body: dict) -> None:
+        links = int(self.records.rows["alive"][step].sum()) - 1
+        counts = {name: body[name] for name in COUNTED}
+        counts["sent"] = body["sent"] * links
+        self.records.amend(step, i, counts)
 
     def _record(self, k, t, alive, got, wall_s) -> ControllerStep:
         n = self.n

@@ -30,6 +30,13 @@ class MessageRecord:
             self.rows.setdefault(name, []).append(np.asarray(row))
         self.late_inputs.append(late_inputs)
 
+    def amend(self, step: int, i: int, counts: dict[str, float]) -> None:
+        """Adds the counts of agent i's input for ``step`` that came after its step ended."""
+        if step >= len(self.t):
+            return
+        for name, value in counts.items():
+            self.rows[name][step][i] += value
+
     def arrays(self) -> dict[str, np.ndarray]:
         """``t`` (K,) [s], each count (K, n), ``late_inputs`` (K,)."""
         out = {"t": np.asarray(self.t, dtype=float)}
