@@ -1,15 +1,26 @@
 """The fast Gauss-Newton path against the IPOPT reference on the same agent problems."""
 
+import dataclasses
+
 import casadi as ca
 import numpy as np
 import pytest
 
-from controllers.mpc import formulation
+from controllers.mpc import formulation, safe_parameters
 from controllers.mpc.agent_problem import AgentProblem
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solvers.gauss_newton import BoxGaussNewton
 from controllers.solvers.nlp import Solver
 from mjdmpc import presets
+
+
+def box_problem_params(preset: str) -> MPCParameters:
+    """The preset's agent parameters as the box-bounded Gauss-Newton solves them: the safe
+    preset's hard half-planes (tests/test_safety.py) left out, its levelling terms kept."""
+    p = presets.get(preset).mpc
+    if safe_parameters.half_planes(p):
+        p = dataclasses.replace(p, separation=safe_parameters.Separation.PENALTY)
+    return p
 
 
 def random_case(rng, params, n_neighbours):
@@ -30,7 +41,7 @@ def test_gauss_newton_agrees_with_ipopt_without_neighbours(preset):
 
     Tolerance 1e-5: the cost is flat in the body rates P, Q (they move the position only
     through the attitude), where both solvers stop within ~1e-6 of each other."""
-    p = presets.get(preset).mpc
+    p = box_problem_params(preset)
     lim = VehicleLimits()
     fast = AgentProblem(p, lim, 0, solver=Solver.GAUSS_NEWTON)
     ref = AgentProblem(p, lim, 0, solver=Solver.IPOPT)
@@ -50,7 +61,7 @@ def test_gauss_newton_matches_ipopt_with_neighbours(preset):
     stop at different local optima: on at least 85 % of random cases they agree to 1e-5, and
     every point the fast path returns is a local minimum (no feasible point nearby is
     better)."""
-    p = presets.get(preset).mpc
+    p = box_problem_params(preset)
     lim = VehicleLimits()
     fast = AgentProblem(p, lim, 4, solver=Solver.GAUSS_NEWTON)
     ref = AgentProblem(p, lim, 4, solver=Solver.IPOPT)
@@ -105,7 +116,7 @@ def test_fast_and_reference_paths_fly_the_same_closed_loop(preset, n):
 
     s = paper_scenario(n)
     p = presets.get(preset)
-    params = p.params_for("distributed")
+    params = box_problem_params(preset)
     out = []
     for solver in (Solver.IPOPT, Solver.GAUSS_NEWTON, Solver.NATIVE):
         ctrl = DistributedMPC(s.goals, params, p.limits, solver=solver)

@@ -10,7 +10,7 @@ from controllers.solvers import gauss_newton_native, native
 from controllers.solvers.gauss_newton_native import NativeGaussNewton
 from controllers.solvers.nlp import Solver
 from mjdmpc import presets
-from tests.test_gauss_newton import assert_local_minimum, random_case
+from tests.test_gauss_newton import assert_local_minimum, box_problem_params, random_case
 
 LIMITS = VehicleLimits()
 
@@ -31,7 +31,7 @@ def test_native_solver_takes_the_python_solvers_iterates(preset, n_neighbours):
     points to rounding (1e-8) and the same verdict (converged or handed over) on random
     problems; the cost it reports is the CasADi formulation's ||r||^2 at its point (the C
     assembly of eq. 18 checked independently)."""
-    p = presets.get(preset).mpc
+    p = box_problem_params(preset)
     python = AgentProblem(p, LIMITS, n_neighbours, solver=Solver.GAUSS_NEWTON)
     x0, goal, u_prev, lb, ub, others = batch(p, n_neighbours, 100, seed=12)
     solver = NativeGaussNewton(p, finish_max_iter=0)
@@ -50,7 +50,7 @@ def test_native_solver_takes_the_python_solvers_iterates(preset, n_neighbours):
 
 def test_native_solver_agrees_with_ipopt_and_stops_at_local_minima():
     """Against the reference directly (as tests/test_gauss_newton.py does for Python)."""
-    p = presets.get("safe").mpc
+    p = box_problem_params("safe")
     ref = AgentProblem(p, LIMITS, 4, solver=Solver.IPOPT)
     x0, goal, u_prev, lb, ub, others = batch(p, 4, 100, seed=13)
     sol = NativeGaussNewton(p).solve(x0, goal, u_prev, lb, ub, u_prev, others)
@@ -70,7 +70,7 @@ def test_the_finishing_stage_reaches_ipopts_point_where_gauss_newton_stops_short
     unconverged (a collision term about to switch on): the finishing stage converges on at
     least 80 % of them, each time to the point IPOPT reaches from the same iterate (1e-5) and
     a local minimum; where Gauss-Newton converged it changes nothing."""
-    p = presets.get(preset).mpc
+    p = box_problem_params(preset)
     x0, goal, u_prev, lb, ub, others = batch(p, 4, 1000, seed=21)
     plain = NativeGaussNewton(p, finish_max_iter=0).solve(x0, goal, u_prev, lb, ub, u_prev, others)
     full = NativeGaussNewton(p).solve(x0, goal, u_prev, lb, ub, u_prev, others)
@@ -90,7 +90,7 @@ def test_the_finishing_stage_reaches_ipopts_point_where_gauss_newton_stops_short
 def test_a_batch_of_mixed_neighbour_counts_equals_each_problem_alone():
     """Agents with 0, 1, 4 and 20 neighbours in one call, over two threads: each result is
     bit-identical to solving that agent alone on one thread."""
-    p = presets.get("safe").mpc
+    p = box_problem_params("safe")
     rng = np.random.default_rng(5)
     cases = [random_case(rng, p, k) for k in (0, 1, 4, 20, 4, 0, 1, 20, 3)]
     x0, goal, u_prev = (np.array([c[i] for c in cases]) for i in range(3))
@@ -108,7 +108,7 @@ def test_a_batch_of_mixed_neighbour_counts_equals_each_problem_alone():
 
 @pytest.mark.parametrize("preset", sorted(presets.PRESETS))
 def test_native_prediction_is_the_formulations(preset):
-    p = presets.get(preset).mpc
+    p = box_problem_params(preset)
     rng = np.random.default_rng(3)
     x0 = np.c_[rng.uniform(-5, 5, (20, 3)), rng.uniform(-0.3, 0.3, (20, 3))]
     u = rng.uniform(-1, 1, (20, 6)) * LIMITS.u_max
@@ -165,7 +165,7 @@ def test_teams_take_the_same_inputs_from_the_compiled_and_the_python_solver(cls)
     p = presets.get("safe")
     inputs = []
     for solver in (Solver.GAUSS_NEWTON, Solver.NATIVE):
-        ctrl = ctrl_cls(s.goals, p.mpc, p.limits, solver=solver)
+        ctrl = ctrl_cls(s.goals, box_problem_params("safe"), p.limits, solver=solver)
         plant = KinematicPlant(s.initial_state(), p.mpc.T_c)
         state, us = plant.reset(), []
         for _ in range(10):

@@ -7,6 +7,7 @@ from controllers.mpc import neighbours
 from controllers.mpc.distributed import SLOT_CAP, DistributedMPC, PredictionMessage
 from controllers.parameters import MPCParameters, VehicleLimits
 from mjdmpc import presets
+from tests.test_gauss_newton import box_problem_params
 
 
 def test_grid_search_equals_all_pairs():
@@ -109,7 +110,7 @@ def test_the_ipopt_finish_of_a_large_team_keeps_only_the_neighbours_it_can_reach
     from controllers.mpc.distributed import AgentRequest
 
     preset = presets.get("safe")
-    p, lim = preset.mpc, preset.limits
+    p, lim = box_problem_params("safe"), preset.limits  # position rows: the collision term
     ctrl = DistributedMPC(np.zeros((20, 3)), p, lim)
     rng = np.random.default_rng(6)
     state = np.r_[0.0, 0.0, 5.0, 0.05, -0.1, 0.2]

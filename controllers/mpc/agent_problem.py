@@ -5,7 +5,7 @@ subject to |u| <= u_max, |Delta u| <= du_max
 
 With :class:`controllers.mpc.safe_parameters.SafeMPCParameters` the cost also carries the
 levelling terms (w_att on roll and pitch, w_omega on the body rates), and with half-plane
-separation G_D is replaced by the hard constraints n_jk' X_k >= b_jk, each with a slack
+separation G_D is joined by the hard constraints n_jk' X_k >= b_jk, each with a slack
 s >= 0 priced w_slack per metre (an exact penalty: used only where no input meets them).
 
 The problem sees only the agent's own state, goal and previous input, plus the positions its
@@ -47,8 +47,9 @@ class AgentProblem:
 
     Parameter vector: [x0 (6), goal (3), u_prev (6), neighbours (K x 3 N_D), active (K)],
     then with the levelling terms sqrt(w_R,i), the agent's yaw-rate weight of this step;
-    with half-plane separation the neighbour rows are planes (K x 4 N_D) and IPOPT's decision
-    vector carries one slack per plane after the moves.
+    with half-plane separation each neighbour's row holds, per step, its position and then
+    its plane (K x 7 N_D), and IPOPT's decision vector carries one slack per plane after the
+    moves.
     """
 
     def __init__(
@@ -62,7 +63,7 @@ class AgentProblem:
         self.params, self.limits, self.n_neighbours = params, limits, n_neighbours
         nk = n_neighbours
         self.half_planes = planes = safe_parameters.half_planes(params)
-        self.row = 4 if planes else 3
+        self.row = 7 if planes else 3
         w = ca.SX.sym("u", kinematics.NU * params.N_c)
         x0 = ca.SX.sym("x0", kinematics.NX)
         goal = ca.SX.sym("goal", 3)
@@ -83,8 +84,13 @@ class AgentProblem:
             r.append(formulation.attitude_residual(states, w_att, params))
         if self.levelling:
             r.append(formulation.rate_residual(moves, w_omega, sqrt_w_R))
-        if nk and not planes:
-            r.append(formulation.collision_residual(states, others, active, params))
+        nd = params.N_D
+        seen = others
+        if planes:
+            seen = ca.horzcat(*[others[:, 7 * k : 7 * k + 3] for k in range(nd)])
+            plane_rows = ca.horzcat(*[others[:, 7 * k + 3 : 7 * k + 7] for k in range(nd)])
+        if nk:
+            r.append(formulation.collision_residual(states, seen, active, params))
         r = ca.vertcat(*r)
         g = formulation.rate_constraints(moves)
         p = ca.vertcat(x0, goal, u_prev, ca.vec(others), active, sqrt_w_R)
@@ -93,7 +99,7 @@ class AgentProblem:
         slack = ca.SX.sym("s", self.n_slack)
         self._separation = None
         if self.n_slack:
-            c = formulation.half_plane_constraints(states, others, active, params.N_D)
+            c = formulation.half_plane_constraints(states, plane_rows, active, nd)
             self._separation = ca.Function("separation", [w, p], [c])
             g = g + [c + slack]
             self._lbg = np.concatenate([self._lbg, np.zeros(self.n_slack)])

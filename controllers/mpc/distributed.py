@@ -172,6 +172,11 @@ class DistributedAgent:
         return self._warm
 
     @property
+    def shared(self) -> np.ndarray:
+        """(H, 3) the positions of the agent's last message."""
+        return self._shared
+
+    @property
     def shift(self) -> np.ndarray:
         """(3,) how far the agent sees its neighbours shifted this step (right-hand rule)."""
         return self._shift
@@ -201,7 +206,7 @@ class DistributedAgent:
         seen, yaw = self.view(shared)
         rows, active = None, None
         if self.n_agents - 1 <= SLOT_CAP:
-            rows = np.zeros((self.n_agents - 1, p.N_D, 4 if planes else 3))
+            rows = np.zeros((self.n_agents - 1, p.N_D, 7 if planes else 3))
             active = np.zeros(self.n_agents - 1)
             for m, row in zip(others, seen, strict=True):
                 slot = m.sender - (m.sender > self.index)
@@ -218,8 +223,8 @@ class DistributedAgent:
 
         Returns:
             The rows: the positions shifted by the right-hand rule (with half-plane
-            separation: the (k, N_D, 4) planes between them and the agent's own last message,
-            tilted by the rule only for the pairs closing in); and w_R,i
+            separation each followed by the plane between it and the agent's own last
+            message, tilted by the rule only for the pairs closing in: (k, N_D, 7)); and w_R,i
             (``safe_parameters.yaw_weight``: in formation where a neighbour holds its distance
             and none closes in).
         """
@@ -229,9 +234,11 @@ class DistributedAgent:
         closes = change < 0
         formation = bool((change == 0).any() and not closes.any())
         yaw = safe_parameters.yaw_weight(p, formation=formation)
+        seen = positions + self._shift
         if safe_parameters.half_planes(p):
-            return formulation.separation_planes(self._shared, positions, p), yaw
-        return positions + self._shift, yaw
+            planes = formulation.separation_planes(self._shared, positions, p)
+            return np.concatenate([seen, planes], axis=-1), yaw
+        return seen, yaw
 
     def solve(self, request: AgentRequest) -> AgentSolution:
         """Solves a request alone (the per-agent path; a team may batch them instead)."""
@@ -285,6 +292,18 @@ class DistributedAgent:
         return self.u_prev
 
 
+def _can_matter(
+    rows: np.ndarray, paths: np.ndarray, reach: np.ndarray, params: MPCParameters
+) -> np.ndarray:
+    """(M,) whether some move within ``reach`` [m] (M,) of the (M, N_D, 3) paths can enter the
+    collision term or the half-plane of each (M, N_D, 7) row: the others are zero, or hold,
+    for every such move."""
+    nd = params.N_D
+    plane = np.einsum("mkc,mkc->mk", rows[..., 3:6], paths[:, :nd]) - rows[..., 6]
+    near = np.linalg.norm(rows[..., :3] - paths[:, :nd], axis=-1) < params.D_eff + reach[:, None]
+    return ((plane < reach[:, None]) | near).any(axis=1)
+
+
 class DistributedMPC:
     """Runs the agents' Jacobi iteration each control step.
 
@@ -329,11 +348,8 @@ class DistributedMPC:
         agents = self.agents
         if self.native is None:
             return [a.solve(a.request([inbox[j] for j in near[a.index]])) for a in agents]
-        nd = self.params.N_D
-        shared = np.array([m.positions[:nd] for m in inbox])  # inbox[j] is agent j's message
-        views = [a.view(shared[near[a.index]]) for a in agents]
-        rows = [v[0] if len(v[0]) else None for v in views]
-        yaw = np.array([v[1] for v in views])
+        shared = np.array([m.positions for m in inbox])  # inbox[j] is agent j's message
+        rows, yaw = self._team_views(shared, near)
         guess = np.array([a.u_prev if a.warm is None else a.warm[0] for a in agents])
         states, u_prev, lb, ub = self._team
         batch = self.native.solve(states, self._goals, u_prev, lb, ub, guess, rows, yaw)
@@ -347,6 +363,45 @@ class DistributedMPC:
                 out.append(self._finish(request, batch.x[i], batch.time_s[i]))
         return out
 
+    def _team_views(
+        self, shared: np.ndarray, near: list[np.ndarray]
+    ) -> tuple[list[np.ndarray | None], np.ndarray]:
+        """Every agent's :meth:`DistributedAgent.view` in one pass over all its pairs (the
+        same numbers). With half-plane separation an agent keeps only the planes some move of
+        its box can reach from its last shared path (``neighbours.move_box_reach``): the
+        others hold for every move, so leaving them out changes nothing.
+
+        Args:
+            shared: (n, H, 3) every agent's last message.
+            near: each agent's neighbours.
+
+        Returns:
+            Per agent its rows (or None) and (n,) the yaw-rate weights w_R,i.
+        """
+        p, n = self.params, len(self.agents)
+        nd = p.N_D
+        counts = np.array([len(k) for k in near])
+        mine = np.repeat(np.arange(n), counts)
+        theirs = np.concatenate(near).astype(int) if counts.sum() else np.zeros(0, dtype=int)
+        own, other = shared[mine, :nd], shared[theirs, :nd]
+        change = formulation.distance_change(own, other, p)
+        holding = np.bincount(mine, weights=change == 0, minlength=n) > 0
+        closes = np.bincount(mine, weights=change < 0, minlength=n) > 0
+        formation = holding & ~closes
+        yaw = np.array([safe_parameters.yaw_weight(p, formation=bool(f)) for f in formation])
+        shift = np.array([a.shift for a in self.agents])
+        rows = other + shift[mine][:, None, :]
+        keep = np.ones(len(mine), dtype=bool)
+        if safe_parameters.half_planes(p):
+            rows = np.concatenate([rows, formulation.pair_planes(own, other, change < 0, p)], -1)
+            reach = [neighbours.move_box_reach(p, self.limits, a.state[4]) for a in self.agents]
+            keep = _can_matter(rows, own, np.array(reach)[mine], p)
+        split = np.cumsum(counts)[:-1]
+        out = []
+        for r, k in zip(np.split(rows, split), np.split(keep, split), strict=True):
+            out.append(r[k] if k.any() else None)
+        return out, yaw
+
     def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:
         """IPOPT finishes a compiled solve that did not converge, from its last iterate. In a
         large team (no fixed slots) its problem gets only the neighbours the move box can
@@ -357,8 +412,8 @@ class DistributedMPC:
             path = self.native.predict(r.state[None], start[None])[0]
             if safe_parameters.half_planes(self.params):
                 nd = self.params.N_D
-                c = np.einsum("jkc,kc->jk", rows[..., :3], path[:nd]) - rows[..., 3]
-                rows = rows[(c < reach).any(axis=1)]
+                paths = np.broadcast_to(path[:nd], rows.shape[:-1] + (3,))
+                rows = rows[_can_matter(rows, paths, np.full(len(rows), reach), self.params)]
             else:
                 rows = rows[neighbours.reachable(path, rows, self.params.D_eff + reach)]
             rows = rows if len(rows) else None

@@ -15,6 +15,7 @@ import casadi as ca
 import numpy as np
 
 from controllers import kinematics
+from controllers.mpc import safe_parameters
 from controllers.parameters import MPCParameters, VehicleLimits
 
 DISTANCE_EPS = 1e-9
@@ -94,12 +95,15 @@ look-ahead [m/s]; slower (parallel paths, a plant's noise), it holds its distanc
 
 def distance_change(own: np.ndarray, others: np.ndarray, params: MPCParameters) -> np.ndarray:
     """(k,) how each neighbour's shared (>= N_D, 3) prediction moves relative to the agent's
-    own over the look-ahead: -1 closing in, 0 holding its distance, +1 opening (symmetric in
-    the pair: both agents compute the same)."""
+    own (>= N_D, 3), or (k, >= N_D, 3) pair by pair, over the look-ahead: -1 closing in,
+    0 holding its distance, +1 opening (symmetric in the pair: both agents compute the
+    same)."""
     nd = params.N_D
     if not len(others):
         return np.zeros(0, dtype=int)
-    d = np.linalg.norm(np.asarray(own)[None, :nd] - np.asarray(others)[:, :nd], axis=-1)
+    own = np.asarray(own)
+    own = own[None, :nd] if own.ndim == 2 else own[:, :nd]
+    d = np.linalg.norm(own - np.asarray(others)[:, :nd], axis=-1)
     band = CLOSING_SPEED * (nd - 1) * params.T_c
     change = d[:, -1] - d[:, 0]
     return np.where(change < -band, -1, np.where(change > band, 1, 0))
@@ -114,10 +118,11 @@ def separation_planes(own: np.ndarray, others: np.ndarray, params: MPCParameters
     """The half-planes an agent keeps to against its neighbours (buffered Voronoi cells).
 
     For a neighbour j and look-ahead step k, the plane halves the segment between the agent's
-    own shared prediction X_i,k and j's X_j,k, pushed back by D_eff / 2:
-    n'X >= n'(X_i,k + X_j,k) / 2 + D_eff / 2 with n the unit vector from X_j,k to X_i,k.
-    Agent j builds the same plane from the same two messages with -n, so two plans that both
-    keep to their planes are at least D_eff apart at every look-ahead step. The right-hand rule
+    own shared prediction X_i,k and j's X_j,k, pushed back by D_s / 2 (D_s = D + D_sep_margin,
+    ``safe_parameters.separation_distance``): n'X >= n'(X_i,k + X_j,k) / 2 + D_s / 2 with n
+    the unit vector from X_j,k to X_i,k. Agent j builds the same plane from the same two
+    messages with -n, so two plans that both keep to their planes are at least D_s apart at
+    every look-ahead step. The right-hand rule
     tilts n, antisymmetrically in i and j, by right_hand (left_j - left_i) / 2 (the left of
     each agent's own predicted motion, so both compute it alike), and only for a pair whose
     predictions close in over the look-ahead: paths that do not converge keep the plain plane.
@@ -130,19 +135,27 @@ def separation_planes(own: np.ndarray, others: np.ndarray, params: MPCParameters
         (k, N_D, 4): n (3) and b per neighbour and step; the constraint is n'X_k >= b.
     """
     nd = params.N_D
-    own = np.asarray(own, dtype=float)[:nd]
     others = np.asarray(others, dtype=float)[:, :nd]
-    rel = own[None] - others
+    own = np.asarray(own, dtype=float)[:nd]
+    closes = closing(own, others, params)
+    return pair_planes(np.broadcast_to(own, others.shape), others, closes, params)
+
+
+def pair_planes(
+    own: np.ndarray, others: np.ndarray, closes: np.ndarray, params: MPCParameters
+) -> np.ndarray:
+    """:func:`separation_planes` for M pairs at once: (M, N_D, 3) own and other positions and
+    (M,) whether each pair closes in; returns (M, N_D, 4)."""
+    rel = own - others
     if params.right_hand > 0.0 and len(others):
-        closes = closing(own, others, params)
-        left_i = left_unit(own[0], own[-1])
+        left_i = left_unit(own[:, 0], own[:, -1])
         left_j = left_unit(others[:, 0], others[:, -1])
-        bias = 0.5 * params.right_hand * (left_j - left_i[None]) * closes[:, None]
+        bias = 0.5 * params.right_hand * (left_j - left_i) * closes[:, None]
         rel = rel + bias[:, None, :]
     norm = np.linalg.norm(rel, axis=-1, keepdims=True)
     n = np.where(norm > 1e-9, rel / np.maximum(norm, 1e-9), [0.0, 0.0, 1.0])
-    mid = 0.5 * (own[None] + others)
-    b = np.sum(n * mid, axis=-1) + 0.5 * params.D_eff
+    mid = 0.5 * (own + others)
+    b = np.sum(n * mid, axis=-1) + 0.5 * safe_parameters.separation_distance(params)
     return np.concatenate([n, b[..., None]], axis=-1)
 
 

@@ -6,13 +6,13 @@ controller, scenario override and run record takes it where it takes Table I's),
 * ``w_att`` and ``w_omega``: costs on the predicted roll and pitch and on the body rates. The
   paper's cost penalises input changes only; at the goal, at zero speed, the position no longer
   depends on the body rates, so a UAV that arrives turning keeps turning. These terms level it.
-* ``separation = Separation.HALF_PLANE``: instead of the paper's soft collision term G_D, every
+* ``separation = Separation.HALF_PLANE``: beside the paper's soft collision term G_D, every
   agent keeps, at each look-ahead step, to its side of the plane that halves the segment
   between its own and each neighbour's shared predictions (buffered Voronoi cells, Zhou et al.
   2017; the linearised constraints of Luis and Schoellig's DMPC), as a hard constraint with an
   exact-penalty slack priced ``w_slack`` where it cannot be met. Both agents of a pair build
-  the same plane from the same messages, so their new plans are D_eff apart at every look-ahead
-  step whenever both constraints hold (docs/safety.md).
+  the same plane from the same messages, so their new plans are D + D_sep_margin apart at every
+  look-ahead step whenever both constraints hold (docs/safety.md).
 """
 
 from __future__ import annotations
@@ -49,8 +49,13 @@ class SafeMPCParameters(MPCParameters):
     its path, a saddle that a real plant's noise tips either way, and a yawing multirotor's
     world velocity turns with its heading error, bending parallel paths together. In a
     conflict, turning is how it swerves at full speed, and the term is off."""
-    separation: Separation = Separation.PENALTY
-    """How neighbours are kept at D_eff: the paper's soft G_D (PENALTY), or HALF_PLANE."""
+    separation: Separation = Separation.HALF_PLANE
+    """How neighbours are kept apart: the paper's soft G_D alone (PENALTY), or G_D and the
+    hard half-plane constraints (HALF_PLANE)."""
+    D_sep_margin: float = 0.1
+    """Margin on D of the hard half-plane constraints [m]: they keep D + D_sep_margin between
+    two plans at every look-ahead step, under the collision term's D_eff; it covers the path
+    between samples (0.2 s apart) and the first step's rounding."""
     w_slack: float = 1e6
     """Price of one metre of half-plane violation (exact l1 penalty) [cost units/m]: the slack
     is used only where no input meets the constraints."""
@@ -78,6 +83,13 @@ def yaw_weight(params: MPCParameters, formation: bool) -> float:
     """The weight on an agent's yaw rate R^2: w_omega, plus w_R_formation in formation; 0 for
     Table I's parameters."""
     return rate_weight(params) + (getattr(params, "w_R_formation", 0.0) if formation else 0.0)
+
+
+def separation_distance(params: MPCParameters) -> float:
+    """The distance [m] the half-plane constraints keep: D + D_sep_margin (D_eff for Table
+    I's parameters)."""
+    margin = getattr(params, "D_sep_margin", None)
+    return params.D_eff if margin is None else params.D + margin
 
 
 def half_planes(params: MPCParameters) -> bool:

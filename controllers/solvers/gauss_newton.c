@@ -11,9 +11,9 @@
      r_A = sqrt(w_att) [phi_k, theta_k],                k = 1..N_p     (levelling, safe preset)
      r_W = [sqrt(w_omega) P, sqrt(w_omega) Q, sqrt(w_R,i) R]           (body rates, safe preset)
 
-   With half_plane set (the safe preset's hard separation), each neighbour's row at step k is
-   a plane (n, b) instead of a position, the constraint n'X_k >= b, and the collision residual
-   is the augmented-Lagrangian hinge sqrt(w_ij) max(0, b + mu - n'X_k), mu = lambda / (2 w_ij):
+   With half_plane set (hard separation), each neighbour's row at step k also holds a plane
+   (n, b), the constraint n'X_k >= b, with the augmented-Lagrangian hinge
+   sqrt(w_ij) max(0, b + mu - n'X_k), mu = lambda / (2 w_ij), beside the collision term r_D:
    an outer loop (solve_one) updates the multipliers lambda, capped at w_slack (the exact
    penalty's price), until the constraints hold to sep_tol or the multipliers stop moving.
 
@@ -41,11 +41,11 @@ typedef struct {
   double sqrt_watt, sqrt_womega, w_slack, sep_tol;
 } mjd_settings;
 
-#define ROW 4 /* numbers per neighbour and step: a position (x, y, z, unused) or a plane (n, b) */
+#define ROW 7 /* numbers per neighbour and step: a position (x, y, z), then a plane (n, b) */
 
 typedef struct {
   const double *x0, *goal, *u_prev, *lb, *ub; /* (6,), (3,), (6,), (6,), (6,) */
-  const double *others;                       /* (n_others, N_D, ROW) positions or planes */
+  const double *others;                       /* (n_others, N_D, ROW) positions and planes */
   int n_others;
   const double *mu; /* (n_others, N_D) multiplier shifts of the half-plane hinges, or NULL */
   double sqrt_wr;   /* the agent's own yaw-rate weight, sqrt(w_R,i) */
@@ -124,14 +124,16 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
     g[i] += sw * r;
     h[i * NU + i] += sw * sw;
   }
+  const int terms = s->half_plane ? 2 : 1; /* per neighbour and step */
   for (int j = 0; j < a->n_others; j++) {
-    for (int k = 0; k < s->n_d; k++) {
+    for (int q = 0; q < terms * s->n_d; q++) {
+      const int k = q / terms;
       const double *o = a->others + ROW * (j * s->n_d + k);
       double r, cx, cy, cz;
-      if (s->half_plane) {
-        r = s->sqrt_wij * (o[3] + a->mu[j * s->n_d + k] - o[0] * pos[3 * k] -
-                           o[1] * pos[3 * k + 1] - o[2] * pos[3 * k + 2]);
-        cx = -s->sqrt_wij * o[0], cy = -s->sqrt_wij * o[1], cz = -s->sqrt_wij * o[2];
+      if (q % terms == 1) { /* the plane o[3..6] */
+        r = s->sqrt_wij * (o[6] + a->mu[j * s->n_d + k] - o[3] * pos[3 * k] -
+                           o[4] * pos[3 * k + 1] - o[5] * pos[3 * k + 2]);
+        cx = -s->sqrt_wij * o[3], cy = -s->sqrt_wij * o[4], cz = -s->sqrt_wij * o[5];
       } else {
         const double dx = pos[3 * k] - o[0], dy = pos[3 * k + 1] - o[1],
                      dz = pos[3 * k + 2] - o[2];
@@ -145,7 +147,7 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
         jrow[i] = cx * dp[i * rows + 3 * k] + cy * dp[i * rows + 3 * k + 1] +
                   cz * dp[i * rows + 3 * k + 2];
       if (hinge) {
-        double *t = hinge + 7 * (j * s->n_d + k);
+        double *t = hinge + 7 * (j * terms * s->n_d + q);
         t[0] = r;
         memcpy(t + 1, jrow, sizeof jrow);
         continue;
@@ -260,7 +262,7 @@ static double model(const double *fs_gs_hs, const double *hinge, int nt, const d
 static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
   const mjd_settings *s = wk->s;
   const double *lb = wk->a->lb, *ub = wk->a->ub;
-  const int nt = wk->a->n_others * s->n_d;
+  const int nt = wk->a->n_others * s->n_d * (s->half_plane ? 2 : 1);
   double quad[1 + NU + NU * NU], g[NU], h[NU * NU], gm[NU], delta[NU], dn[NU], xn[NU];
   double trial[NU];
   double *gs = quad + 1, *hs = quad + 1 + NU;
@@ -424,8 +426,10 @@ static void solve_inner(mjd_work *wk, const double *guess, double *x, int *succe
    augmented-Lagrangian loop: solve with the hinges shifted by mu = lambda / (2 w_ij), then
    lambda <- min(w_slack, max(0, lambda - 2 w_ij c)), c = n'X_k - b, until every multiplier
    moves by less than 2 w_ij sep_tol (then min(c, mu) is within sep_tol: feasible and
-   complementary, or held at the price w_slack where the constraints cannot be met).
-   *violation: the largest constraint violation at x [m]. */
+   complementary, or held at the price w_slack where the constraints cannot be met), or for
+   al_max_iter updates: a solve whose inner problems all converged is returned as converged,
+   with *violation, the largest constraint violation at x [m], saying whether the slack was
+   used (the caller counts it as relaxed). */
 static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x, int *success,
                       int *iterations, double *cost, double *violation) {
   const mjd_settings *s = wk->s;
@@ -454,17 +458,15 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
     for (int t = 0; t < nt; t++) mu[t] = lam[t] / two_rho;
     solve_inner(wk, start, x, &inner_ok, &it, cost);
     total += it;
-    if (!inner_ok) {
-      ok = 0;
-      break;
-    }
+    ok = inner_ok;
+    if (!inner_ok) break; /* left to the reference solver */
     evaluate(wk, x, NULL, NULL, NULL);
     double moved = 0.0, worst = 0.0;
     for (int j = 0; j < a->n_others; j++) {
       for (int k = 0; k < s->n_d; k++) {
         const double *o = a->others + ROW * (j * s->n_d + k);
-        const double c = o[0] * wk->pos[3 * k] + o[1] * wk->pos[3 * k + 1] +
-                         o[2] * wk->pos[3 * k + 2] - o[3];
+        const double c = o[3] * wk->pos[3 * k] + o[4] * wk->pos[3 * k + 1] +
+                         o[5] * wk->pos[3 * k + 2] - o[6];
         const int t = j * s->n_d + k;
         double next = lam[t] - two_rho * c;
         next = next < 0.0 ? 0.0 : (next > s->w_slack ? s->w_slack : next);
@@ -475,10 +477,7 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
     }
     *violation = worst;
     memcpy(start, x, sizeof start);
-    if (moved <= two_rho * s->sep_tol) {
-      ok = 1;
-      break;
-    }
+    if (moved <= two_rho * s->sep_tol) break;
   }
   if (ok) { /* the cost of the problem itself: without the multipliers' shifts */
     for (int t = 0; t < nt; t++) mu[t] = 0.0;
@@ -516,7 +515,7 @@ static void work_free(mjd_work *wk) {
 }
 
 /* Solves n agents' problems. Per agent i: x0, u_prev, lb, ub, guess (6 each), goal (3), its
-   neighbours' rows others[offsets[i] .. offsets[i+1]) of (N_D, ROW) positions or planes.
+   neighbours' rows others[offsets[i] .. offsets[i+1]) of (N_D, ROW) positions and planes.
    sqrt_wr (n,): each agent's sqrt(w_R,i). Writes the solution x (6), success, iterations,
    cost, the largest half-plane violation [m]
    and the solve's wall time [s]. Returns 0, or -1 when memory ran out. */

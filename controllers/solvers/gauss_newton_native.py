@@ -71,10 +71,10 @@ class _Settings(ctypes.Structure):
     ]
 
 
-ROW = 4
-"""Numbers per neighbour and look-ahead step in the C solver: a position padded with one
-unused number, or a half-plane (n, b) (``controllers.mpc.formulation.separation_planes``)."""
-AL_MAX_ITER = 20
+ROW = 7
+"""Numbers per neighbour and look-ahead step in the C solver: a position, then a half-plane
+(n, b) (``controllers.mpc.formulation.separation_planes``; zeros without half-planes)."""
+AL_MAX_ITER = 6
 """Augmented-Lagrangian (multiplier) updates of the half-plane constraints per solve."""
 SEPARATION_TOL = 1e-6
 """The half-plane constraints hold to this [m] in a converged solve (or are relaxed)."""
@@ -226,8 +226,9 @@ class NativeGaussNewton:
                 initial guesses.
             goal: (n, 3) destinations [m].
             neighbours: per agent, the (k_i, >= N_D, 3) positions its neighbours shared
-                (already shifted by the right-hand rule), or with half-plane separation the
-                (k_i, N_D, 4) planes (n, b) of ``formulation.separation_planes``; or None.
+                (already shifted by the right-hand rule), with half-plane separation followed
+                by the planes (n, b) of ``formulation.separation_planes``, (k_i, N_D, 7); or
+                None.
             yaw_weight: (n,) each agent's w_R,i on its yaw rate [s^2/rad^2] (default w_omega;
                 ``safe_parameters.yaw_weight``).
         """
@@ -295,7 +296,7 @@ def _rows(rows: np.ndarray | None, nd: int, planes: bool) -> np.ndarray:
         if rows.shape[-1] != ROW:
             raise ValueError(f"half-plane rows are (k, N_D, {ROW}), got {rows.shape}")
         return rows
-    return np.concatenate([rows, np.zeros(rows.shape[:-1] + (1,))], axis=-1)
+    return np.concatenate([rows, np.zeros(rows.shape[:-1] + (ROW - 3,))], axis=-1)
 
 
 def team_solver(params: MPCParameters, solver: Solver) -> NativeGaussNewton | None:
