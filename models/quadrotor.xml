@@ -29,8 +29,9 @@
     max thrust per motor    T_max   = TWR * m g / 4  = 2.0 * 2.943     = 5.886 N
   so ctrlrange = "0 5.886" (rotors cannot push downwards).
 
-  Physics options (timestep, integrator), ground, sky and lights belong to the scene
-  (mjdmpc/scene.py), not to this file.
+  No <option>: the scene's defaults hold (2.5 ms time step, Euler). Ground, sky and lights belong
+  to the scene (mjdmpc/sim/scene.py), not to this file. Its loop tuning is the reference of
+  controllers/vehicle/tuning.py; the gains derived from this file equal it.
 -->
 <mujoco model="quadrotor">
   <compiler meshdir="meshes" autolimits="true"/>

@@ -1,8 +1,9 @@
-"""Generate the quadrotor's visual meshes: ``python -m mjdmpc.sim.meshes [--out DIR]``.
+"""Generate the vehicles' visual meshes: ``python -m mjdmpc.sim.meshes [--out DIR]``.
 
-The meshes are visual only (``models/quadrotor.xml`` gives them no mass and no contacts); every
-physical value stays in the MJCF. Each mesh is written in its own frame, in metres, as a binary
-STL, and placed by the geom that uses it.
+The meshes are visual only (the MJCFs in ``models/`` give them no mass and no contacts); every
+physical value stays in the MJCF. ``models/hexarotor.xml`` and ``models/nanoquad.xml`` use the
+quadrotor's meshes through their ``<mesh scale>``. Each mesh is written in its own frame, in
+metres, as a binary STL, and placed by the geom that uses it.
 """
 
 from __future__ import annotations
