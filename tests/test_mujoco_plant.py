@@ -241,3 +241,27 @@ def test_rates_that_do_not_divide_t_c_are_refused():
 def test_bad_command_shape_is_refused(two_uavs):
     with pytest.raises(ValueError, match=r"shape \(2, 6\)"):
         two_uavs.step(np.zeros((3, 6)))
+
+
+def test_a_mixed_fleet_flies_each_vehicle_as_it_flies_alone():
+    """One group of loops per model: far apart and off the ground, a quadrotor and a hexarotor
+    in one scene follow exactly what each does in a scene of its own."""
+    starts = np.array([[0.0, 0.0, 3.0], [8.0, 0.0, 3.0]])
+    yaws = np.array([0.3, -0.4])
+    u = np.zeros((2, 6))
+    u[:, kinematics.U] = [1.0, 0.5]
+    u[:, kinematics.W] = [0.5, -0.3]
+    u[:, kinematics.R] = [0.05, -0.05]
+    mixed = MujocoPlant(starts, yaws, T_C, model_path=["quadrotor", "hexarotor"])
+    alone = [
+        MujocoPlant(starts[i : i + 1], yaws[i : i + 1], T_C, model_path=name)
+        for i, name in enumerate(("quadrotor", "hexarotor"))
+    ]
+    for _ in range(10):
+        together = mixed.step(u).state
+        apart = [plant.step(u[i : i + 1]).state[0] for i, plant in enumerate(alone)]
+    np.testing.assert_allclose(together, np.array(apart), atol=1e-9)
+    summary = mixed.summary()
+    assert summary["vehicle"] == ["quadrotor", "hexarotor"]
+    assert summary["vehicle_gains"]["hexarotor"]["c_d"] == pytest.approx(0.25 * 2.0 / 1.2)
+    assert len(mixed.vehicles.groups) == 2 and mixed.model.nu == 4 + 6
