@@ -10,6 +10,7 @@ the same run gives the same figures on either engine.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import multiprocessing
 import os
@@ -17,7 +18,7 @@ import signal
 import socket
 import threading
 import time
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import FIRST_COMPLETED, Future, ProcessPoolExecutor, wait
 from concurrent.futures.process import BrokenProcessPool
 from typing import Any, Protocol
@@ -52,9 +53,27 @@ class Engine(Protocol):
     def close(self) -> None: ...
 
 
+THREAD_VARIABLES = ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS")
+"""Thread counts of OpenMP and the BLAS libraries: 1 in every worker unless the user set them.
+numpy's BLAS reads them once, when numpy is imported, so a pool's workers get them in their
+environment at start (Ray sets OMP_NUM_THREADS=1 in its workers itself): BLAS threads that
+spin beside W workers on W cores made each run 2 to 3 times slower."""
+
+
+@contextlib.contextmanager
+def _one_thread_per_worker() -> Iterator[None]:
+    """:data:`THREAD_VARIABLES` set to 1 where unset, for processes started in the block."""
+    added = [v for v in THREAD_VARIABLES if v not in os.environ]
+    os.environ.update(dict.fromkeys(added, "1"))
+    try:
+        yield
+    finally:
+        for v in added:
+            os.environ.pop(v, None)
+
+
 def run_task(task: Task, stop: loop.StopSignal | None = None) -> dict[str, Any]:
-    """What a worker calls: one run on one OpenMP thread (the engine gives the parallelism)."""
-    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    """What a worker calls: one run (the engine gives the parallelism)."""
     return task_module.execute(task, stop)
 
 
@@ -113,13 +132,17 @@ class LocalEngine:
         queue = list(reversed(tasks))
         lost_count: dict[str, int] = {}
         while queue and not stop.is_set():
-            pool = ProcessPoolExecutor(
-                self.workers, mp_context=spawn, initializer=_init_local_worker, initargs=(event,)
-            )
-            try:
-                lost = self._drain(pool, queue, on_row, stop, event)
-            finally:
-                pool.shutdown(wait=True, cancel_futures=True)
+            with _one_thread_per_worker():  # the workers' environment, read as they start
+                pool = ProcessPoolExecutor(
+                    self.workers,
+                    mp_context=spawn,
+                    initializer=_init_local_worker,
+                    initargs=(event,),
+                )
+                try:
+                    lost = self._drain(pool, queue, on_row, stop, event)
+                finally:
+                    pool.shutdown(wait=True, cancel_futures=True)
             for t in lost:  # in flight when a process died: tried again in a new pool
                 lost_count[t.key] = lost_count.get(t.key, 0) + 1
                 if lost_count[t.key] >= ATTEMPTS:
