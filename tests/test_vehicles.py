@@ -2,11 +2,10 @@
 classes (four thrust sites, six, one wrench site) hover, follow velocity steps, fly paper-2 on
 MuJoCo with D kept; a mixed fleet flies paper-3; unflyable models are refused in one line.
 
-Measured (centralized MPC, safe preset; the distributed MPC is exercised by
-tests/test_paper_mujoco.py): paper-2 flight / min separation: quadrotor 12.56 s / 2.034 m,
-hexarotor 12.46 s / 2.039 m, nanoquad 12.58 s / 2.035 m, x2-style quad 13.10 s / 2.049 m, hand
-hexarotor 12.66 s / 2.038 m, cf2-style nano (thrust-to-weight 1.32, --limits from-vehicle)
-14.77 s / 2.030 m.
+Measured (distributed MPC, safe preset): paper-2 flight / min separation: quadrotor 13.30 s /
+2.168 m, hexarotor 13.35 s / 2.167 m, nanoquad 13.31 s / 2.168 m, x2-style quad 13.76 s /
+2.102 m, hand hexarotor 13.34 s / 2.167 m, cf2-style nano (thrust-to-weight 1.32, --limits
+from-vehicle) 15.43 s / 2.132 m; the mixed paper-3 14.08 s / 2.289 m.
 """
 
 import math
@@ -124,7 +123,7 @@ def test_paper_2_on_mujoco_keeps_d_without_contact(folder, name):
     needs_limits = name == "cf2-style nano"  # thrust-to-weight 1.32: slower vertical ramps
     req = RunRequest(
         scenario.paper_scenario(2),
-        ControllerKind.CENTRALIZED,
+        ControllerKind.DISTRIBUTED,
         "safe",
         "mujoco",
         t_max=40.0,
@@ -154,7 +153,7 @@ def test_a_mixed_fleet_flies_paper_3(tmp_path):
     path.write_text(f'name = "mixed-3"\n{text}')
     scn = scenario.load(path)
     assert scn.vehicles == ("quadrotor", "hexarotor", "nanoquad")
-    req = RunRequest(scn, ControllerKind.CENTRALIZED, "safe", "mujoco", t_max=40.0)
+    req = RunRequest(scn, ControllerKind.DISTRIBUTED, "safe", "mujoco", t_max=40.0)
     s = runner.execute(req, progress=False).summary()
     print(f"mixed paper-3: flight {s['flight_time_s']:.2f} s, sep {s['min_separation_m']:.3f} m")
     assert s["error"] is None and s["reached"]

@@ -107,15 +107,24 @@ def check(limits: VehicleLimits, T_c: float, capabilities: Sequence[Capability])
 
 
 def derive(limits: VehicleLimits, T_c: float, capabilities: Sequence[Capability]) -> VehicleLimits:
-    """``limits`` lowered (never raised) to what every vehicle of the fleet can follow."""
+    """``limits`` lowered (never raised) to what every vehicle of the fleet can follow.
+
+    The ramp ``dv_max`` comes down to the slowest vehicle's; ``v_max`` comes down by the same
+    factor, so that the distance a UAV needs to stop from ``v_max``, ``v_max^2 / (2 a)``, keeps
+    the preset's proportion to the distance the MPC looks ahead at it, ``N_p T_c v_max`` (the
+    paper's 2.5 m/s at 1.25 m/s^2 stops within the safe preset's 1 s of look-ahead; a ramp cut
+    alone would leave a weak vehicle overshooting its goal by tens of metres). ``v_max`` also
+    stays within the slowest vehicle's top speed, ``omega_max`` within its yaw-rate bound.
+    """
     a_max = min(c.a_ramp_max for c in capabilities)
     speed = min(c.speed_max for c in capabilities)
     yaw = min(c.yaw_rate_max for c in capabilities)
-    a = min(ramp(limits, T_c), a_max)
+    a_preset = ramp(limits, T_c)
+    a = min(a_preset, a_max)
     dv = a * T_c if limits.rate_reading is RateReading.PER_STEP else a
     return dataclasses.replace(
         limits,
         dv_max=min(limits.dv_max, dv),
-        v_max=min(limits.v_max, 0.9 * speed / math.sqrt(3.0)),
+        v_max=min(limits.v_max * a / a_preset, 0.9 * speed / math.sqrt(3.0)),
         omega_max=min(limits.omega_max, yaw),
     )

@@ -123,5 +123,5 @@ def capabilities(
 
 def limits_for(entries: Sequence[VehicleEntry], limits: VehicleLimits, T_c: float) -> VehicleLimits:
     """``limits`` lowered to what every vehicle of the fleet can follow (``--limits
-    from-vehicle``)."""
+    from-vehicle``; :func:`mjdmpc.sim.vehicle_limits.derive`)."""
     return vehicle_limits.derive(limits, T_c, capabilities(entries))

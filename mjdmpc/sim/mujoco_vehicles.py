@@ -1,0 +1,497 @@
+"""n multirotors in one MuJoCo scene, flown by velocity loops toward world-frame targets.
+
+:class:`MujocoVehicles` owns the scene (:mod:`mjdmpc.sim.scene`), the nominal vehicle models, one
+group of velocity loops per vehicle model (a mixed fleet has several) and the simulated air; the
+MPC's plant (:class:`mjdmpc.sim.mujoco_plant.MujocoPlant`) and the SITL endpoint
+(``mjdmpc.mavlink.sitl``) fly it. Also what the simulated world does that the loops do not model
+(:class:`Disturbances`) and when the simulation counts as diverged (:class:`SafetyBounds`).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import mujoco
+import numpy as np
+
+from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.tuning import Tuning, derive_gains
+from controllers.vehicle.velocity_loops import (
+    LoopRates,
+    VelocityLoopController,
+    VelocityLoopGains,
+)
+from mjdmpc.sim import vehicle_limits, vehicles
+from mjdmpc.sim.scene import (
+    MODEL_PATH,
+    build_scene,
+    stated_timestep,
+    uav_prefix,
+    uav_root_bodies,
+)
+
+DEFAULT_DT = 0.0025
+"""Physics step when neither the caller nor the vehicle model states one (s)."""
+
+M_REF = 1.2
+"""Mass of the reference quadrotor, for which ``Disturbances.c_d`` is stated (kg)."""
+
+logger = logging.getLogger(__name__)
+
+
+class SimulationUnstableError(RuntimeError):
+    """The simulation diverged: NaN, a runaway vehicle, or a MuJoCo warning."""
+
+
+@dataclass(frozen=True)
+class Disturbances:
+    """What the simulated world does that the velocity loops do not model."""
+
+    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    """Constant wind velocity, world ENU (m/s)."""
+    gust_std: float = 0.0
+    """Stationary standard deviation of each gust component, per vehicle and axis (m/s)."""
+    gust_tau: float = 2.0
+    """Correlation time of the gusts (first-order Gauss-Markov process) (s)."""
+    c_d: float = 0.25
+    """Linear drag coefficient on the air-relative velocity, F = c_d (m / M_REF) (w - v), of the
+    1.2 kg reference quadrotor (other vehicles' scale with their mass, so the drag's time constant
+    stays the same), applied at the centre of mass in still air too; 0 gives a vacuum
+    (N s/m)."""
+    mass_scale: float = 1.0
+    """Simulated mass and inertia over the MJCF's (the loops keep the MJCF's values)."""
+    motor_tau: float = 0.0
+    """Time constant of a first-order lag on every actuator control; 0 for none (s)."""
+
+    def __post_init__(self) -> None:
+        if len(self.wind) != 3 or not all(math.isfinite(w) for w in self.wind):
+            raise ValueError(f"wind must be three finite components, got {self.wind}")
+        for name in ("gust_std", "c_d", "motor_tau"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value >= 0.0):
+                raise ValueError(f"{name} must be finite and non-negative, got {value}")
+        for name in ("gust_tau", "mass_scale"):
+            value = getattr(self, name)
+            if not (math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be positive, got {value}")
+        if self.c_d == 0.0 and (any(self.wind) or self.gust_std > 0.0):
+            raise ValueError(f"wind {self.wind} and gusts {self.gust_std} need c_d > 0, got 0")
+
+
+@dataclass(frozen=True)
+class SafetyBounds:
+    """Beyond these the simulation counts as diverged."""
+
+    p_max: float = 1000.0
+    """Bound on each position coordinate of a vehicle (m)."""
+    v_max: float = 50.0
+    """Bound on the speed of a vehicle (m/s)."""
+    omega_max: float = 100.0
+    """Bound on the angular speed of a vehicle (rad/s)."""
+    tilt_max: float = math.pi / 2.0
+    """Bound on the angle between body z and world z (rad); beyond it the loops have lost the
+    vehicle."""
+
+    def __post_init__(self) -> None:
+        for name in ("p_max", "v_max", "omega_max", "tilt_max"):
+            value = getattr(self, name)
+            if not value > 0.0:
+                raise ValueError(f"{name} must be positive, got {value}")
+
+
+@dataclass(frozen=True)
+class FleetOutput:
+    """One inner-loop update of every vehicle of a (possibly mixed) fleet."""
+
+    a_cmd: np.ndarray
+    """Acceleration commands after the limits, world frame, (n, 3) (m/s^2)."""
+    accel_limited: np.ndarray
+    """Whether an acceleration or tilt limit was active, (n,) bool."""
+    saturated: np.ndarray
+    """Whether the allocation had to change the demand to fit the controls, (n,) bool."""
+
+
+@dataclass(frozen=True)
+class VehicleGroup:
+    """The vehicles of one model in the scene and the loops that fly them."""
+
+    entry: vehicles.VehicleEntry
+    """The vehicle (name, MJCF, explicit tuning)."""
+    uavs: np.ndarray
+    """Their indices in the fleet, (k,)."""
+    vehicle: VehicleModel
+    """The nominal model the loops assume."""
+    tuning: Tuning
+    """Gains derived from the model and the authority behind them."""
+    controller: VelocityLoopController
+    """The loops of these k vehicles."""
+    c_d: float
+    """Still-air drag coefficient of each of them (N s/m)."""
+
+
+def resolve_timestep(paths: Sequence[Path], f_inner: float, dt: float | None) -> float:
+    """The physics step: ``dt`` if given, else the first model's when it divides the loop
+    period, else :data:`DEFAULT_DT`; a model's own step that is not used is logged once, with
+    the reason."""
+    stated = stated_timestep(paths[0])
+    T_inner = 1.0 / f_inner
+    if dt is None:
+        if stated is not None:
+            ratio = T_inner / stated
+            if ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio:
+                return stated
+            logger.warning(
+                "%s: timestep %g s overridden by %g s: the %g Hz velocity loops need a whole "
+                "number of physics steps per period",
+                paths[0].name,
+                stated,
+                DEFAULT_DT,
+                f_inner,
+            )
+        return DEFAULT_DT
+    if stated is not None and stated != dt:
+        logger.warning(
+            "%s: timestep %g s overridden by the requested physics step %g s",
+            paths[0].name,
+            stated,
+            dt,
+        )
+    return dt
+
+
+class MujocoVehicles:
+    """n multirotors in one MuJoCo scene, flown by velocity loops toward world-frame targets.
+
+    The core shared by :class:`MujocoPlant` and the SITL endpoint (``mavlink.sitl``): it owns the
+    scene, the nominal vehicle models, the velocity loops and the simulated air. One
+    :meth:`step` is one inner-loop period ``rates.T_inner``: run the loops on the last
+    measurement, apply controls and air forces, ``mj_step`` the physics ``rates.n_physics``
+    times, measure, check for divergence and contacts. A mixed fleet has one group of loops per
+    vehicle model.
+
+    Args:
+        starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
+        yaws: Start yaws, (n,) (rad).
+        rates: Physics step and inner-loop rate (its ``T_c`` is the caller's business).
+        model_path: Vehicle: a built-in name or an MJCF path, or one per vehicle.
+        gains: Velocity-loop gains for every vehicle; None: each vehicle's explicit tuning, or
+            gains derived from its model (:func:`controllers.vehicle.tuning.derive_gains`).
+        disturbances: Wind, gusts, drag, mass mismatch, motor lag.
+        bounds: Divergence bounds.
+        rng: Source of the gusts; a fixed seed when not given.
+        colors: RGBA per vehicle, (n, 4).
+
+    Raises:
+        ValueError: bad shapes, or vehicles of one model that differ.
+        VehicleFileError: a model file that cannot be read or holds no single free body.
+        UnflyableModelError: a model that cannot fly.
+    """
+
+    def __init__(
+        self,
+        starts: np.ndarray,
+        yaws: np.ndarray,
+        rates: LoopRates,
+        *,
+        model_path: Path | str | Sequence[Path | str] = MODEL_PATH,
+        gains: VelocityLoopGains | None = None,
+        disturbances: Disturbances | None = None,
+        bounds: SafetyBounds | None = None,
+        rng: np.random.Generator | None = None,
+        colors: np.ndarray | None = None,
+    ) -> None:
+        self.rates = rates
+        self.disturbances = Disturbances() if disturbances is None else disturbances
+        self.bounds = SafetyBounds() if bounds is None else bounds
+        self._cos_tilt_bound = math.cos(self.bounds.tilt_max)
+        self._rng = np.random.default_rng(0) if rng is None else rng
+        below = np.flatnonzero(np.asarray(starts, dtype=float)[:, 2] < 0.0)
+        if below.size:
+            i = int(below[0])
+            raise ValueError(
+                f"UAV {i + 1}'s start z = {float(starts[i][2]):g} m is below the ground: the "
+                "MuJoCo vehicles stand on the ground at z = 0 (start at z >= 0)"
+            )
+        self.n = len(starts)
+        entries = vehicles.fleet(model_path, self.n)
+        paths = [e.path for e in entries]
+        spec = build_scene(paths, starts, yaws, colors, timestep=rates.dt)
+
+        nominal = spec.compile()
+        roots = uav_root_bodies(nominal, self.n)
+        models = [VehicleModel.from_mujoco(nominal, nominal.body(b).name) for b in roots]
+        self._apply_disturbances(spec)
+        self.model = spec.compile()
+        self.data = mujoco.MjData(self.model)
+        self.groups = self._make_groups(entries, models, gains)
+        self.vehicle = self.groups[0].vehicle
+        self.controller = self.groups[0].controller
+        self.entries = tuple(entries)
+
+        m = self.model
+        joints = m.body_jntadr[roots]
+        qadr, vadr = m.jnt_qposadr[joints], m.jnt_dofadr[joints]
+        self._roots = roots
+        self._i_pos = qadr[:, None] + np.arange(3)
+        self._i_quat = qadr[:, None] + np.arange(3, 7)
+        self._i_twist = vadr[:, None] + np.arange(6)
+        self._i_ctrl = [np.array([models[i].actuator_ids for i in g.uavs]) for g in self.groups]
+        self._c_d = np.zeros((self.n, 1))
+        for g in self.groups:
+            self._c_d[g.uavs] = g.c_d
+        uav_of_root = np.full(m.nbody, -1)
+        uav_of_root[roots] = np.arange(self.n)
+        self._geom_uav = uav_of_root[m.body_rootid[m.geom_bodyid]]
+        self.reset()
+
+    def _make_groups(
+        self,
+        entries: Sequence[vehicles.VehicleEntry],
+        models: Sequence[VehicleModel],
+        gains: VelocityLoopGains | None,
+    ) -> tuple[VehicleGroup, ...]:
+        groups = []
+        for path in dict.fromkeys(e.path for e in entries):
+            uavs = np.array([i for i, e in enumerate(entries) if e.path == path])
+            vehicle = models[uavs[0]]
+            for i in uavs[1:]:
+                other = models[i]
+                same = all(
+                    np.allclose(getattr(other, f), getattr(vehicle, f))
+                    for f in ("m", "J", "r_com", "B", "ctrl_min", "ctrl_max")
+                )
+                if not same:
+                    raise ValueError(f"the loops assume identical vehicles; {other.name} differs")
+            entry = entries[uavs[0]]
+            tuning = derive_gains(vehicle, self.rates)
+            chosen = gains or entry.gains or tuning.gains
+            c_d = self.disturbances.c_d * vehicle.m / M_REF
+            groups.append(
+                VehicleGroup(
+                    entry=entry,
+                    uavs=uavs,
+                    vehicle=vehicle,
+                    tuning=tuning,
+                    controller=VelocityLoopController(vehicle, len(uavs), chosen, self.rates),
+                    c_d=c_d,
+                )
+            )
+        return tuple(groups)
+
+    def capabilities(self) -> list[vehicle_limits.Capability]:
+        """What each vehicle model of the fleet can follow behind its loops."""
+        return [
+            vehicle_limits.capability(
+                g.entry.name,
+                dataclasses.replace(g.tuning, gains=g.controller.gains),
+                g.vehicle.m,
+                g.vehicle.g,
+                g.c_d,
+            )
+            for g in self.groups
+        ]
+
+    def _apply_disturbances(self, spec: mujoco.MjSpec) -> None:
+        """Edit the simulated spec (never the nominal model): inertial scale, actuator lag."""
+        dist = self.disturbances
+        if dist.mass_scale != 1.0:
+            for body in spec.bodies:
+                if body.name.startswith(tuple(uav_prefix(i) for i in range(self.n))):
+                    spec.adopt_inertial(body)
+                    body.mass *= dist.mass_scale
+                    body.inertia = body.inertia * dist.mass_scale
+        if dist.motor_tau > 0.0:
+            for actuator in spec.actuators:
+                actuator.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
+                actuator.dynprm[0] = dist.motor_tau
+
+    def reset(self) -> None:
+        """Vehicles at rest at their start poses, loops and counters cleared, t = 0."""
+        mujoco.mj_resetData(self.model, self.data)
+        mujoco.mj_forward(self.model, self.data)
+        self._R, self._twist = self._measure()
+        for g in self.groups:
+            g.controller.reset(self._R[g.uavs])
+        self.t = 0.0
+        dist = self.disturbances
+        self._wind = np.asarray(dist.wind, dtype=float)
+        self._gust = dist.gust_std * self._rng.standard_normal((self.n, 3))
+        self._saturation_time = np.zeros(self.n)
+        self._contact_samples = 0
+        self._first_contact: tuple[float, int, int] | None = None
+
+    @property
+    def positions(self) -> np.ndarray:
+        """Vehicle origins, world ENU, (n, 3) (m); a copy."""
+        return self.data.qpos[self._i_pos]
+
+    @property
+    def quats(self) -> np.ndarray:
+        """Attitudes as quaternions [w, x, y, z], body FLU to world ENU, (n, 4); a copy."""
+        return self.data.qpos[self._i_quat]
+
+    @property
+    def rotations(self) -> np.ndarray:
+        """Body-to-world rotations at the last measurement, (n, 3, 3); do not modify."""
+        return self._R
+
+    @property
+    def twist(self) -> np.ndarray:
+        """[world ENU linear velocity (m/s), body FLU angular velocity (rad/s)] at the last
+        measurement, (n, 6); do not modify."""
+        return self._twist
+
+    def step(self, v_cmd: np.ndarray, psi_dot_cmd: np.ndarray) -> FleetOutput:
+        """Fly one inner-loop period toward a world velocity and a yaw rate.
+
+        Args:
+            v_cmd: Commanded velocities, world ENU, (n, 3) (m/s).
+            psi_dot_cmd: Commanded yaw rates (Z-Y-X Euler rate, ENU), (n,) (rad/s).
+
+        Returns:
+            The loops' output for the period.
+
+        Raises:
+            SimulationUnstableError: the simulation diverged (the vehicle, what, when).
+        """
+        R, twist, d = self._R, self._twist, self.data
+        T, v = self.rates.T_inner, twist[:, :3]
+        if len(self.groups) == 1:
+            one = self.controller.update(R, v, twist[:, 3:], v_cmd, psi_dot_cmd)
+            d.ctrl[self._i_ctrl[0]] = one.ctrl
+            out = FleetOutput(one.a_cmd, one.accel_limited, one.allocation.saturated)
+        else:
+            out = FleetOutput(np.empty((self.n, 3)), np.empty(self.n, bool), np.empty(self.n, bool))
+            for g, i_ctrl in zip(self.groups, self._i_ctrl, strict=True):
+                k = g.uavs
+                part = g.controller.update(R[k], v[k], twist[k, 3:], v_cmd[k], psi_dot_cmd[k])
+                d.ctrl[i_ctrl] = part.ctrl
+                out.a_cmd[k] = part.a_cmd
+                out.accel_limited[k] = part.accel_limited
+                out.saturated[k] = part.allocation.saturated
+        if self.disturbances.c_d > 0.0:
+            d.xfrc_applied[self._roots, :3] = self._c_d * (self._air(T) - v)
+        mujoco.mj_step(self.model, d, self.rates.n_physics)
+        mujoco.mj_kinematics(self.model, d)
+        self.t += T
+        self._saturation_time += T * out.saturated
+        self._R, self._twist = self._measure()
+        self._check_stable(self.positions, self._R, self._twist)
+        if d.ncon:
+            self._record_contacts()
+        return out
+
+    def _measure(self) -> tuple[np.ndarray, np.ndarray]:
+        """Body-to-world rotations (n, 3, 3) and [world linear velocity, body angular velocity]
+        (n, 6) of the vehicles (m/s, rad/s)."""
+        return self.data.xmat[self._roots].reshape(-1, 3, 3), self.data.qvel[self._i_twist]
+
+    def _air(self, T: float) -> np.ndarray:
+        """Air velocity at each vehicle, world frame, (n, 3) (m/s); advances the gusts by T."""
+        dist = self.disturbances
+        if dist.gust_std > 0.0:
+            rho = math.exp(-T / dist.gust_tau)
+            noise = self._rng.standard_normal((self.n, 3))
+            self._gust = rho * self._gust + dist.gust_std * math.sqrt(1.0 - rho * rho) * noise
+        return self._wind + self._gust
+
+    def _check_stable(self, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> None:
+        """Raise :class:`SimulationUnstableError` on a MuJoCo warning, NaN or a runaway."""
+        b, warnings = self.bounds, self.data.warning.number
+        sq = twist * twist
+        v_sq, w_sq = sq[:, :3].sum(axis=1), sq[:, 3:].sum(axis=1)
+        fine = np.abs(p).max() <= b.p_max and v_sq.max() <= b.v_max**2
+        upright = R[:, 2, 2].min() >= self._cos_tilt_bound
+        if fine and upright and w_sq.max() <= b.omega_max**2 and not warnings.any():
+            return
+        at = f"at t = {self.t:.3f} s"
+        for kind in np.flatnonzero(warnings):
+            info = int(self.data.warning[kind].lastinfo)
+            raise SimulationUnstableError(
+                f"MuJoCo warning {mujoco.mjtWarning(kind).name} {at} "
+                f"({self._warning_subject(kind, info)})"
+            )
+        speed, omega = np.sqrt(v_sq), np.sqrt(w_sq)
+        for i in range(self.n):
+            if not np.all(np.isfinite(p[i])) or not np.isfinite(speed[i] + omega[i]):
+                raise SimulationUnstableError(f"uav{i} state is not finite {at}")
+            if np.abs(p[i]).max() > b.p_max:
+                raise SimulationUnstableError(
+                    f"uav{i} ran away {at}: position {np.round(p[i], 2)} m beyond +-{b.p_max} m"
+                )
+            if speed[i] > b.v_max:
+                raise SimulationUnstableError(
+                    f"uav{i} ran away {at}: speed {speed[i]:.1f} m/s above {b.v_max} m/s"
+                )
+            if omega[i] > b.omega_max:
+                raise SimulationUnstableError(
+                    f"uav{i} ran away {at}: angular speed {omega[i]:.1f} rad/s above "
+                    f"{b.omega_max} rad/s"
+                )
+            if R[i, 2, 2] < self._cos_tilt_bound:
+                tilt = math.degrees(math.acos(max(-1.0, min(1.0, R[i, 2, 2]))))
+                raise SimulationUnstableError(
+                    f"uav{i} lost attitude control {at}: tilt {tilt:.0f} deg above "
+                    f"{math.degrees(b.tilt_max):.0f} deg"
+                )
+
+    def _warning_subject(self, kind: int, info: int) -> str:
+        """Which vehicle a MuJoCo warning's ``lastinfo`` (a dof index for bad qpos/qvel/qacc)
+        points at."""
+        dof_warnings = (
+            mujoco.mjtWarning.mjWARN_BADQPOS,
+            mujoco.mjtWarning.mjWARN_BADQVEL,
+            mujoco.mjtWarning.mjWARN_BADQACC,
+        )
+        if kind in {int(w) for w in dof_warnings} and 0 <= info < self.model.nv:
+            uav = self._uav_of_body(self.model.dof_bodyid[info])
+            return f"dof {info}, uav{uav}" if uav >= 0 else f"dof {info}"
+        return f"info {info}"
+
+    def _uav_of_body(self, body: int) -> int:
+        matches = np.flatnonzero(self._roots == self.model.body_rootid[body])
+        return int(matches[0]) if matches.size else -1
+
+    def _record_contacts(self) -> None:
+        pairs = self._geom_uav[self.data.contact.geom]
+        between = (pairs[:, 0] >= 0) & (pairs[:, 1] >= 0) & (pairs[:, 0] != pairs[:, 1])
+        if between.any():
+            self._contact_samples += 1
+            if self._first_contact is None:
+                i, j = sorted(pairs[np.argmax(between)].tolist())
+                self._first_contact = (self.t, i, j)
+                logger.warning("uav%d and uav%d touched at t = %.3f s", i, j, self.t)
+
+    def summary(self) -> dict:
+        """Vehicles, saturation, UAV-UAV contacts and rates (JSON-ready)."""
+        first = self._first_contact
+        return {
+            "vehicle": [e.name for e in self.entries],
+            "vehicle_paths": [str(e.path) for e in self.entries],
+            "vehicle_gains": {
+                g.entry.name: {
+                    "K_v_xy": g.controller.gains.K_v_xy,
+                    "K_R": g.controller.gains.K_R,
+                    "K_omega_xy": g.controller.gains.K_omega_xy,
+                    "derived": g.entry.gains is None,
+                    "c_d": g.c_d,
+                }
+                for g in self.groups
+            },
+            "saturation_time_s": float(self._saturation_time.sum()),
+            "saturation_time_max_uav_s": float(self._saturation_time.max()),
+            "saturation_fraction_max_uav": (
+                float(self._saturation_time.max() / self.t) if self.t > 0.0 else 0.0
+            ),
+            "uav_collision": first is not None,
+            "uav_contact_samples": self._contact_samples,
+            "first_uav_contact_time_s": None if first is None else first[0],
+            "first_uav_contact_pair": None if first is None else [first[1], first[2]],
+            "physics_dt_s": self.rates.dt,
+            "inner_loop_hz": self.rates.f_inner,
+        }
