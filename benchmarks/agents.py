@@ -71,8 +71,12 @@ def step_times(quick: bool) -> None:
                 f"  {name:8} {label:10} {st['median'] * 1e3:7.1f} / "
                 f"{st['mean'] * 1e3:7.1f} / "
                 f"{st['max'] * 1e3:7.1f}   {s['steps']} steps, outcome {s['outcome']}, "
-                f"flight {s['flight_time_s']}, min sep {s['min_separation_m']:.3f} m"
+                f"flight {_f(s['flight_time_s'])} s, min sep {s['min_separation_m']:.3f} m"
             )
+
+
+def _f(x: float | None) -> str:
+    return "-" if x is None else f"{x:.2f}"
 
 
 def latency(count: int) -> None:
@@ -137,7 +141,7 @@ def fault_table(losses: list[float], delays_ms: list[float]) -> None:
                 40.0,
                 faults=FaultSettings(loss=loss, delay_s=d * 1e-3, seed=1),
             )
-            ft = "-" if s["flight_time_s"] is None else f"{s['flight_time_s']:.2f}"
+            ft = _f(s["flight_time_s"])
             yes = "yes" if s["reached"] else "NO"
             cells.append(f"{yes:>4} {s['min_separation_m']:6.3f} {ft:>6}")
         print(f"  {loss * 100:4.0f} %      " + "".join(f"{c:>25}" for c in cells))
