@@ -324,3 +324,38 @@ def test_separately_launched_agents_and_plant_equal_the_in_process_run(tmp_path)
     ref = fly(name).summary()
     assert abs(s["flight_time_s"] - ref["flight_time_s"]) <= T_C + 1e-9
     assert abs(s["min_separation_m"] - ref["min_separation_m"]) <= 0.01
+
+
+def test_run_flags_refuse_what_cannot_work(capsys, tmp_path):
+    from mjdmpc import cli
+
+    base = ["run", "paper-2", "--quiet", "--agents", "processes", "--out", str(tmp_path)]
+    assert cli.main(base + ["--controller", "centralized"]) == 2
+    assert "needs --controller distributed" in capsys.readouterr().err
+    assert cli.main(base + ["--drop-agent", "5@1"]) == 2
+    assert "--drop-agent: agent 5" in capsys.readouterr().err
+    assert cli.main(base + ["--zenoh-connect", "tcp/127.0.0.1:9"]) == 2
+    assert "--agents external" in capsys.readouterr().err
+
+
+def test_ctrl_c_ends_the_run_as_interrupted_and_every_agent(tmp_path):
+    port = free_port_block(8)
+    cmd = [
+        sys.executable, "-m", "mjdmpc", "run", "paper-5", "--agents", "processes", "--quiet",
+        "--clock", "realtime", "--zenoh-port", str(port), "--run-name", "ctrlc",
+        "--out", str(tmp_path),
+    ]  # fmt: skip
+    plant = subprocess.Popen(cmd, start_new_session=True, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 60
+        while len(agent_processes("ctrlc")) < 5 and time.monotonic() < deadline:
+            time.sleep(0.2)
+        time.sleep(4.0)  # started and flying
+        os.killpg(plant.pid, signal.SIGINT)  # as a terminal's Ctrl-C: the whole group
+        assert plant.wait(timeout=60) == 130, plant.stderr.read()
+    finally:
+        if plant.poll() is None:
+            os.killpg(plant.pid, signal.SIGKILL)
+            plant.wait()
+    assert not agent_processes("ctrlc")
+    assert list(tmp_path.glob("paper-5-*.npz"))  # what it flew is saved
