@@ -38,7 +38,7 @@ from mjdmpc.sim.scene import (
 DEFAULT_DT = 0.0025
 """Physics step when neither the caller nor the vehicle model states one (s)."""
 
-M_REF = 1.2
+M_REF = vehicles.M_REF
 """Mass of the reference quadrotor, for which ``Disturbances.c_d`` is stated (kg)."""
 
 logger = logging.getLogger(__name__)

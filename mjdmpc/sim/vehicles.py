@@ -108,8 +108,14 @@ def tuning_of(entry: VehicleEntry, rates: LoopRates | None = None) -> tuple[Vehi
     return vehicle, tuning
 
 
+C_D_REF = 0.25
+"""Still-air drag coefficient of the reference vehicle (``Disturbances.c_d``'s default, N s/m)."""
+M_REF = 1.2
+"""Mass of the reference vehicle (kg); other vehicles' drag scales with their mass."""
+
+
 def capabilities(
-    entries: Sequence[VehicleEntry], c_d_ref: float = 0.25, m_ref: float = 1.2
+    entries: Sequence[VehicleEntry], c_d_ref: float = C_D_REF, m_ref: float = M_REF
 ) -> list[vehicle_limits.Capability]:
     """What each distinct vehicle of ``entries`` follows behind its loops (100 Hz), with the
     still-air drag ``c_d_ref`` of an ``m_ref`` vehicle scaled by its mass."""

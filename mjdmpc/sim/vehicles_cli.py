@@ -23,6 +23,10 @@ from mjdmpc.sim.step_response import StepAxis, StepResponse, step_response
 
 T_C = 0.2
 """The MPC's step for the limits shown (s), the paper's."""
+STEP_SECONDS = 6.0
+"""Length of a step response of the reference cascade (s); a cascade slowed by s gets 1/s
+times as long, up to STEP_SECONDS_MAX."""
+STEP_SECONDS_MAX = 150.0
 
 
 def add_vehicle_arguments(parser: argparse.ArgumentParser) -> None:
@@ -81,7 +85,7 @@ def listing() -> str:
         limits = vehicles.limits_for([entry], VehicleLimits(), T_C)
         lines.append(
             f"{entry.name:10} {vehicle.m:8.3f} {tuning.authority.twr:5.2f} "
-            f"{tuning.authority.arm_length:7.3f} {limits.v_max:6.2f} {limits.dv_max:7.3f}  "
+            f"{_arm(tuning.authority.arm_length):>7} {limits.v_max:6.2f} {limits.dv_max:7.3f}  "
             f"{entry.summary}"
         )
     lines.append(
@@ -89,6 +93,10 @@ def listing() -> str:
         f"dv_max per MPC step of {T_C} s"
     )
     return "\n".join(lines)
+
+
+def _arm(length: float) -> str:
+    return f"{length:.3f}" if length > 0.0 else "-"
 
 
 def report(entry: vehicles.VehicleEntry) -> tuple[str, list[StepResponse]]:
@@ -100,9 +108,10 @@ def report(entry: vehicles.VehicleEntry) -> tuple[str, list[StepResponse]]:
     vehicle, tuning = vehicles.tuning_of(entry)
     auth, gains = tuning.authority, tuning.gains
     out = [f"vehicle {entry.name}: {entry.path}"]
+    arm = f"arm {auth.arm_length:.3g} m" if auth.arm_length > 0.0 else "no arms (wrench site)"
     out.append(
         f"mass {vehicle.m:.4g} kg, hover thrust {vehicle.T_hover:.4g} N, max thrust "
-        f"{vehicle.T_max:.4g} N (thrust-to-weight {auth.twr:.3g}), arm {auth.arm_length:.3g} m"
+        f"{vehicle.T_max:.4g} N (thrust-to-weight {auth.twr:.3g}), {arm}"
     )
     J = np.diag(vehicle.J)
     out.append(f"inertia about the COM (diagonal) {np.array2string(J, precision=4)} kg m^2")
@@ -138,6 +147,13 @@ def report(entry: vehicles.VehicleEntry) -> tuple[str, list[StepResponse]]:
         f"  a full roll/pitch rate command asks {rp:.3g} rad/s^2 of "
         f"{min(auth.alpha_max[:2]):.4g} ({rp / min(auth.alpha_max[:2]):.0%})"
     )
+    d = vehicles.C_D_REF / vehicles.M_REF  # still-air drag over mass, the same for all, 1/s
+    share = gains.K_v_xy / (gains.K_v_xy + d)
+    slow = (gains.K_v_xy + d) / gains.K_i_xy
+    out.append(
+        f"  still-air drag c_d/m {d:.3g} 1/s: a horizontal step reaches {share:.0%} on the "
+        f"proportional term, the integral the rest over ~{slow:.3g} s"
+    )
     (cap,) = vehicles.capabilities([entry])
     paper = VehicleLimits()
     derived = vehicle_limits.derive(paper, T_C, [cap])
@@ -155,9 +171,15 @@ def report(entry: vehicles.VehicleEntry) -> tuple[str, list[StepResponse]]:
         f"m/s per step, omega_max {derived.omega_max:.3g} rad/s"
     )
     responses = []
-    out.append("step responses from hover (rise 10-90 %, overshoot, within 10 % after, tilt):")
+    out.append(
+        "step responses from hover to the derived limits (rise 10-90 %, overshoot, within 10 % "
+        "after, tilt):"
+    )
     for axis in StepAxis:
-        r = step_response(entry.path, axis)
+        s = tuning.s_yaw if axis is StepAxis.YAW_RATE else tuning.s_rp
+        seconds = min(STEP_SECONDS / s, STEP_SECONDS_MAX)  # a slowed cascade needs longer
+        amplitude = derived.omega_max if axis is StepAxis.YAW_RATE else derived.v_max
+        r = step_response(entry.path, axis, amplitude, seconds=seconds)
         responses.append(r)
         out.append(
             f"  {axis.value:8} {r.amplitude:g}: rise {r.rise_time:.2f} s, overshoot "
