@@ -11,8 +11,10 @@ import numpy as np
 import pytest
 
 from controllers.vehicle.model import FZ, TX, TY, TZ, UnflyableModelError, VehicleModel
+from mjdmpc.sim import vehicles
 from mjdmpc.sim.meshes import MESH_DIR
-from mjdmpc.sim.scene import MODEL_PATH
+from mjdmpc.sim.scene import MODEL_PATH, compile_vehicle
+from tests.vehicle_fixtures import NANO_FLYABLE, QUAD_X2, write
 
 G = 9.81
 
@@ -193,3 +195,25 @@ def test_a_single_thrust_actuator_is_not_enough():
     <general site="s" gear="0 0 1 0 0 0" ctrlrange="0 30"/></actuator></mujoco>"""
     with pytest.raises(UnflyableModelError, match="roll torque, pitch torque, yaw torque"):
         VehicleModel.from_mujoco(mujoco.MjModel.from_xml_string(xml), "b")
+
+
+@pytest.mark.parametrize("name", ["hexarotor", "nanoquad", "x2-style", "cf2-style"])
+def test_built_in_and_published_style_wrench_matrices_match_mujoco(tmp_path, name):
+    """The same check on the built-in models and the Menagerie-style test models (the x2 style
+    places its rotors at two heights; the cf2 style has an explicit inertial and negative
+    gears), each compiled alone with its root pose as published."""
+    texts = {"x2-style": QUAD_X2, "cf2-style": NANO_FLYABLE}
+    path = write(tmp_path, name, texts[name]) if name in texts else vehicles.resolve(name).path
+    model, body = compile_vehicle(path)
+    v = VehicleModel.from_mujoco(model, model.body(body).name)
+    data = mujoco.MjData(model)
+    adr = model.jnt_qposadr[model.body_jntadr[body]]
+    data.qpos[adr : adr + 7] = [0, 0, 0, 1, 0, 0, 0]
+    for column, actuator in enumerate(v.actuator_ids):
+        unit = 0.5 * v.ctrl_max[column]
+        data.ctrl[:] = 0.0
+        data.ctrl[actuator] = unit
+        mujoco.mj_forward(model, data)
+        force, torque_origin = data.qfrc_actuator[:3] / unit, data.qfrc_actuator[3:6] / unit
+        expected = np.concatenate([force, torque_origin - np.cross(v.r_com, force)])
+        np.testing.assert_allclose(v.B[:, column], expected, rtol=1e-12, atol=1e-15)
