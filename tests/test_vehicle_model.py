@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from controllers.vehicle.model import FZ, TX, TY, TZ, UnflyableModelError, VehicleModel
-from mjdmpc.sim import vehicles
+from mjdmpc.sim import vehicles as registry
 from mjdmpc.sim.meshes import MESH_DIR
 from mjdmpc.sim.scene import MODEL_PATH, compile_vehicle
 from tests.vehicle_fixtures import NANO_FLYABLE, QUAD_X2, write
@@ -203,7 +203,7 @@ def test_built_in_and_published_style_wrench_matrices_match_mujoco(tmp_path, nam
     places its rotors at two heights; the cf2 style has an explicit inertial and negative
     gears), each compiled alone with its root pose as published."""
     texts = {"x2-style": QUAD_X2, "cf2-style": NANO_FLYABLE}
-    path = write(tmp_path, name, texts[name]) if name in texts else vehicles.resolve(name).path
+    path = write(tmp_path, name, texts[name]) if name in texts else registry.resolve(name).path
     model, body = compile_vehicle(path)
     v = VehicleModel.from_mujoco(model, model.body(body).name)
     data = mujoco.MjData(model)
