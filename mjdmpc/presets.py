@@ -55,7 +55,7 @@ PRESETS = {
         SafeMPCParameters(N_p=5, N_D=8, w_ij=1e5, D_margin=0.3, right_hand=0.2),
         VehicleLimits(),
         "paper limits and algorithm; collision look-ahead, margin on D, right-hand rule",
-        centralized=MPCParameters(N_p=7, N_c=2, N_D=7, D_margin=0.2, right_hand=0.05),
+        centralized=MPCParameters(N_p=7, N_c=2, N_D=7, D_margin=0.3, right_hand=0.05),
     ),
 }
 
