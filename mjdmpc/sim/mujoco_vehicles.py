@@ -19,7 +19,7 @@ from pathlib import Path
 import mujoco
 import numpy as np
 
-from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.model import UnflyableModelError, VehicleModel
 from controllers.vehicle.tuning import Tuning, derive_gains
 from controllers.vehicle.velocity_loops import (
     LoopRates,
@@ -224,7 +224,12 @@ class MujocoVehicles:
 
         nominal = spec.compile()
         roots = uav_root_bodies(nominal, self.n)
-        models = [VehicleModel.from_mujoco(nominal, nominal.body(b).name) for b in roots]
+        models = []
+        for path, root in zip(paths, roots, strict=True):
+            try:
+                models.append(VehicleModel.from_mujoco(nominal, nominal.body(root).name))
+            except UnflyableModelError as e:
+                raise UnflyableModelError(f"{path.name}: {e}") from None
         self._apply_disturbances(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
