@@ -21,7 +21,8 @@ from controllers.vehicle.model import VehicleModel
 from controllers.vehicle.tuning import derive_gains
 from controllers.vehicle.velocity_loops import VelocityLoopGains
 from mjdmpc import runner, scenario
-from mjdmpc.cli import main
+from mjdmpc.cli import build_parser, main
+from mjdmpc.render import frames
 from mjdmpc.runner import ControllerKind, RunRequest
 from mjdmpc.sim import vehicles
 from mjdmpc.sim.mujoco_plant import MujocoPlant
@@ -241,3 +242,26 @@ def test_vehicles_command_lists_and_reports(tmp_path, capsys):
     for needle in ("mass 0.03 kg", "authority at hover", "K_omega_xy", "step responses", "U "):
         assert needle in report
     assert plot.stat().st_size > 10_000
+
+
+def test_run_validate_and_render_take_the_vehicle_and_a_run_remembers_it():
+    parser = build_parser()
+    for argv in (["run", "paper-2"], ["validate", "paper-2"]):
+        args = parser.parse_args([*argv, "--vehicle", "hexarotor", "--limits", "from-vehicle"])
+        assert (args.vehicle, args.limits) == ("hexarotor", "from-vehicle")
+    args = parser.parse_args(["render", "x.npz", "--video", "x.gif", "--vehicle", "nanoquad"])
+    assert args.vehicle == "nanoquad"
+    flown = [str(vehicles.BUILTIN[v].path) for v in ("quadrotor", "nanoquad")]
+    summary = {"plant_summary": {"vehicle_paths": flown}}
+    assert [p.name for p in frames.run_vehicles(summary, 2)] == ["quadrotor.xml", "nanoquad.xml"]
+    assert [p.name for p in frames.run_vehicles(summary, 2, "hexarotor")] == ["hexarotor.xml"] * 2
+    assert [p.name for p in frames.run_vehicles({}, 2)] == ["quadrotor.xml"] * 2  # kinematic
+
+
+def test_a_run_with_another_vehicle_gets_its_own_file_stem():
+    req = RunRequest(scenario.paper_scenario(2), plant="mujoco", vehicle="hexarotor")
+    assert req.stem.endswith("-mujoco-hexarotor")
+    assert RunRequest(scenario.paper_scenario(2), plant="mujoco").stem.endswith("-mujoco")
+    derived = RunRequest(scenario.paper_scenario(2), plant="mujoco", limits_from_vehicle=True)
+    assert derived.stem.endswith("-vehicle-limits")
+    assert derived.parameters()[1] == RunRequest(scenario.paper_scenario(2)).parameters()[1]
