@@ -192,9 +192,10 @@ def test_dropped_agent_hovers_and_the_others_keep_D_and_arrive():
     assert launcher.controller.summary()["dropped"] == {"2": 4.0}
 
 
-def test_realtime_clock_flies_paper_2():
+def test_realtime_clock_with_real_loss_and_delay_flies_paper_2():
     name = "paper-2"
-    launcher = ProcessAgents(team(name, 2, clock=Clock.REALTIME))
+    f = faults.FaultSettings(loss=0.2, delay_s=0.05, jitter_s=0.01, seed=2)
+    launcher = ProcessAgents(team(name, 2, clock=Clock.REALTIME, faults=f))
     t0 = time.perf_counter()
     s = fly(name, launcher).summary()
     wall = time.perf_counter() - t0
@@ -202,7 +203,11 @@ def test_realtime_clock_flies_paper_2():
     assert s["reached"] and s["min_separation_m"] >= s["D_m"]
     assert wall >= s["duration_s"] - 0.5  # paced at T_c of wall clock per step
     m = launcher.controller.summary()
-    assert m["clock"] == "realtime" and m["messages"]["delivered"] > 0
+    assert m["clock"] == "realtime"
+    msg = m["messages"]
+    arrived = msg["lost"] + msg["delivered"] + msg["late"]
+    assert within_binomial(msg["lost"], arrived, 0.2), msg
+    assert msg["late"] > 0  # 40-60 ms against 36 ms rounds
 
 
 # -- errors: clear, no orphans, the partial run kept ------------------------------------------
@@ -297,18 +302,30 @@ def test_agent_without_a_plant_exits_with_a_clear_error():
 
 
 def test_separately_launched_agents_and_plant_equal_the_in_process_run(tmp_path):
+    """As on separate computers (docs/agents.md), on 127.0.0.1: every process is given its
+    own listen endpoint and the others' to connect to."""
     name, n = "paper-2", 2
     port = free_port_block(n + 2)
+    ends = [f"tcp/127.0.0.1:{port + k}" for k in range(n + 1)]  # the plant's, then each agent's
+
+    def endpoints(k: int) -> list[str]:
+        flags = ["--zenoh-listen", ends[k]]
+        for other in ends[:k] + ends[k + 1 :]:
+            flags += ["--zenoh-connect", other]
+        return flags
+
     agents = [
         subprocess.Popen(
-            agent_command(name, i, port, "apart"), stdout=subprocess.PIPE, stderr=subprocess.STDOUT
+            agent_command(name, i, port, "apart", *endpoints(i + 1)),
+            stdout=subprocess.PIPE,
+            stderr=subprocess.STDOUT,
         )
         for i in range(n)
     ]
     try:
         plant = subprocess.run(
             [sys.executable, "-m", "mjdmpc", "run", name, "--agents", "external", "--quiet",
-             "--zenoh-port", str(port), "--run-name", "apart", "--out", str(tmp_path),
+             "--run-name", "apart", "--zenoh-listen", ends[0], "--out", str(tmp_path),
              "--json", str(tmp_path / "s.json")],
             capture_output=True, text=True, timeout=120,
         )  # fmt: skip
