@@ -6,8 +6,10 @@ constraint at the first prediction step only, D = 2 m, no tie-break, w_i = 1).
 ``safe`` (the default of ``mjdmpc run``): the paper's vehicle limits, costs and algorithm
 structure, with what it takes to keep D: the collision term over a longer look-ahead (N_D, a
 longer N_p to hold it), a heavier collision weight, a margin on D and the right-hand rule that
-resolves symmetric (face-to-face) conflicts. Each difference and the measurement behind it is
-in docs/paper.md.
+resolves symmetric (face-to-face) conflicts; for the distributed MPC also hard half-plane
+separation constraints, costs that level the UAVs at rest, and a held heading in formation
+(``controllers.mpc.safe_parameters.SafeMPCParameters``). Each difference and the measurement
+behind it is in docs/paper.md and docs/safety.md.
 """
 
 from __future__ import annotations
@@ -54,7 +56,8 @@ PRESETS = {
         "safe",
         SafeMPCParameters(N_p=5, N_D=8, w_ij=1e5, D_margin=0.3, right_hand=0.2),
         VehicleLimits(),
-        "paper limits and algorithm; collision look-ahead, margin on D, right-hand rule",
+        "paper limits and algorithm; collision look-ahead, margin on D, right-hand rule, "
+        "hard half-planes, level at rest",
         centralized=MPCParameters(N_p=7, N_c=2, N_D=7, D_margin=0.3, right_hand=0.05),
     ),
 }
