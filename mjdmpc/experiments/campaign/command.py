@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import shlex
+import subprocess
 import time
 from pathlib import Path
 from typing import Any
@@ -162,6 +163,26 @@ def command_line(args: argparse.Namespace) -> str:
     return shlex.join(argv)
 
 
+def code_version() -> str | None:
+    """The commit of the code that flies the runs (``+modified`` when tracked files differ
+    from it), or None outside a git checkout: what a row's figures belong to."""
+    root = Path(__file__).resolve().parents[3]
+    try:
+        head = subprocess.run(
+            ["git", "-C", str(root), "rev-parse", "--short", "HEAD"],
+            capture_output=True, text=True, timeout=10,
+        )  # fmt: skip
+        changed = subprocess.run(
+            ["git", "-C", str(root), "status", "--porcelain", "--untracked-files=no"],
+            capture_output=True, text=True, timeout=10,
+        )  # fmt: skip
+    except (OSError, subprocess.TimeoutExpired):
+        return None
+    if head.returncode != 0:
+        return None
+    return head.stdout.strip() + ("+modified" if changed.stdout.strip() else "")
+
+
 def cmd_campaign(args: argparse.Namespace) -> int:
     """Runs ``mjdmpc campaign`` from parsed arguments; its exit status."""
     command = command_line(args)
@@ -189,13 +210,16 @@ def cmd_campaign(args: argparse.Namespace) -> int:
         + (f" ({rate:.1f} runs/min, the engine started in {start_s:.1f} s)" if rate else "")
         + f"; {len(tasks) - len(todo)} already in {results_path.name}"
     )
+    code = code_version()
+    if code is not None:
+        speed += f"; code {code}"
     saved = report.write(folder, rows, summary, command, speed)
     if args.json is not None:
         timing = {"runs_per_min": rate, "start_s": start_s, "wall_s": elapsed, "new_runs": len(new)}
         engine_info = {"name": engine.name, "workers": engine.workers, "address": args.address}
         document = {
             "engine": {**engine_info, **timing},
-            "settings": campaign.settings(),
+            "settings": {**campaign.settings(), "code": code},
             "rows": rows,
             "summary": summary,
         }

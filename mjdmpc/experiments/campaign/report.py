@@ -150,7 +150,7 @@ def separation_plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     ax.set_ylabel("runs")
     ax.set_title(f"Minimum separation, {len(rows)} runs")
     if groups:
-        ax.legend(loc="upper left", fontsize=8)
+        ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
     plt.close(fig)
