@@ -93,3 +93,14 @@ def test_plots_of_a_large_team_draw_the_closest_pair_not_every_pair(tmp_path):
     arrays["goals"] = arrays["fine_positions"][-1]
     assert plots.distances(arrays, 2.0, tmp_path / "d.png").stat().st_size > 0
     assert plots.trajectories(arrays, tmp_path / "t.png").stat().st_size > 0
+
+
+def test_tilt_is_the_angle_of_the_body_z_axis_from_the_vertical():
+    from controllers import kinematics
+
+    rng = np.random.default_rng(4)
+    states = np.zeros((50, 6))
+    states[:, 3:6] = rng.uniform(-1.2, 1.2, (50, 3))
+    body_z = np.array([kinematics.rotation_matrix(*s[3:6])[:, 2] for s in states])
+    np.testing.assert_allclose(metrics.tilt(states), np.arccos(body_z[:, 2]), atol=1e-12)
+    assert metrics.tilt(np.array([0, 0, 0, 0.3, 0, 2.0]))[()] == pytest.approx(0.3)
