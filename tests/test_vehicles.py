@@ -19,13 +19,14 @@ import pytest
 from controllers.vehicle.allocation import ControlAllocator
 from controllers.vehicle.model import VehicleModel
 from controllers.vehicle.tuning import derive_gains
-from controllers.vehicle.velocity_loops import VelocityLoopGains
+from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
 from mjdmpc import runner, scenario
 from mjdmpc.cli import build_parser, main
 from mjdmpc.render import frames
 from mjdmpc.runner import ControllerKind, RunRequest
 from mjdmpc.sim import vehicles
 from mjdmpc.sim.mujoco_plant import MujocoPlant
+from mjdmpc.sim.mujoco_vehicles import Disturbances, MujocoVehicles, SimulationUnstableError
 from mjdmpc.sim.scene import compile_vehicle
 from mjdmpc.sim.step_response import StepAxis, step_response
 from mjdmpc.sim.vehicle_limits import VehicleLimitsError
@@ -265,3 +266,28 @@ def test_a_run_with_another_vehicle_gets_its_own_file_stem():
     derived = RunRequest(scenario.paper_scenario(2), plant="mujoco", limits_from_vehicle=True)
     assert derived.stem.endswith("-vehicle-limits")
     assert derived.parameters()[1] == RunRequest(scenario.paper_scenario(2)).parameters()[1]
+
+
+def test_the_published_nano_quad_flies_on_derived_gains_where_the_reference_gains_flip_it(
+    tmp_path,
+):
+    """Menagerie's crazyflie as published (moments +-1e-5 N m) in a vacuum: the quadrotor's gains
+    ask ~100 times its moments, saturate and lose it within seconds; the derived gains (s_rp
+    0.065) follow a 0.2 m/s step without saturating."""
+    path = write(tmp_path, "cf2-published", NANO_PUBLISHED)
+    rates = LoopRates(T_c=0.01)
+    vacuum = Disturbances(c_d=0.0)
+    step = np.array([[0.2, 0.0, 0.0]])
+    start = np.array([[0.0, 0.0, 5.0]])
+    reference = MujocoVehicles(
+        start, np.zeros(1), rates, model_path=path, gains=VelocityLoopGains(), disturbances=vacuum
+    )
+    with pytest.raises(SimulationUnstableError, match="uav0 lost attitude control"):
+        for _ in range(2000):
+            reference.step(step, np.zeros(1))
+    derived = MujocoVehicles(start, np.zeros(1), rates, model_path=path, disturbances=vacuum)
+    saturated = 0
+    for _ in range(4000):
+        saturated += int(derived.step(step, np.zeros(1)).saturated[0])
+    assert saturated == 0
+    np.testing.assert_allclose(derived.twist[0, :3], step[0], atol=0.02)
