@@ -187,9 +187,13 @@ def cmd_run(args: argparse.Namespace) -> int:
         summary = run.summary()  # the streamed vehicles were handed back as the observer closed
         if observer is not None:
             summary["mavlink_stream"] = observer.summary()
+        team = getattr(req.agents, "controller", None)
+        agent_arrays = None
+        if team is not None:  # agents in processes of their own: their messages
+            summary["agents"], agent_arrays = team.summary(), team.arrays()
         for line in _takeover_lines(summary["plant_summary"], summary.get("mavlink_stream")):
             print(line)
-        saved = _save(run, out, req.stem, args.json, summary)
+        saved = _save(run, out, req.stem, args.json, summary, agent_arrays)
         print(runner.summary_line(summary))
         print("saved " + ", ".join(str(p) for p in saved))
         if stop.is_set():
@@ -239,9 +243,15 @@ def _takeover_lines(*summaries: dict | None) -> list[str]:
 
 
 def _save(
-    run, out: Path, stem: str, json_path: Path | None, summary: dict | None = None
+    run,
+    out: Path,
+    stem: str,
+    json_path: Path | None,
+    summary: dict | None = None,
+    agent_arrays: dict | None = None,
 ) -> list[Path]:
-    """Writes the run's arrays, summary and plots (and the --json copy); their paths."""
+    """Writes the run's arrays, summary and plots (and the --json copy, and the agents'
+    message ages when their processes recorded them); their paths."""
     summary = run.summary() if summary is None else summary
     npz, js = runner.save_run(run, out, stem, summary)
     arrays = run.recorder.arrays()
@@ -250,6 +260,11 @@ def _save(
     if len(arrays["t"]) > 1:
         saved.append(plots.trajectories(arrays, out / f"{stem}-trajectories.png", title))
         saved.append(plots.distances(arrays, run.params.D, out / f"{stem}-distances.png", title))
+        if agent_arrays is not None:
+            from mjdmpc.agents import plots as agent_plots
+
+            path = out / f"{stem}-message-ages.png"
+            saved.append(agent_plots.message_ages(agent_arrays, path, title))
     if json_path:
         _write_json(json_path, summary)
         saved.append(json_path)

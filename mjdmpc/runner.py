@@ -110,6 +110,9 @@ class RunRequest:
         if self.disturbances is not None:
             key = repr((dataclasses.astuple(self.disturbances), self.seed)).encode()
             stem += f"-disturbed-{hashlib.sha1(key).hexdigest()[:6]}"
+        tag = getattr(self.agents, "stem_tag", None)  # agents of their own: launch and faults
+        if tag:
+            stem += f"-{tag}"
         return stem
 
     def preflight(self) -> list[str]:

@@ -284,8 +284,8 @@ def test_agents_that_never_come_are_a_timeout():
 
 def agent_command(name: str, i: int, port: int, run_name: str, *extra: str) -> list[str]:
     return [
-        sys.executable, "-m", "mjdmpc", "agent", name, "--id", str(i), "--zenoh-port", str(port),
-        "--run-name", run_name, *extra,
+        sys.executable, "-m", "mjdmpc", "agent", name, "--id", str(i + 1),
+        "--zenoh-port", str(port), "--run-name", run_name, *extra,
     ]  # fmt: skip
 
 

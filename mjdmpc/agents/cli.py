@@ -52,6 +52,17 @@ def _probability(text: str) -> float:
     return value
 
 
+def _uav_number(text: str) -> int:
+    """``--id I`` (1-based, the UAV's number) as the agent's 0-based index."""
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected a UAV number >= 1, got {text!r}") from None
+    if value < 1:
+        raise argparse.ArgumentTypeError(f"UAVs count from 1, got {text!r}")
+    return value - 1
+
+
 def _drop(text: str) -> DropAgent:
     try:
         return DropAgent.parse(text)
@@ -196,7 +207,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         "--drop-agent",
         type=_drop,
         metavar="I@T",
-        help="kill agent I's process at simulated time T [s]; its UAV brakes and hovers",
+        help="kill UAV I's agent process (UAVs count from 1) at simulated time T [s]; its UAV "
+        "brakes and hovers",
     )
     g.add_argument(
         "--agents-report",
@@ -234,7 +246,13 @@ def settings_from_args(args: argparse.Namespace) -> ProcessAgents | None:
 
 def _add_agent_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="a built-in name (see `mjdmpc scenarios`) or a .toml file")
-    parser.add_argument("--id", type=int, required=True, metavar="I", help="the agent (0-based)")
+    parser.add_argument(
+        "--id",
+        type=_uav_number,
+        required=True,
+        metavar="I",
+        help="the agent: UAV I of the scenario, counted from 1 as plots and videos count",
+    )
     parser.add_argument(
         "--preset",
         choices=sorted(presets.PRESETS),
@@ -289,10 +307,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         return cmd_agent(args)
     except (ValueError, transport.EndpointInUse) as e:
-        print(f"mjdmpc agent {args.id}: error: {e}", file=sys.stderr)
+        print(f"mjdmpc agent {args.id + 1}: error: {e}", file=sys.stderr)
         return 2
     except PlantSilent as e:
-        print(f"mjdmpc agent {args.id}: error: {e}", file=sys.stderr)
+        print(f"mjdmpc agent {args.id + 1}: error: {e}", file=sys.stderr)
         return 1
     except KeyboardInterrupt:
         return 130

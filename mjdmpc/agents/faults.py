@@ -35,12 +35,15 @@ class DropAgent:
 
     @classmethod
     def parse(cls, text: str) -> DropAgent:
-        """``I@T``: agent I killed at T seconds."""
-        index, sep, t = text.partition("@")
+        """``I@T``: UAV I (counted from 1, as plots and videos count) killed at T seconds."""
+        number, sep, t = text.partition("@")
         if not sep:
             raise ValueError(f"--drop-agent: expected I@T (e.g. 2@4), got {text!r}")
         try:
-            return cls(int(index), float(t))
+            uav = int(number)
+            if uav < 1:
+                raise ValueError(f"UAVs count from 1, got {uav}")
+            return cls(uav - 1, float(t))
         except ValueError as e:
             raise ValueError(f"--drop-agent {text!r}: {e}") from None
 

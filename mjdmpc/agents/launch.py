@@ -47,7 +47,7 @@ def agent_command(settings: TeamSettings, index: int) -> list[str]:
         "mjdmpc.agents",
         settings.scenario,
         "--id",
-        str(index),
+        str(index + 1),
         "--preset",
         settings.preset,
         "--solver",

@@ -13,6 +13,7 @@ as a failsafe would) and its autopilot beacons the held position in the agent's 
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import logging
 import threading
@@ -76,6 +77,20 @@ class ProcessAgents:
         self.controller: AgentTeamController | None = None
         """The controller of the last :meth:`build` (its summary once the run is over)."""
 
+    @property
+    def stem_tag(self) -> str:
+        """What the run's file names carry: the launch, the clock unless lockstep, and a
+        short hash of the faults when there are any, so runs with other agents' settings
+        never overwrite each other's files."""
+        tag = self.launch.value
+        if self.settings.clock is not Clock.LOCKSTEP:
+            tag += f"-{self.settings.clock.value}"
+        f = self.settings.faults
+        if f.any or f.drop_agent is not None:
+            key = repr((f.loss, f.delay_s, f.jitter_s, f.drop_agent, f.seed)).encode()
+            tag += f"-faults-{hashlib.sha1(key).hexdigest()[:6]}"
+        return tag
+
     def build(
         self,
         goals: np.ndarray,
@@ -134,7 +149,7 @@ class AgentTeamController:
         drop = settings.faults.drop_agent
         if drop is not None and drop.index >= n:
             raise ValueError(
-                f"--drop-agent: agent {drop.index}, but the scenario has {n} UAVs (0..{n - 1})"
+                f"--drop-agent: agent {drop.index + 1}, but the scenario has {n} UAVs (1..{n})"
             )
         self.endpoints = settings.endpoints(n, None)
         self._session = transport.open_session(self.endpoints)
