@@ -5,7 +5,9 @@ MuJoCo with D kept; a mixed fleet flies paper-3; unflyable models are refused in
 Measured (distributed MPC, safe preset): paper-2 flight / min separation: quadrotor 13.30 s /
 2.168 m, hexarotor 13.35 s / 2.167 m, nanoquad 13.31 s / 2.168 m, x2-style quad 13.76 s /
 2.102 m, hand hexarotor 13.34 s / 2.167 m, cf2-style nano (thrust-to-weight 1.32, --limits
-from-vehicle) 15.43 s / 2.132 m; the mixed paper-3 14.08 s / 2.289 m.
+from-vehicle) 15.43 s / 2.132 m; the mixed paper-3 14.08 s / 2.289 m. Centralized: quadrotor
+12.51 s / 2.134 m, hexarotor 12.51 s / 2.136 m, x2-style 13.33 s / 2.112 m, cf2-style nano
+14.50 s / 2.012 m.
 """
 
 import math
@@ -118,14 +120,15 @@ def test_step_responses_rise_within_the_stated_time_without_overshoot(folder, na
         assert r.tilt_max_deg < math.degrees(gains.tilt_max) + 1.0
 
 
+@pytest.mark.parametrize("controller", [ControllerKind.DISTRIBUTED, ControllerKind.CENTRALIZED])
 @pytest.mark.parametrize("name", ALL)
-def test_paper_2_on_mujoco_keeps_d_without_contact(folder, name):
+def test_paper_2_on_mujoco_keeps_d_without_contact(folder, name, controller):
     path = vehicle_path(folder, name)
     entry = vehicles.resolve(path)
     needs_limits = name == "cf2-style nano"  # thrust-to-weight 1.32: slower vertical ramps
     req = RunRequest(
         scenario.paper_scenario(2),
-        ControllerKind.DISTRIBUTED,
+        controller,
         "safe",
         "mujoco",
         t_max=40.0,
@@ -134,7 +137,8 @@ def test_paper_2_on_mujoco_keeps_d_without_contact(folder, name):
     )
     s = runner.execute(req, progress=False).summary()
     print(
-        f"{name}: flight {s['flight_time_s']:.2f} s, min separation {s['min_separation_m']:.3f} m,"
+        f"{name} {controller.value}: flight {s['flight_time_s']:.2f} s, min separation "
+        f"{s['min_separation_m']:.3f} m,"
         f" saturation {s['plant_summary']['saturation_time_s']:.2f} s, tilt "
         f"{s['plant_summary']['tilt_max_deg']:.1f} deg"
     )
