@@ -218,3 +218,13 @@ def test_the_report_lists_each_failure_with_its_command(tmp_path):
         assert f"### {cat}" in text and f"`mjdmpc run {key}`" in text
     assert "`mjdmpc run ok`" not in text.split("## Failures")[1]
     assert all(p.stat().st_size > 0 for p in paths)
+
+
+def test_runs_that_do_not_arrive_are_reported_and_exit_1(tmp_path):
+    status, data = _campaign(tmp_path, "random-2", "--seeds", "2", "--t-max", "1")
+    assert status == 1
+    assert [r["outcome"] for r in data["rows"]] == ["time-limit", "time-limit"]
+    assert data["summary"]["failures"] == 2 and data["summary"]["arrived"] == 0
+    text = (tmp_path / "out" / "report.md").read_text()
+    assert "### not arrived (time-limit) (2)" in text
+    assert all(f"`{r['command']}`" in text for r in data["rows"])

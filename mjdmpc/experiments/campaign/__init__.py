@@ -4,5 +4,5 @@
 (one run: its key, the command that reproduces it, the function a worker calls), ``store``
 (``results.jsonl``, appended as runs finish: what makes a campaign resumable), ``engines`` (the
 local pool and Ray), ``summary`` (the distributions), ``report`` (report.md and its plots),
-``command`` (the subcommand).
+``values`` (checks of raw field values), ``command`` (the subcommand).
 """

@@ -102,14 +102,7 @@ def _run_local(task: Task) -> dict[str, Any]:
 
 def died_row(task: Task, why: str) -> dict[str, Any]:
     """The row of a run whose worker died."""
-    return {
-        **task_module._failed_summary(task, why),
-        "key": task.key,
-        "command": task.command(),
-        "task": task.as_dict(),
-        "warnings": [],
-        "wall_s": None,
-    }
+    return task_module.row(task, task_module.failed_summary(task, why), [], None)
 
 
 class LocalEngine:

@@ -149,7 +149,7 @@ def separation_plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     ax.set_xlabel("minimum separation over the run [m]")
     ax.set_ylabel("runs")
     ax.set_title(f"Minimum separation, {len(rows)} runs")
-    if groups:
+    if ax.get_legend_handles_labels()[0]:
         ax.legend(loc="upper right", fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
@@ -177,7 +177,7 @@ def flight_time_plot(rows: Sequence[dict[str, Any]], path: Path) -> Path:
     ax.set_xlabel("UAVs in the team")
     ax.set_ylabel("flight time [s]")
     ax.set_title("Flight time by team size (runs that arrived)")
-    if groups:
+    if ax.get_legend_handles_labels()[0]:
         ax.legend(fontsize=8)
     fig.tight_layout()
     fig.savefig(path, dpi=110)

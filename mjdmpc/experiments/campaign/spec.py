@@ -28,7 +28,6 @@ from __future__ import annotations
 import dataclasses
 import enum
 import itertools
-import math
 import tomllib
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -37,8 +36,8 @@ from typing import Any
 
 import numpy as np
 
-from controllers.parameters import MPCParameters
 from mjdmpc import families, presets, scenario
+from mjdmpc.experiments.campaign import values
 from mjdmpc.experiments.campaign.task import Task, key_of
 from mjdmpc.runner import ControllerKind
 
@@ -126,40 +125,44 @@ def group_from_fields(fields: dict[str, Any], where: str, flags: bool) -> Group:
     unknown = sorted(set(fields) - set(FIELDS))
     if unknown:
         raise CampaignError(f"{where}{unknown[0]}: unknown field (expected some of {list(FIELDS)})")
-    values = {k: _as_list(v) for k, v in fields.items() if v is not None}
-    if not values.get("scenarios"):
+    raw = {k: values.as_list(v) for k, v in fields.items() if v is not None}
+    if not raw.get("scenarios"):
         raise fail("scenarios", "no scenario: give at least one name, family or .toml file")
-    scenarios = tuple(_string(v, lambda m: fail("scenarios", m)) for v in values["scenarios"])
+    scenarios = tuple(values.string(v, lambda m: fail("scenarios", m)) for v in raw["scenarios"])
     out: dict[str, Any] = {"scenarios": scenarios}
-    if "seeds" in values:
-        out["seeds"] = _one_int(values["seeds"], lambda m: fail("seeds", m), minimum=1)
+    if "seeds" in raw:
+        out["seeds"] = values.one_int(raw["seeds"], lambda m: fail("seeds", m), minimum=1)
     for key, allowed in (
         ("controller", sorted(k.value for k in ControllerKind)),
         ("preset", sorted(presets.PRESETS)),
         ("plant", list(PLANTS)),
     ):
-        if key in values:
-            chosen = tuple(_string(v, lambda m, k=key: fail(k, m)) for v in values[key])
+        if key in raw:
+            chosen = tuple(values.string(v, lambda m, k=key: fail(k, m)) for v in raw[key])
             for v in chosen:
                 if v not in allowed:
                     raise fail(key, f"unknown value {v!r} (expected one of {', '.join(allowed)})")
             out[key + "s"] = tuple(dict.fromkeys(chosen))
-    if "wind" in values:
-        out["wind"] = tuple(_wind(v, lambda m: fail("wind", m)) for v in values["wind"])
+    if "wind" in raw:
+        out["wind"] = tuple(values.wind(v, lambda m: fail("wind", m)) for v in raw["wind"])
     for key, positive in (("gust_std", False), ("mass_scale", True), ("motor_lag", False)):
-        if key in values:
+        if key in raw:
             out[key] = tuple(
-                _optional_number(v, positive, lambda m, k=key: fail(k, m)) for v in values[key]
+                values.optional_number(v, positive, lambda m, k=key: fail(k, m)) for v in raw[key]
             )
-    if "t_max" in values:
-        out["t_max"] = _one_number(values["t_max"], lambda m: fail("t_max", m))
-    if "max_n" in values:
-        out["max_n"] = _max_n(values["max_n"], lambda m: fail("max_n", m))
-    if "mpc" in values:
-        out["mpc"] = _mpc_sweep(values["mpc"], lambda m: fail("mpc", m))
-    if "start_std_m" in values:
+    if "t_max" in raw:
+        out["t_max"] = values.one_number(raw["t_max"], lambda m: fail("t_max", m))
+    if "max_n" in raw:
+        out["max_n"] = values.max_n(
+            raw["max_n"],
+            lambda m: fail("max_n", m),
+            [k.value for k in ControllerKind] + list(PLANTS),
+        )
+    if "mpc" in raw:
+        out["mpc"] = values.mpc_sweep(raw["mpc"], lambda m: fail("mpc", m))
+    if "start_std_m" in raw:
         out["start_std_m"] = tuple(
-            _number(v, False, lambda m: fail("start_std_m", m)) for v in values["start_std_m"]
+            values.number(v, False, lambda m: fail("start_std_m", m)) for v in raw["start_std_m"]
         )
     return Group(**out)
 
@@ -340,110 +343,3 @@ def _disturbance_sets(group: Group, plant: str) -> list[dict[str, Any]]:
     ):
         sets.append({"wind": wind, "gust_std": gust, "mass_scale": mass, "motor_lag": lag})
     return sets
-
-
-def _as_list(value: Any) -> list[Any]:
-    """A field's values: a list as it is (a lone wind vector as one value), else [value]."""
-    if isinstance(value, (list, tuple)) and not _is_vector(value):
-        return list(value)
-    return [value]
-
-
-def _is_vector(value: Any) -> bool:
-    return (
-        isinstance(value, (list, tuple))
-        and len(value) == 3
-        and all(isinstance(v, (int, float)) and not isinstance(v, bool) for v in value)
-    )
-
-
-def _string(value: Any, fail) -> str:
-    if not isinstance(value, str) or not value:
-        raise fail(f"expected a non-empty string, got {value!r}")
-    return value.strip()
-
-
-def _number(value: Any, positive: bool, fail) -> float:
-    if isinstance(value, bool):
-        raise fail(f"expected a number, got {value!r}")
-    try:
-        x = float(value)
-    except (TypeError, ValueError):
-        raise fail(f"expected a number, got {value!r}") from None
-    if not math.isfinite(x) or (x <= 0 if positive else x < 0):
-        raise fail(f"expected a finite number {'> 0' if positive else '>= 0'}, got {value!r}")
-    return x
-
-
-def _optional_number(value: Any, positive: bool, fail) -> float | None:
-    return None if value == "none" else _number(value, positive, fail)
-
-
-def _one_number(values: list[Any], fail) -> float:
-    if len(values) != 1:
-        raise fail(f"expected one value, got {values!r}")
-    return _number(values[0], True, fail)
-
-
-def _one_int(values: list[Any], fail, minimum: int) -> int:
-    if len(values) != 1 or isinstance(values[0], bool):
-        raise fail(f"expected one integer, got {values!r}")
-    try:
-        k = int(values[0])
-    except (TypeError, ValueError):
-        raise fail(f"expected an integer, got {values[0]!r}") from None
-    if k < minimum or str(k) != str(values[0]).strip():
-        raise fail(f"expected an integer >= {minimum}, got {values[0]!r}")
-    return k
-
-
-def _wind(value: Any, fail) -> tuple[float, float, float] | None:
-    if value == "none":
-        return None
-    parts = value.split(",") if isinstance(value, str) else value
-    if not isinstance(parts, (list, tuple)) or len(parts) != 3:
-        raise fail(f"expected three numbers 'x,y,z' or 'none', got {value!r}")
-    out = []
-    for p in parts:
-        try:
-            x = float(p)
-        except (TypeError, ValueError):
-            raise fail(f"expected three numbers 'x,y,z' or 'none', got {value!r}") from None
-        if not math.isfinite(x):
-            raise fail(f"expected three finite numbers, got {value!r}")
-        out.append(x)
-    return tuple(out)  # type: ignore[return-value]
-
-
-def _max_n(values: list[Any], fail) -> tuple[tuple[str, int], ...]:
-    """From a table ``{who = N}`` or flags ``WHO=N``."""
-    items: list[tuple[Any, Any]] = []
-    for v in values:
-        if isinstance(v, dict):
-            items += list(v.items())
-        elif isinstance(v, str) and "=" in v:
-            items.append(tuple(v.split("=", 1)))  # type: ignore[arg-type]
-        else:
-            raise fail(f"expected CONTROLLER=N or PLANT=N, got {v!r}")
-    allowed = [k.value for k in ControllerKind] + list(PLANTS)
-    out = []
-    for who, limit in items:
-        if who not in allowed:
-            raise fail(
-                f"unknown controller or plant {who!r} (expected one of {', '.join(allowed)})"
-            )
-        out.append((who, _one_int([limit], fail, minimum=1)))
-    return tuple(out)
-
-
-def _mpc_sweep(values: list[Any], fail) -> tuple[tuple[str, tuple[Any, ...]], ...]:
-    known = {f.name for f in dataclasses.fields(MPCParameters)}
-    out = []
-    for table in values:
-        if not isinstance(table, dict):
-            raise fail(f"expected a table of MPC parameters, got {table!r}")
-        for key, v in table.items():
-            if key not in known:
-                raise fail(f"unknown MPC parameter {key!r} (expected some of {sorted(known)})")
-            out.append((key, tuple(v) if isinstance(v, list) else (v,)))
-    return tuple(out)

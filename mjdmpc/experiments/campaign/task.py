@@ -116,18 +116,26 @@ def execute(task: Task, stop: loop.StopSignal | None = None) -> dict[str, Any]:
         warnings = request.preflight()
         summary = runner.execute(request, progress=False, stop=stop).summary()
     except (ValueError, CompilerError, ArithmeticError, RuntimeError, OSError) as e:
-        summary = _failed_summary(task, f"{type(e).__name__}: {e}")
+        summary = failed_summary(task, f"{type(e).__name__}: {e}")
+    return row(task, summary, warnings, time.perf_counter() - started)
+
+
+def row(
+    task: Task, summary: dict[str, Any], warnings: list[str], wall_s: float | None
+) -> dict[str, Any]:
+    """A task's row in ``results.jsonl``: the run's summary with ``key``, ``command``, ``task``,
+    ``warnings`` (the checks before the run) and ``wall_s`` (the run's wall time [s])."""
     return {
         **summary,
         "key": task.key,
         "command": task.command(),
         "task": task.as_dict(),
         "warnings": warnings,
-        "wall_s": time.perf_counter() - started,
+        "wall_s": wall_s,
     }
 
 
-def _failed_summary(task: Task, error: str) -> dict[str, Any]:
+def failed_summary(task: Task, error: str) -> dict[str, Any]:
     """The summary fields a report reads, for a run that could not be built or started."""
     return {
         "scenario": task.scenario,
