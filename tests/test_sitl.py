@@ -3,6 +3,7 @@ failsafe, bad input) and the PX4 face (commands and acks, setpoint forms, offboa
 control, telemetry, reaction time), the latter mostly in lockstep (handle/step) for exact
 figures."""
 
+import json
 import math
 import socket
 import time
@@ -701,3 +702,13 @@ def test_a_fleet_beyond_ten_vehicles_answers_with_every_system_id():
     assert [sid for sid, armed in stats.armed.items() if armed] == [n]
     with pytest.raises(ValueError, match="1..255 vehicles"):
         SitlVehicles("udpin:127.0.0.1:0", np.zeros((256, 3)), np.zeros(256))
+
+
+def test_the_sitl_flies_the_vehicle_asked_for(capsys):
+    argv = ["paper-2", "--listen", "udpin:127.0.0.1:0", "--duration", "0.3"]
+    assert main(argv + ["--vehicle", "hexarotor"]) == 0
+    out = capsys.readouterr().out
+    stats = json.loads(out[out.index("{") :])
+    assert stats["vehicles"]["vehicle"] == ["hexarotor", "hexarotor"]
+    assert main(argv + ["--vehicle", "no-such-vehicle"]) == 2
+    assert "no-such-vehicle" in capsys.readouterr().err

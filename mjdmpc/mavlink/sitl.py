@@ -42,7 +42,7 @@ import statistics
 import threading
 import time
 from collections import deque
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from pathlib import Path
 from types import TracebackType
 from typing import Final
@@ -187,6 +187,7 @@ class SitlVehicles:
         *,
         tlog_path: str | Path | None = None,
         send_to: tuple[tuple[str, int], ...] = (),
+        model_path: Path | str | Sequence[Path | str] | None = None,
     ) -> None:
         self.settings = SitlSettings() if settings is None else settings
         s = self.settings
@@ -194,7 +195,8 @@ class SitlVehicles:
         if not 1 <= n <= 255:
             raise ValueError(f"starts must hold 1..255 vehicles (MAVLink system ids), got {n}")
         rates = LoopRates(dt=s.dt, f_inner=s.f_inner, T_c=1.0 / s.f_inner)
-        self._vehicles = MujocoVehicles(starts, yaws, rates)
+        vehicle = {} if model_path is None else {"model_path": model_path}
+        self._vehicles = MujocoVehicles(starts, yaws, rates, **vehicle)
         self.n = self._vehicles.n
         self._starts = np.asarray(starts, dtype=float).copy()
         self._yaws = np.asarray(yaws, dtype=float).copy()

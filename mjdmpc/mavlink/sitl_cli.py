@@ -29,6 +29,7 @@ from mjdmpc.mavlink.sitl import (
     SitlVehicles,
     limits_for,
 )
+from mjdmpc.sim import vehicles
 
 T = TypeVar("T")
 
@@ -67,6 +68,12 @@ def _typed(parse: Callable[[str], T]) -> Callable[[str], T]:
 
 def _add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("scenario", help="a built-in name (see `mjdmpc scenarios`) or a .toml file")
+    parser.add_argument(
+        "--vehicle",
+        metavar="PATH_OR_NAME",
+        help="MuJoCo vehicle of every UAV: a built-in name (see `mjdmpc vehicles`) or a "
+        "multirotor MJCF (default: the scenario's, else quadrotor)",
+    )
     parser.add_argument(
         "--listen",
         default="udpin:127.0.0.1:14540",
@@ -175,6 +182,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         failsafe_s=args.failsafe_s,
         telemetry_hz=args.rate_hz,
     )
+    chosen = args.vehicle if args.vehicle is not None else scn.vehicles or None
     sitl = SitlVehicles(
         args.listen,
         scn.starts,
@@ -182,6 +190,7 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         settings,
         tlog_path=args.tlog,
         send_to=tuple(args.send_to),
+        model_path=[entry.path for entry in vehicles.fleet(chosen, scn.n)],
     )
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     with sitl:
