@@ -6,6 +6,11 @@ set. The local pool then asks the runs in progress to end at their next step (th
 outcome ``interrupted``, are not kept); Ray cancels its tasks. Each worker runs its compiled
 solvers on one OpenMP thread (unless ``OMP_NUM_THREADS`` is set), so W workers use W cores and
 the same run gives the same figures on either engine.
+
+A local Ray is started with its node address pinned to 127.0.0.1 and no dashboard, and its
+processes talk over 127.0.0.1; Ray 2.61's own gRPC servers (GCS, raylet, workers) still listen
+on every interface, which ``ray.init`` has no option against (Ray's token authentication is
+what guards them).
 """
 
 from __future__ import annotations
