@@ -22,6 +22,16 @@ log = logging.getLogger(__name__)
 
 DEFAULT_OUT = Path("runs/campaign")
 
+DESCRIPTION = """\
+Fly the cross product of scenarios, controllers, presets, plants and disturbances, each run
+a task on a local process pool or on Ray. Each finished run is appended to
+<out>/results.jsonl, so the same command resumes a campaign; the report (report.md and its
+figures) is written to <out>.
+
+PATTERN: a scenario name, a family without a seed (random-10: seeds 1..K), a scenario .toml,
+or one campaign .toml with the same fields (docs/reliability.md). Repeatable flags also take
+comma-separated values."""
+
 EPILOG = """exit status:
   0    every run arrived and kept D
   1    some run did not arrive, came closer than D, or failed (all listed in report.md)
@@ -35,12 +45,7 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     p = subparsers.add_parser(
         "campaign",
         help="many seeded runs (scenarios x controllers x presets x plants), one report",
-        description="Fly the cross product of scenarios, controllers, presets, plants and "
-        "disturbances, each run a task on a local process pool or on Ray. Each finished run "
-        "is appended to <out>/results.jsonl, so the same command resumes a campaign; the "
-        "report (report.md and its figures) is written to <out>. PATTERN: a scenario name, a "
-        "family without a seed (random-10: seeds 1..K), a scenario .toml, or one campaign "
-        ".toml with the same fields. Repeatable flags also take comma-separated values.",
+        description=DESCRIPTION,
         epilog=EPILOG,
         formatter_class=argparse.RawDescriptionHelpFormatter,
     )
