@@ -67,6 +67,12 @@ def parse_only_reason(argv: list[str]) -> str | None:
         return "flies the sixteen paper runs of both presets: minutes"
     if command == "bench":
         return "flies swap-N up to 500 UAVs: about ten minutes"
+    if command == "campaign":
+        return "flies dozens of runs: minutes (tests/test_campaign.py flies small campaigns)"
+    if "--agents" in flags:
+        return "spawns a process per UAV (tests/test_agents.py flies them)"
+    if "--vehicle" in flags:
+        return "flies on MuJoCo like the crossing line (tests/test_vehicles.py flies each vehicle)"
     if command == "sitl":
         return "serves MAVLink until stopped (tests/test_sitl.py flies it)"
     if command == "render" or "--video" in flags:
