@@ -340,6 +340,7 @@ def cmd_validate(args: argparse.Namespace) -> int:
         out / f"{scn.name}-{kind.value}-validate.png",
         f"{scn.name}, {kind.value} MPC: {' vs '.join(runs)}",
         others={k: runs[k] for k in others},
+        label=first,
     )
     print(f"\nplot: {path}")
     if args.json:
