@@ -340,6 +340,8 @@ class DistributedMPC:
         self.radius = neighbours.pruning_radius(params, limits)
         self._goals = goals
         self._team: tuple[np.ndarray, ...] = ()
+        self._reach = np.zeros(n)
+        """(n,) each agent's ``neighbours.move_box_reach`` at its pitch this step [m]."""
 
     def _solve_all(
         self, inbox: list[PredictionMessage], near: list[np.ndarray]
@@ -390,17 +392,25 @@ class DistributedMPC:
         formation = holding & ~closes
         yaw = np.array([safe_parameters.yaw_weight(p, formation=bool(f)) for f in formation])
         shift = np.array([a.shift for a in self.agents])
-        rows = other + shift[mine][:, None, :]
-        keep = np.ones(len(mine), dtype=bool)
-        if safe_parameters.half_planes(p):
-            rows = np.concatenate([rows, formulation.pair_planes(own, other, change < 0, p)], -1)
-            reach = [neighbours.move_box_reach(p, self.limits, a.state[4]) for a in self.agents]
-            keep = _can_matter(rows, own, np.array(reach)[mine], p)
-        split = np.cumsum(counts)[:-1]
-        out = []
-        for r, k in zip(np.split(rows, split), np.split(keep, split), strict=True):
-            out.append(r[k] if k.any() else None)
-        return out, yaw
+        if not safe_parameters.half_planes(p):
+            rows = other + shift[mine][:, None, :]
+            return [r if len(r) else None for r in np.split(rows, np.cumsum(counts)[:-1])], yaw
+        # A plane can matter only if c = n'(X_i - X_j) / 2 - D_s / 2 >= |X_i - X_j| / 2 -
+        # right_hand - D_s / 2 comes below the reach, the collision term only within
+        # D_eff + right_hand + reach: the other pairs are left out before their planes are built.
+        reach = self._reach
+        rel = own - other
+        closest = np.sqrt(np.min(np.einsum("mkc,mkc->mk", rel, rel), axis=1))
+        d_s = safe_parameters.separation_distance(p)
+        radius = np.maximum(d_s + 2.0 * (reach + p.right_hand), p.D_eff + p.right_hand + reach)
+        cand = np.flatnonzero(closest < radius[mine])
+        own, other, at = own[cand], other[cand], mine[cand]
+        rows = other + shift[at][:, None, :]
+        rows = np.concatenate([rows, formulation.pair_planes(own, other, change[cand] < 0, p)], -1)
+        keep = _can_matter(rows, own, reach[at], p)
+        rows, at = rows[keep], at[keep]
+        split = np.cumsum(np.bincount(at, minlength=n))[:-1]
+        return [r if len(r) else None for r in np.split(rows, split)], yaw
 
     def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:
         """IPOPT finishes a compiled solve that did not converge, from its last iterate. In a
@@ -435,6 +445,9 @@ class DistributedMPC:
         u_prev = np.array([a.u_prev for a in self.agents])
         lb, ub = formulation.move_bounds(u_prev, self.params, self.limits)
         self._team = (state, u_prev, lb, ub)  # what the batches of this step share
+        self._reach = np.array(
+            [neighbours.move_box_reach(self.params, self.limits, t) for t in state[:, 4]]
+        )
         positions = self.native.predict(state, u_prev)
         return [a.begin_step(state[a.index], positions[a.index]) for a in self.agents]
 

@@ -101,11 +101,12 @@ def distance_change(own: np.ndarray, others: np.ndarray, params: MPCParameters) 
     nd = params.N_D
     if not len(others):
         return np.zeros(0, dtype=int)
-    own = np.asarray(own)
-    own = own[None, :nd] if own.ndim == 2 else own[:, :nd]
-    d = np.linalg.norm(own - np.asarray(others)[:, :nd], axis=-1)
+    own, others = np.asarray(own), np.asarray(others)
+    own = own[None, [0, nd - 1]] if own.ndim == 2 else own[:, [0, nd - 1]]
+    rel = own - others[:, [0, nd - 1]]
+    d = np.sqrt(np.einsum("mkc,mkc->mk", rel, rel))
     band = CLOSING_SPEED * (nd - 1) * params.T_c
-    change = d[:, -1] - d[:, 0]
+    change = d[:, 1] - d[:, 0]
     return np.where(change < -band, -1, np.where(change > band, 1, 0))
 
 
