@@ -56,6 +56,10 @@ class SafeMPCParameters(MPCParameters):
     """Margin on D of the hard half-plane constraints [m]: they keep D + D_sep_margin between
     two plans at every look-ahead step, under the collision term's D_eff; it covers the path
     between samples (0.2 s apart) and the first step's rounding."""
+    rho: float = 1e6
+    """Penalty parameter of the compiled solver's augmented Lagrangian on the half-planes
+    [1/m^2]: where the planes cannot be met within AL_MAX_ITER multiplier updates, it sets how
+    far the solve leaves them (about lambda / (2 rho))."""
     w_slack: float = 1e6
     """Price of one metre of half-plane violation (exact l1 penalty) [cost units/m]: the slack
     is used only where no input meets the constraints."""

@@ -13,7 +13,7 @@
 
    With half_plane set (hard separation), each neighbour's row at step k also holds a plane
    (n, b), the constraint n'X_k >= b, with the augmented-Lagrangian hinge
-   sqrt(w_ij) max(0, b + mu - n'X_k), mu = lambda / (2 w_ij), beside the collision term r_D:
+   sqrt(rho) max(0, b + mu - n'X_k), mu = lambda / (2 rho), beside the collision term r_D:
    an outer loop (solve_one) updates the multipliers lambda, capped at w_slack (the exact
    penalty's price), until the constraints hold to sep_tol or the multipliers stop moving.
 
@@ -38,7 +38,7 @@ typedef struct {
   double tol, ftol, armijo, regularisation, newton_min_step, cauchy_min_step;
   int max_iter, max_cauchy_steps, finish_max_iter;
   int half_plane, al_max_iter;
-  double sqrt_watt, sqrt_womega, w_slack, sep_tol;
+  double sqrt_watt, sqrt_womega, w_slack, sep_tol, sqrt_rho;
 } mjd_settings;
 
 #define ROW 7 /* numbers per neighbour and step: a position (x, y, z), then a plane (n, b) */
@@ -131,9 +131,9 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
       const double *o = a->others + ROW * (j * s->n_d + k);
       double r, cx, cy, cz;
       if (q % terms == 1) { /* the plane o[3..6] */
-        r = s->sqrt_wij * (o[6] + a->mu[j * s->n_d + k] - o[3] * pos[3 * k] -
+        r = s->sqrt_rho * (o[6] + a->mu[j * s->n_d + k] - o[3] * pos[3 * k] -
                            o[4] * pos[3 * k + 1] - o[5] * pos[3 * k + 2]);
-        cx = -s->sqrt_wij * o[3], cy = -s->sqrt_wij * o[4], cz = -s->sqrt_wij * o[5];
+        cx = -s->sqrt_rho * o[3], cy = -s->sqrt_rho * o[4], cz = -s->sqrt_rho * o[5];
       } else {
         const double dx = pos[3 * k] - o[0], dy = pos[3 * k + 1] - o[1],
                      dz = pos[3 * k + 2] - o[2];
@@ -449,7 +449,7 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
     return;
   }
   double *mu = lam + nt;
-  const double two_rho = 2.0 * s->sqrt_wij * s->sqrt_wij;
+  const double two_rho = 2.0 * s->sqrt_rho * s->sqrt_rho;
   a->mu = mu;
   memcpy(start, guess, sizeof start);
   int total = 0, ok = 0;

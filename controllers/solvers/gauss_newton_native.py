@@ -68,6 +68,7 @@ class _Settings(ctypes.Structure):
         ("sqrt_womega", ctypes.c_double),
         ("w_slack", ctypes.c_double),
         ("sep_tol", ctypes.c_double),
+        ("sqrt_rho", ctypes.c_double),
     ]
 
 
@@ -205,6 +206,7 @@ class NativeGaussNewton:
             np.sqrt(safe_parameters.rate_weight(params)),
             getattr(params, "w_slack", 0.0),
             SEPARATION_TOL,
+            np.sqrt(getattr(params, "rho", 0.0)),
         )
         self.half_planes = safe_parameters.half_planes(params)
 
