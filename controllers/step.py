@@ -21,8 +21,9 @@ class ControllerStep:
         iterations: distributed iterations performed (None for the others).
         failures: solves in this step that did not converge.
         fallback: (n,) True where the applied input is the safe fallback.
-        relaxed: solves whose hard collision constraints were infeasible and were replaced by
-            their elastic (least-violation) version (centralized MPC only).
+        relaxed: solves whose hard separation constraints could not all be kept: the
+            centralized MPC's infeasible collision constraints replaced by their elastic
+            (least-violation) version, or an agent's half-planes (safe preset) left by a slack.
         agent_solve_median_s: the median wall time of one agent's solve in the step [s]
             (distributed and decentralized MPC; None for the centralized).
     """

@@ -176,6 +176,13 @@ def cmd_run(args: argparse.Namespace) -> int:
     )
     for warning in req.preflight():  # and the overrides, before any work
         log.warning("%s", warning)
+    if args.hold >= args.t_max:
+        log.warning(
+            "--hold %g s is not shorter than --t-max %g s: the run ends on its time limit "
+            "before it can count as settled (raise --t-max)",
+            args.hold,
+            args.t_max,
+        )
     out = _writable_dir(args.out)
     _check_json_path(args.json)
     video = frames.video_request_from_args(args, n_uavs=scn.n)  # and the GL, before the run
