@@ -37,7 +37,7 @@ def test_paper_preset_reaches_the_goals_in_table_III_time(n, controller):
         pytest.xfail(
             "faithful centralized MPC with 5 UAVs: 13.4 s against Table III's 9.2 s -- the hard "
             "constraint at the first prediction step is infeasible when UAV 5 meets the others "
-            "in the centre and the elastic fallback slows them (README, 'Reproducing the paper')"
+            "in the centre and the elastic fallback slows them (docs/paper.md, 'The paper preset')"
         )
     assert s["flight_time_s"] == pytest.approx(paper.paper_flight_time(n, controller), rel=0.10)
 
