@@ -22,6 +22,7 @@ from controllers.solvers.native import CompilerError
 from controllers.solvers.nlp import Solver
 from mjdmpc import families, interrupt, plots, presets, runner, scenario
 from mjdmpc.agents import cli as agents_cli
+from mjdmpc.arguments import non_negative_float, positive_float, positive_int
 from mjdmpc.experiments import bench, paper, validate
 from mjdmpc.experiments.campaign import command as campaign_cli
 from mjdmpc.mavlink import plant as mavlink_plant
@@ -37,26 +38,6 @@ class CliError(Exception):
     """A bad request from the command line: printed as ``error: ...``, exit status 2."""
 
 
-def _positive_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not value > 0 or value == float("inf"):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
-    return value
-
-
-def _positive_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected an integer, got {text!r}") from None
-    if value < 1:
-        raise argparse.ArgumentTypeError(f"expected an integer >= 1, got {text!r}")
-    return value
-
-
 def _vector3(text: str) -> tuple[float, float, float]:
     parts = text.split(",")
     try:
@@ -68,16 +49,6 @@ def _vector3(text: str) -> tuple[float, float, float]:
     return values  # type: ignore[return-value]
 
 
-def _non_negative_float(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
-
-
 def _add_plant_arguments(parser: argparse.ArgumentParser, title: str) -> None:
     g = parser.add_argument_group(title)
     g.add_argument(
@@ -85,19 +56,19 @@ def _add_plant_arguments(parser: argparse.ArgumentParser, title: str) -> None:
     )
     g.add_argument(
         "--gust-std",
-        type=_non_negative_float,
+        type=non_negative_float,
         metavar="M/S",
         help="standard deviation of the gusts per axis [m/s] (seeded)",
     )
     g.add_argument(
         "--mass-scale",
-        type=_positive_float,
+        type=positive_float,
         metavar="K",
         help="simulated mass over the MJCF's, the loops keep the MJCF's (e.g. 1.2)",
     )
     g.add_argument(
         "--motor-lag",
-        type=_non_negative_float,
+        type=non_negative_float,
         metavar="S",
         help="first-order lag of the motors [s]",
     )
@@ -412,7 +383,7 @@ def _add_flight_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--t-max",
-        type=_positive_float,
+        type=positive_float,
         default=60.0,
         dest="t_max",
         help="time limit [s] (default: 60)",
@@ -475,7 +446,7 @@ def build_parser() -> argparse.ArgumentParser:
     )
     run.add_argument(
         "--hold",
-        type=_non_negative_float,
+        type=non_negative_float,
         default=2.0,
         metavar="S",
         help="keep flying S seconds after every UAV is within r_goal before the run counts as "
@@ -536,19 +507,19 @@ def build_parser() -> argparse.ArgumentParser:
     ben.add_argument("--preset", choices=sorted(presets.PRESETS), default=presets.DEFAULT_PRESET)
     ben.add_argument(
         "--wall-limit",
-        type=_positive_float,
+        type=positive_float,
         default=60.0,
         metavar="S",
         help="wall time allowed to one run [s] (default: 60)",
     )
     ben.add_argument(
         "--t-max",
-        type=_positive_float,
+        type=positive_float,
         default=40.0,
         dest="t_max",
         help="simulated time limit of one run [s] (default: 40)",
     )
-    ben.add_argument("--max-n", type=_positive_int, metavar="N", help="skip swap sizes above N")
+    ben.add_argument("--max-n", type=positive_int, metavar="N", help="skip swap sizes above N")
     _add_output_arguments(ben, "runs/bench", "write {'settings':..., 'rows': [...]} here")
     ben.set_defaults(func=cmd_bench)
 

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import argparse
 import logging
-import math
 import sys
 from collections.abc import Sequence
 from pathlib import Path
@@ -22,31 +21,22 @@ from mjdmpc.agents.faults import DropAgent, FaultSettings
 from mjdmpc.agents.node import AgentNode, PlantSilent
 from mjdmpc.agents.proxy import ProcessAgents
 from mjdmpc.agents.settings import Clock, Launch, TeamSettings
+from mjdmpc.arguments import non_negative_float
 
 log = logging.getLogger(__name__)
 
 IN_PROCESS = "inprocess"
 
 
-def _non_negative(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value >= 0):
-        raise argparse.ArgumentTypeError(f"expected a finite number >= 0, got {text!r}")
-    return value
-
-
 def _positive(text: str) -> float:
-    value = _non_negative(text)
+    value = non_negative_float(text)
     if value == 0:
         raise argparse.ArgumentTypeError(f"expected a number > 0, got {text!r}")
     return value
 
 
 def _probability(text: str) -> float:
-    value = _non_negative(text)
+    value = non_negative_float(text)
     if value >= 1:
         raise argparse.ArgumentTypeError(f"expected a probability in [0, 1), got {text!r}")
     return value
@@ -84,11 +74,11 @@ def _add_team_arguments(g: argparse._ArgumentGroup) -> None:
         "--loss", type=_probability, default=0.0, metavar="P", help="per-link message loss"
     )
     g.add_argument(
-        "--delay-ms", type=_non_negative, default=0.0, metavar="D", help="message delay [ms]"
+        "--delay-ms", type=non_negative_float, default=0.0, metavar="D", help="message delay [ms]"
     )
     g.add_argument(
         "--jitter-ms",
-        type=_non_negative,
+        type=non_negative_float,
         default=0.0,
         metavar="J",
         help="each delay uniform in D +- J [ms]",

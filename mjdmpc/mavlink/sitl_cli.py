@@ -17,6 +17,7 @@ from typing import TypeVar
 
 from bridge import LinkError
 from mjdmpc import scenario
+from mjdmpc.arguments import positive_float
 from mjdmpc.mavlink.access import AcceptEntry, parse_accept
 from mjdmpc.mavlink.commander import CommanderSettings
 from mjdmpc.mavlink.geodetic import PX4_SITL_ORIGIN, GeodeticOrigin
@@ -42,16 +43,6 @@ Connecting, either way:
     14580+i, offboard API at 14540+i):
       --listen udpin:127.0.0.1:14580 --send-to 127.0.0.1:14540
 All vehicles share the one link; vehicle i answers as system id i+1, component 1."""
-
-
-def _positive(text: str) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"expected a number, got {text!r}") from None
-    if not (math.isfinite(value) and value > 0.0):
-        raise argparse.ArgumentTypeError(f"expected a positive finite number, got {text!r}")
-    return value
 
 
 def _typed(parse: Callable[[str], T]) -> Callable[[str], T]:
@@ -117,7 +108,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--offboard-loss-s",
-        type=_positive,
+        type=positive_float,
         default=CommanderSettings().offboard_loss_s,
         metavar="S",
         help="px4: offboard setpoint silence after which a vehicle holds (COM_OF_LOSS_T) [s] "
@@ -125,17 +116,20 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--rate-hz",
-        type=_positive,
+        type=positive_float,
         default=50.0,
         help="LOCAL_POSITION_NED and ATTITUDE rate per UAV [Hz], dividing 100 (default: 50)",
     )
     parser.add_argument("--tlog", type=Path, metavar="PATH", help="record the link to this .tlog")
     parser.add_argument(
-        "--duration", type=_positive, metavar="S", help="stop after S seconds (default: Ctrl-C)"
+        "--duration",
+        type=positive_float,
+        metavar="S",
+        help="stop after S seconds (default: Ctrl-C)",
     )
     parser.add_argument(
         "--v-max",
-        type=_positive,
+        type=positive_float,
         default=PAPER_V_MAX,
         metavar="M/S",
         help="per-axis body velocity bound [m/s]; world setpoints beyond sqrt(3) times it are "
@@ -143,7 +137,7 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument(
         "--failsafe-s",
-        type=_positive,
+        type=positive_float,
         default=0.5,
         metavar="S",
         help="plain: setpoint silence after which a UAV brakes and hovers [s] (default: 0.5)",
