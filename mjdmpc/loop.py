@@ -108,6 +108,8 @@ class Run:
             "reference_solves": self.reference_solves,
             "steps": int(len(a["step_time_s"])),
             "duration_s": float(a["t"][-1]),
+            "wall_time_s": float(a["wall_s"][-1]),
+            "realtime_factor": _realtime_factor(float(a["t"][-1]), float(a["wall_s"][-1])),
             "step_time_s": metrics.time_stats(a["step_time_s"]),
             "agent_time_max_s": metrics.time_stats(a["agent_time_max_s"]),
             "agent_solve_median_s": _agent_solve_median(a.get("agent_solve_median_s")),
@@ -151,6 +153,11 @@ def _params_dict(obj: Any) -> dict[str, Any]:
     for key, value in vars(obj).items():
         out[key] = value.value if isinstance(value, enum.Enum) else value
     return out
+
+
+def _realtime_factor(simulated_s: float, wall_s: float) -> float | None:
+    """Simulated time over the closed loop's wall time (None before the first step)."""
+    return simulated_s / wall_s if simulated_s > 0 and wall_s > 0 else None
 
 
 def run_closed_loop(

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -23,8 +24,9 @@ class Recorder:
     (K,) (NaN for the centralized MPC), ``iterations`` (K,)
     (-1 where the controller does not iterate), ``failures`` (K,), ``relaxed`` (K,),
     ``fallback`` (K, n),
-    ``fine_t`` (M,), ``fine_positions`` (M, n, 3), ``goals`` (n, 3), and ``info_<key>`` for each
-    plant diagnostic.
+    ``fine_t`` (M,), ``fine_positions`` (M, n, 3), ``goals`` (n, 3), ``wall_s`` (K+1,) (the
+    closed loop's wall-clock time at each step since :meth:`start` [s]: controller, observers and
+    plant together), and ``info_<key>`` for each plant diagnostic.
     """
 
     goals: np.ndarray
@@ -35,11 +37,13 @@ class Recorder:
     fine_t: list[np.ndarray] = field(default_factory=list)
     fine_positions: list[np.ndarray] = field(default_factory=list)
     info: dict[str, list[np.ndarray]] = field(default_factory=dict)
+    wall: list[float] = field(default_factory=list)
     _arrays: tuple[int, dict[str, np.ndarray]] | None = field(default=None, repr=False)
 
     def start(self, state: np.ndarray) -> None:
         """Records the initial state at t = 0."""
         self.t.append(0.0)
+        self.wall.append(time.perf_counter())
         self.states.append(np.array(state, dtype=float))
         self.fine_t.append(np.zeros(1))
         self.fine_positions.append(np.array(state, dtype=float)[None, :, :3])
@@ -50,6 +54,7 @@ class Recorder:
         m = len(plant_step.fine_positions)
         self.steps.append(step)
         self.t.append(t0 + self.T_c)
+        self.wall.append(time.perf_counter())
         self.states.append(plant_step.state.copy())
         self.fine_t.append(t0 + self.T_c * np.arange(1, m + 1) / m)
         self.fine_positions.append(np.asarray(plant_step.fine_positions, dtype=float))
@@ -86,6 +91,7 @@ class Recorder:
             "fine_t": np.concatenate(self.fine_t),
             "fine_positions": np.concatenate(self.fine_positions),
             "goals": np.asarray(self.goals, dtype=float),
+            "wall_s": np.array(self.wall) - (self.wall[0] if self.wall else 0.0),
         }
         for key, values in self.info.items():
             out[f"info_{key}"] = np.array(values)

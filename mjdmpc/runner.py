@@ -264,6 +264,7 @@ def summary_line(s: dict) -> str:
         f"settle {f(s['settle_time_s'])} s, overshoot {f(s['overshoot_m'])} m, "
         f"min separation {f(s['min_separation_m'], '.3f')} m (D = {s['D_m']} m), "
         f"step median {f(None if st['median'] is None else st['median'] * 1e3, '.1f')} ms{it}, "
+        f"{f(s.get('realtime_factor'), '.1f')}x real time, "
         f"failures {s['solver_failures']}, relaxed {s['relaxed_steps']}, "
         f"bound violations {s['bound_violations']}, outcome {s['outcome']}"
         + (f" ({s['error']})" if s["error"] else "")

@@ -125,3 +125,15 @@ def test_the_median_agent_solve_is_recorded_per_step_and_summarised():
     ).summary()  # fmt: skip
     assert np.all(np.isnan(rec.arrays()["agent_solve_median_s"]))
     assert summary["agent_solve_median_s"] is None
+
+
+def test_the_real_time_factor_is_simulated_time_over_the_loops_wall_time():
+    """The loop's wall clock is recorded at every step, rising from 0; it holds at least the
+    controller's compute time; the factor is duration over the last wall reading."""
+    run = make_run()
+    a, s = run.recorder.arrays(), run.summary()
+    wall = a["wall_s"]
+    assert wall.shape == a["t"].shape and wall[0] == 0.0 and np.all(np.diff(wall) > 0)
+    assert np.all(np.diff(wall) >= a["step_time_s"])
+    assert s["wall_time_s"] == wall[-1]
+    assert s["realtime_factor"] == s["duration_s"] / s["wall_time_s"]
