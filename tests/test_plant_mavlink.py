@@ -2,6 +2,7 @@
 
 import dataclasses
 import json
+import socket
 import subprocess
 import sys
 import time
@@ -14,6 +15,7 @@ from bridge import (
     CommandRejectedError,
     EndAction,
     GeoPoint,
+    LinkSigning,
     OffboardLostError,
     OriginSource,
     TakeoverSettings,
@@ -257,3 +259,92 @@ def test_paper_2_against_the_px4_stand_in_through_the_handshake(realtime):
         "landed_s": {},
     }
     assert vehicle["flight_modes"] == {"1": "AUTO.LOITER", "2": "AUTO.LOITER"}
+
+
+HOP = """
+name = "hop"
+[[agents]]
+start = [0.0, 0.0, 0.0]
+goal = [0.0, 0.0, 2.0]
+[[agents]]
+start = [5.0, 0.0, 0.0]
+goal = [5.0, 0.0, 2.0]
+"""
+
+
+def _rogue_frames(port, key, count):
+    """Send ``count`` MAVLink 2 arm commands and setpoints to system 1 as system 77 from a UDP
+    socket of its own, signed by pymavlink's encoder with ``key`` (None: unsigned)."""
+    encoder = mavlink2.MAVLink(None, 77, 190)
+    if key is not None:
+        encoder.signing.secret_key = key
+        encoder.signing.link_id = 3
+        encoder.signing.sign_outgoing = True
+        encoder.signing.timestamp = int((time.time() - 1420070400) * 100_000)
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        for k in range(count):
+            if k % 2 == 0:
+                msg = mavlink2.MAVLink_command_long_message(
+                    1, 1, mavlink2.MAV_CMD_COMPONENT_ARM_DISARM, 0, 1, 0, 0, 0, 0, 0, 0
+                )
+            else:
+                msg = mavlink2.MAVLink_set_position_target_local_ned_message(
+                    0, 1, 1, 1, 0x05C7, 0, 0, 0, 1.0, 0, 0, 0, 0, 0, 0, 0
+                )
+            sock.sendto(msg.pack(encoder), ("127.0.0.1", port))
+
+
+def test_a_signed_sitl_flies_for_a_signed_client_and_drops_what_is_not(tmp_path, realtime):
+    """`mjdmpc sitl --signing-key` and the plant with the same key: the handshake and a short
+    climb go through; unsigned and wrongly signed frames from a third party are dropped and
+    counted, one count per frame, and never reach the vehicles (none arms or flies for them)."""
+    t_start = time.perf_counter()
+    key = bytes(range(32))
+    (tmp_path / "key.hex").write_text(key.hex() + "\n")
+    (tmp_path / "hop.toml").write_text(HOP)
+    scn = scenario.load(tmp_path / "hop.toml")
+    preset = presets.get("safe")
+    params, limits = scn.apply(preset.params_for("distributed"), preset.limits)
+    sitl = subprocess.Popen(
+        [sys.executable, "-m", "mjdmpc.mavlink.sitl_cli", str(tmp_path / "hop.toml")]
+        + ["--listen", "udpin:127.0.0.1:0", "--duration", "30"]
+        + ["--signing-key", str(tmp_path / "key.hex")],
+        stdout=subprocess.PIPE,
+        text=True,
+    )
+    try:
+        ready = sitl.stdout.readline()
+        assert "system ids 1..2, signed, on 127.0.0.1:" in ready, ready
+        port = int(ready.rsplit(":", 1)[1])
+        url = f"udpout:127.0.0.1:{port}"
+        _rogue_frames(port, None, 6)
+        _rogue_frames(port, bytes(32), 4)
+        signing = LinkSigning.from_key_file(tmp_path / "key.hex", link_id=1)
+        takeover = dataclasses.replace(FAST, at_end=EndAction.HOLD)
+        settings = MavlinkPlantSettings(takeover=takeover, signing=signing)
+        controller = DistributedMPC(scn.goals, params, limits)
+        with MavlinkPlant(url, scn.n, params.T_c, settings, starts=scn.starts) as plant:
+            rec, outcome, error = loop.run_closed_loop(controller, plant, scn.goals, t_max=10.0)
+            plant.finish()
+            summary = plant.summary()
+        sitl.terminate()
+        out, _ = sitl.communicate(timeout=10)
+    finally:
+        sitl.kill()
+    vehicle = json.loads(out[out.index("{") :])
+    a = rec.arrays()
+    dist = metrics.goal_distances(a["fine_positions"], a["goals"])
+    print(
+        f"signed hop: {outcome.value}, final distances {np.round(dist[-1], 3)} m, handshakes "
+        f"{[(h['mode_before'], round(h['seconds'], 2)) for h in summary['handshakes']]}, "
+        f"dropped {vehicle['link']['bad_data']}, test {time.perf_counter() - t_start:.1f} s"
+    )
+    assert error is None and outcome is loop.Outcome.SETTLED and np.all(dist[-1] <= 0.5)
+    # the rogue's arm commands were dropped: both vehicles were still disarmed in HOLD
+    assert [(h["mode_before"], h["mode_after"]) for h in summary["handshakes"]] == [
+        ("AUTO.LOITER", "OFFBOARD")
+    ] * 2
+    assert vehicle["link"]["bad_data"] == {"unsigned": 6, "bad_signature": 4}
+    assert "77" not in vehicle["link"]["received"]
+    assert all(not sources for sources in vehicle["foreign"].values())
+    assert vehicle["armed"] == {"1": True, "2": True}

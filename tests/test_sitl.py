@@ -263,6 +263,12 @@ def test_command_line_runs_for_its_duration_and_prints_counters(capsys, tmp_path
             main(["paper-2", "--duration", "0.1", *bad])
         assert exc.value.code == 2
     capsys.readouterr()
+    (tmp_path / "short.key").write_text("abc")
+    assert main([*short, "--signing-key", str(tmp_path / "short.key")]) == 2
+    assert "--signing-key: signing key file" in capsys.readouterr().err
+    (tmp_path / "raw.key").write_bytes(bytes(range(32)))
+    assert main([*short, "--signing-key", str(tmp_path / "raw.key")]) == 0
+    assert "system ids 1..2, signed, on 127.0.0.1:" in capsys.readouterr().out
     with pytest.raises(SystemExit):
         main(["--help"])
     assert "--listen udpin:127.0.0.1:14580 --send-to 127.0.0.1:14540" in capsys.readouterr().out

@@ -15,7 +15,7 @@ import time
 
 from pymavlink import mavutil
 
-from bridge import LinkError, MavIdentity, MavLink
+from bridge import LinkError, LinkSigning, MavIdentity, MavLink
 
 __all__ = ["PeerLink", "parse_address"]
 
@@ -47,6 +47,7 @@ class PeerLink(MavLink):
         identity: The default sender.
         peers: (host, port) pairs that get every frame from the start.
         tlog_path: Where to record the link; None records nothing.
+        signing: Sign what is sent and drop unsigned or badly signed input; None: no signing.
     """
 
     def __init__(
@@ -56,8 +57,9 @@ class PeerLink(MavLink):
         peers: tuple[tuple[str, int], ...],
         *,
         tlog_path: str | os.PathLike[str] | None = None,
+        signing: LinkSigning | None = None,
     ) -> None:
-        super().__init__(url, identity, tlog_path=tlog_path)
+        super().__init__(url, identity, tlog_path=tlog_path, signing=signing)
         self.peers = peers
 
     def open(self) -> PeerLink:

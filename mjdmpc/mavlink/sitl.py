@@ -50,7 +50,7 @@ from typing import Final
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink2
 
-from bridge import LinkError, LinkStats, MavIdentity, MavLink, SetpointLimits
+from bridge import LinkError, LinkSigning, LinkStats, MavIdentity, MavLink, SetpointLimits
 from controllers.vehicle.velocity_loops import LoopRates
 from mjdmpc.mavlink.peer_link import PeerLink
 from mjdmpc.mavlink.plain_endpoint import PlainEndpoint
@@ -176,6 +176,9 @@ class SitlVehicles:
         tlog_path: Where to record every frame sent and received; None records nothing.
         send_to: (host, port) pairs to send to from the start, as PX4 does (``url`` must then
             be ``udpin:``); a client that only listens hears the vehicles there.
+        model_path: MJCF of every vehicle, or one per vehicle; None: the default quadrotor.
+        signing: MAVLink 2 signing of the link: every frame sent is signed, unsigned and badly
+            signed input is dropped and counted (``stats().link.bad_data``); None: unsigned.
     """
 
     def __init__(
@@ -188,6 +191,7 @@ class SitlVehicles:
         tlog_path: str | Path | None = None,
         send_to: tuple[tuple[str, int], ...] = (),
         model_path: Path | str | Sequence[Path | str] | None = None,
+        signing: LinkSigning | None = None,
     ) -> None:
         self.settings = SitlSettings() if settings is None else settings
         s = self.settings
@@ -202,9 +206,11 @@ class SitlVehicles:
         self._yaws = np.asarray(yaws, dtype=float).copy()
         self._ids = [MavIdentity(i + 1, mavlink2.MAV_COMP_ID_AUTOPILOT1) for i in range(self.n)]
         if send_to:
-            self._link: MavLink = PeerLink(url, self._ids[0], send_to, tlog_path=tlog_path)
+            self._link: MavLink = PeerLink(
+                url, self._ids[0], send_to, tlog_path=tlog_path, signing=signing
+            )
         else:
-            self._link = MavLink(url, self._ids[0], tlog_path=tlog_path)
+            self._link = MavLink(url, self._ids[0], tlog_path=tlog_path, signing=signing)
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None

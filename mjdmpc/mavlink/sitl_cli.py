@@ -15,7 +15,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import TypeVar
 
-from bridge import LinkError
+from bridge import LinkError, LinkSigning
 from mjdmpc import scenario
 from mjdmpc.arguments import positive_float
 from mjdmpc.mavlink.access import AcceptEntry, parse_accept
@@ -122,6 +122,16 @@ def _add_arguments(parser: argparse.ArgumentParser) -> None:
     )
     parser.add_argument("--tlog", type=Path, metavar="PATH", help="record the link to this .tlog")
     parser.add_argument(
+        "--signing-key",
+        "--mavlink-key",
+        dest="signing_key",
+        type=Path,
+        metavar="PATH",
+        help="MAVLink 2 signing: sign every frame sent with this key (a file of 64 hex digits "
+        "or 32 raw bytes, the run command's --mavlink-key) and drop and count unsigned or badly "
+        "signed frames",
+    )
+    parser.add_argument(
         "--duration",
         type=positive_float,
         metavar="S",
@@ -164,9 +174,20 @@ def register(subparsers: argparse._SubParsersAction) -> argparse.ArgumentParser:
     return parser
 
 
+def _signing(path: Path | None) -> LinkSigning | None:
+    """The signing ``--signing-key`` asks for; ValueError names the flag and the file."""
+    if path is None:
+        return None
+    try:
+        return LinkSigning.from_key_file(path)
+    except ValueError as exc:
+        raise ValueError(f"--signing-key: {exc}") from None
+
+
 def cmd_sitl(args: argparse.Namespace) -> int:
     """Run ``mjdmpc sitl`` from parsed arguments; prints the address, then the counters."""
     scn = scenario.load(args.scenario)
+    signing = _signing(args.signing_key)
     accept: tuple[AcceptEntry, ...] = args.accept
     commander = CommanderSettings(offboard_loss_s=args.offboard_loss_s, accept=accept)
     settings = SitlSettings(
@@ -185,15 +206,17 @@ def cmd_sitl(args: argparse.Namespace) -> int:
         tlog_path=args.tlog,
         send_to=tuple(args.send_to),
         model_path=[entry.path for entry in vehicles.fleet(chosen, scn.n)],
+        signing=signing,
     )
     handlers = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
     with sitl:
         address = sitl.local_address
         where = f"{address[0]}:{address[1]}" if address is not None else sitl.url
         peers = "".join(f", sending to {host}:{port}" for host, port in args.send_to)
+        signed = ", signed" if signing is not None else ""
         print(
-            f"mjdmpc sitl: {scn.name} ({args.autopilot}), system ids 1..{sitl.n}{peers}, "
-            f"on {where}",
+            f"mjdmpc sitl: {scn.name} ({args.autopilot}), system ids 1..{sitl.n}{peers}"
+            f"{signed}, on {where}",
             flush=True,
         )
         for sig in handlers:
