@@ -1,37 +1,55 @@
-"""Off-screen rendering speed of a 5-UAV video (prints figures).
+"""Off-screen rendering speed of run videos, optionally against another revision (prints figures).
 
-Flies the paper's 5-UAV case (distributed MPC, default preset, kinematic plant) for
-``--seconds`` of simulated time, renders it with :func:`mjdmpc.render.frames.render_run` and reports
-frames per second of rendering plus encoding, and the share of the wall time spent outside
-MuJoCo's renderer calls (``mjr_render`` and ``mjr_readPixels``): posing, scene update, markers,
-overlay, encoding, and setting up the scene and the GL context. It also reports the CPU time
-per frame of this process (all its threads) and of ffmpeg's encoder (a child process), which
-other work on a shared machine disturbs less than the wall time: compare two versions by them,
-alternating runs.
+Cases (``--cases``, comma-separated):
 
-Usage: ``.venv/bin/python benchmarks/render_speed.py [--size 640x480] [--fps 30] [--seconds 5]
-[--camera overview] [--format mp4]``
+- ``paper-5``: the paper's 5-UAV case (distributed MPC, default preset, kinematic plant) flown for
+  ``--seconds`` of simulated time, rendered at ``--size`` (default 640x480) and ``--fps``.
+- ``swap-50-320x240``, ``swap-50-640x480``: the 50-UAV swap flown to its end (about 15 s), filmed
+  at ``--fleet-fps`` frames per second (default 5: frames spread over the whole run, from empty
+  trails to full ones, at a sixth of the rendering time of a 30 fps video).
+
+Each case is flown once; every rendering runs in a child process (``mjdmpc.render.frames.
+render_run`` on the saved run), so that the working tree and, with ``--against REV``, a copy of
+another git revision (``git archive``) are timed alike. The two alternate, ``--rounds`` times,
+and the table gives the medians: on a shared machine only such interleaved ratios mean much.
+
+Per rendering: frames per second of the whole rendering (scene setup, frames, encoding, closing
+the file), the seconds before the first frame is drawn (setup), the share of the wall time spent
+outside MuJoCo's renderer calls (``mjr_render`` and ``mjr_readPixels``: posing, markers,
+overlay, waiting on the encoder, setup), the CPU time per frame of the rendering process (all its
+threads) and of ffmpeg's encoder (a child process), and the file size.
+
+Usage: ``.venv/bin/python benchmarks/render_speed.py [--cases paper-5,swap-50-320x240]
+[--against REV] [--rounds 3] [--format mp4] [--camera overview]``
 """
 
 from __future__ import annotations
 
 import argparse
+import json
+import os
 import resource
+import statistics
+import subprocess
+import sys
+import tarfile
 import tempfile
 import time
 from pathlib import Path
 
 import mujoco
 
-from mjdmpc import runner, scenario
-from mjdmpc.render import frames, gl
-from mjdmpc.render.replay import playback
-from mjdmpc.render.video import Camera, VideoRequest
+REPO = Path(__file__).resolve().parents[1]
+
+FLEET_SIZES = {"swap-50-320x240": (320, 240), "swap-50-640x480": (640, 480)}
+"""The fleet cases: swap-50 at each frame size."""
 
 
-def _timed(function, spent: list[float]):
+def _timed(function, spent: list[float], first: list[float]):
     def wrapper(*args):
         start = time.perf_counter()
+        if not first:
+            first.append(start)
         try:
             return function(*args)
         finally:
@@ -40,27 +58,18 @@ def _timed(function, spent: list[float]):
     return wrapper
 
 
-def main() -> None:
-    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--size", default="640x480", help="frame size WxH (default: 640x480)")
-    parser.add_argument("--fps", type=float, default=30.0, help="video fps (default: 30)")
-    parser.add_argument(
-        "--seconds", type=float, default=5.0, help="simulated seconds to film (default: 5)"
-    )
-    parser.add_argument("--camera", choices=[c.value for c in Camera], default="overview")
-    parser.add_argument("--format", choices=["mp4", "gif"], default="mp4")
-    args = parser.parse_args()
+def child(args: argparse.Namespace) -> None:
+    """Renders one saved run and prints one JSON line of figures."""
+    from mjdmpc.render import frames, gl
+    from mjdmpc.render.replay import load_run_file, playback
+    from mjdmpc.render.video import VideoRequest
+
     width, height = (int(v) for v in args.size.lower().split("x"))
-
-    run = runner.execute(
-        runner.RunRequest(scenario.load("paper-5"), t_max=args.seconds), progress=False
-    )
-    arrays, summary = run.recorder.arrays(), run.summary()
-    backend = gl.check_gl()
-
-    spent = [0.0]
-    mujoco.mjr_render = _timed(mujoco.mjr_render, spent)
-    mujoco.mjr_readPixels = _timed(mujoco.mjr_readPixels, spent)
+    arrays, summary = load_run_file(args.child)
+    gl.check_gl()
+    spent, first = [0.0], []
+    mujoco.mjr_render = _timed(mujoco.mjr_render, spent, first)
+    mujoco.mjr_readPixels = _timed(mujoco.mjr_readPixels, spent, [0.0])
     with tempfile.TemporaryDirectory() as folder:
         request = VideoRequest(
             Path(folder) / f"bench.{args.format}", width, height, args.fps, camera=args.camera
@@ -71,22 +80,141 @@ def main() -> None:
         wall, cpu = time.perf_counter() - start, time.process_time() - cpu
         after = resource.getrusage(resource.RUSAGE_CHILDREN)
         encoder = after.ru_utime + after.ru_stime - children.ru_utime - children.ru_stime
-        size_kb = path.stat().st_size / 1024
-    n_frames = len(playback(arrays, summary, request).t)
-    print(
-        f"paper-5, {width}x{height}, {args.camera}, .{args.format}, MUJOCO_GL={backend}: "
-        f"{n_frames} frames in {wall:.2f} s = {n_frames / wall:.1f} frames/s "
-        f"(render + encode, {size_kb:.0f} KiB)"
+        size_kib = path.stat().st_size / 1024
+    count = len(playback(arrays, summary, request).t)
+    figures = {
+        "frames": count,
+        "wall_s": wall,
+        "setup_s": first[0] - start,
+        "renderer_s": spent[0],
+        "cpu_ms": 1e3 * cpu / count,
+        "encoder_ms": 1e3 * encoder / count,
+        "kib": size_kib,
+    }
+    print(json.dumps(figures))
+
+
+def _fly(case: str, seconds: float, folder: Path) -> Path:
+    from mjdmpc import recorder, runner, scenario
+
+    name = "paper-5" if case == "paper-5" else "swap-50"
+    t_max = seconds if case == "paper-5" else None
+    request = runner.RunRequest(scenario.load(name), **({"t_max": t_max} if t_max else {}))
+    run = runner.execute(request, progress=False)
+    npz, _ = recorder.save(folder / name, run.recorder.arrays(), run.summary())
+    return npz
+
+
+def _tree_of(revision: str, folder: Path) -> Path:
+    """A copy of the repository at ``revision`` (its tracked files), for the child's imports."""
+    tree = folder / f"tree-{revision.replace('/', '_')}"
+    tree.mkdir()
+    archive = folder / "tree.tar"
+    subprocess.run(
+        ["git", "-C", str(REPO), "archive", "--format=tar", "-o", str(archive), revision],
+        check=True,
     )
-    print(
-        f"MuJoCo renderer calls {spent[0]:.2f} s ({spent[0] / n_frames * 1e3:.1f} ms/frame); "
-        f"outside them {wall - spent[0]:.2f} s = {100 * (1 - spent[0] / wall):.1f} % "
-        "of the wall time"
+    with tarfile.open(archive) as tar:
+        tar.extractall(tree, filter="data")
+    archive.unlink()
+    return tree
+
+
+def _render(tree: Path, npz: Path, size: str, fps: float, args: argparse.Namespace) -> dict:
+    command = [sys.executable, str(Path(__file__).resolve()), "--child", str(npz)]
+    command += ["--size", size, "--fps", str(fps), "--format", args.format]
+    command += ["--camera", args.camera]
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    done = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
+    if done.returncode != 0:
+        raise RuntimeError(f"rendering with {tree} failed:\n{done.stderr}")
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _row(label: str, runs: list[dict]) -> str:
+    def med(key: str) -> float:
+        return statistics.median(r[key] for r in runs)
+
+    frames = runs[0]["frames"]
+    wall = med("wall_s")
+    outside = statistics.median(1.0 - r["renderer_s"] / r["wall_s"] for r in runs)
+    return (
+        f"| {label} | {frames} | {wall:.2f} | {frames / wall:.1f} | {med('setup_s'):.2f} | "
+        f"{100 * outside:.1f} % | {med('cpu_ms'):.1f} | {med('encoder_ms'):.1f} | "
+        f"{med('kib'):.0f} |"
     )
-    print(
-        f"CPU time: this process {cpu:.2f} s ({cpu / n_frames * 1e3:.1f} ms/frame), "
-        f"the encoder {encoder:.2f} s ({encoder / n_frames * 1e3:.1f} ms/frame)"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument(
+        "--cases",
+        default="paper-5,swap-50-320x240,swap-50-640x480",
+        help="comma-separated: paper-5, swap-50-320x240, swap-50-640x480 (default: all three)",
     )
+    parser.add_argument("--size", default="640x480", help="paper-5's frame size (default: 640x480)")
+    parser.add_argument("--fps", type=float, default=30.0, help="paper-5's fps (default: 30)")
+    parser.add_argument(
+        "--fleet-fps", type=float, default=5.0, help="the swap-50 cases' fps (default: 5)"
+    )
+    parser.add_argument(
+        "--seconds", type=float, default=5.0, help="paper-5's simulated seconds (default: 5)"
+    )
+    parser.add_argument("--camera", default="overview", help="overview, follow or orbit")
+    parser.add_argument("--format", choices=["mp4", "gif"], default="mp4")
+    parser.add_argument(
+        "--against", metavar="REV", help="also time this git revision, alternating with the tree"
+    )
+    parser.add_argument("--rounds", type=int, default=3, help="renderings of each (default: 3)")
+    parser.add_argument("--child", type=Path, help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    if args.child is not None:
+        child(args)
+        return
+
+    from mjdmpc.render import gl
+
+    backend = gl.check_gl()
+    cases = [c.strip() for c in args.cases.split(",") if c.strip()]
+    for case in cases:
+        if case != "paper-5" and case not in FLEET_SIZES:
+            parser.error(f"--cases: unknown case {case!r}")
+    with tempfile.TemporaryDirectory() as scratch:
+        folder = Path(scratch)
+        trees = {"working tree": REPO}
+        if args.against:
+            trees = {args.against: _tree_of(args.against, folder), **trees}
+        runs = {}
+        for case in cases:
+            key = "paper-5" if case == "paper-5" else "swap-50"
+            if key not in runs:
+                runs[key] = _fly(case, args.seconds, folder)
+        print(
+            f"MUJOCO_GL={backend}, .{args.format}, {args.camera} camera, "
+            f"{args.rounds} alternating rounds, medians"
+        )
+        print(
+            "| case | version | frames | wall s | frames/s | setup s | outside renderer | "
+            "CPU ms/frame | encoder ms/frame | KiB |"
+        )
+        print("|---|---|---|---|---|---|---|---|---|---|")
+        for case in cases:
+            if case == "paper-5":
+                npz, size, fps = runs["paper-5"], args.size, args.fps
+                label = f"paper-5 {size} @ {fps:g} fps"
+            else:
+                w, h = FLEET_SIZES[case]
+                npz, size, fps = runs["swap-50"], f"{w}x{h}", args.fleet_fps
+                label = f"swap-50 {size} @ {fps:g} fps"
+            timed: dict[str, list[dict]] = {name: [] for name in trees}
+            for _ in range(args.rounds):
+                for name, tree in trees.items():
+                    timed[name].append(_render(tree, npz, size, fps, args))
+            for name in trees:
+                print(_row(f"{label} | {name}", timed[name]), flush=True)
+            if args.against:
+                old, new = (statistics.median(r["wall_s"] for r in timed[n]) for n in trees)
+                print(f"| {label} | speed-up | {old / new:.2f}x | | | | | | | |", flush=True)
 
 
 if __name__ == "__main__":

@@ -472,8 +472,13 @@ def colour_near(frame, rgba, centre, radius, tol):
 @pytest.mark.parametrize("camera", ["overview", "orbit", "follow"])
 def test_each_vehicle_shows_in_its_colour_where_it_is(camera_paths, camera, monkeypatch):
     """At 320x240, each UAV's colour fills pixels at its projected position, inside its D/2
-    sphere. Lines (trails, start rings) are left out: the vehicle alone must show."""
-    monkeypatch.setattr(markers.SceneMarkers, "_line", lambda *args: None)
+    sphere. Lines (trails, start rings) are drawn with no length: the vehicle alone must show."""
+    line = markers.SceneMarkers._line
+    monkeypatch.setattr(
+        markers.SceneMarkers,
+        "_line",
+        lambda self, scene, a, b, *rest: line(self, scene, a, a, *rest),
+    )
     arrays, summary = straight_run(n=3)
     request = VideoRequest("v.gif", 320, 240, fps=1.0, camera=camera, follow=2)
     frame = next(iter(frames.frames(arrays, summary, request)))

@@ -28,7 +28,7 @@ from tqdm import tqdm
 from mjdmpc import palette
 from mjdmpc.render.camera import camera_path, metres_per_pixel, project
 from mjdmpc.render.gl import OffscreenRenderer, check_gl
-from mjdmpc.render.markers import GOAL_HALF_M, MarkerSizes, SceneMarkers
+from mjdmpc.render.markers import GOAL_HALF_M, MarkerSizes, SceneMarkers, round_slices
 from mjdmpc.render.overlay import Overlay
 from mjdmpc.render.replay import check_run, load_run_file, playback
 from mjdmpc.render.video import (
@@ -87,6 +87,34 @@ def _scaled(spec: mujoco.MjSpec, n: int, scale: float) -> None:
             mesh.scale = scale * np.asarray(mesh.scale)
 
 
+_ROUND = (
+    mujoco.mjtGeom.mjGEOM_SPHERE,
+    mujoco.mjtGeom.mjGEOM_CAPSULE,
+    mujoco.mjtGeom.mjGEOM_CYLINDER,
+    mujoco.mjtGeom.mjGEOM_ELLIPSOID,
+)
+
+
+def _tessellate(model: mujoco.MjModel, largest_m: float, metres_per_px: float | None) -> None:
+    """Sets how finely the render context tessellates round shapes: no finer than the frame
+    shows (:func:`mjdmpc.render.markers.round_slices`) at the nearest distance the camera sees
+    them from (``metres_per_px`` there; None: as the model says).
+
+    Args:
+        model: The render model, before its render context is made.
+        largest_m: Radius of the largest round marker (m); the model's own round geoms count too.
+        metres_per_px: Pixel size at the nearest distance (m), None for no change.
+    """
+    if metres_per_px is None:
+        return
+    quality = model.vis.quality
+    round_geoms = np.isin(model.geom_type, _ROUND)
+    radius = max(largest_m, float(model.geom_size[round_geoms].max(initial=0.0)))
+    slices = round_slices(radius / metres_per_px, int(quality.numslices))
+    stacks = 2 * math.ceil(slices * quality.numstacks / quality.numslices / 2.0)
+    quality.numslices, quality.numstacks = slices, max(4, min(int(quality.numstacks), stacks))
+
+
 def frames(
     arrays: dict[str, np.ndarray],
     summary: dict[str, Any],
@@ -120,6 +148,16 @@ def frames(
     spec.visual.global_.offwidth = request.width
     spec.visual.global_.offheight = request.height
     model = spec.compile()
+    # the overview and the orbit see everything from beyond the padded volume's half diagonal
+    reach = 0.5 * float(np.linalg.norm(play.volume[1] - play.volume[0] + 2.0 * pad))
+    near_m = float(np.min(cameras.distance)) - reach
+    _tessellate(
+        model,
+        max(sizes.body_radius_m, play.D / 2.0 if request.spheres else 0.0),
+        metres_per_pixel(near_m, fovy, request.height)
+        if request.camera is not Camera.FOLLOW and near_m > 0.0
+        else None,
+    )
     data = mujoco.MjData(model)
     roots = uav_root_bodies(model, play.n)
     i_pos = model.jnt_qposadr[model.body_jntadr[roots]][:, None] + np.arange(3)

@@ -17,6 +17,7 @@ overlay's legend says how much larger the vehicles are drawn.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import mujoco
@@ -57,6 +58,10 @@ DOT_MIN_PX = 3.0
 line as long as it is wide (a sphere costs software GL fifty times more)."""
 DOT_SPACING = 2.5
 """Spacing of prediction dots along the path, in dot diameters."""
+OUTLINE_TOLERANCE_PX = 0.25
+"""Most distance of a round shape's drawn outline (a polygon of slices) from its circle (pixels)."""
+MIN_SLICES = 8
+"""Fewest slices around a round shape."""
 
 
 @dataclass(frozen=True)
@@ -99,6 +104,21 @@ class MarkerSizes:
         )
 
 
+def round_slices(radius_px: float, most: int) -> int:
+    """Slices around a sphere, capsule or cylinder ``radius_px`` across in the frame, so that its
+    outline lies within :data:`OUTLINE_TOLERANCE_PX` of its circle: the polygon of n slices is
+    ``r (1 - cos(pi / n))`` inside it at most. Between :data:`MIN_SLICES` and ``most``.
+
+    Args:
+        radius_px: Radius of the largest round shape as drawn (pixels).
+        most: Most slices (the model's own, ``visual/quality/numslices``).
+    """
+    if radius_px <= OUTLINE_TOLERANCE_PX:
+        return min(most, MIN_SLICES)
+    need = math.ceil(math.pi / math.acos(1.0 - OUTLINE_TOLERANCE_PX / radius_px))
+    return max(min(most, MIN_SLICES), min(most, need))
+
+
 def dotted(path: np.ndarray, spacing: float, most: int, size: float) -> np.ndarray:
     """Dots along a polyline every ``spacing`` of length (wider if that gives more than
     ``most``), starting one spacing from its first point: each the piece of the path ``size``
@@ -123,7 +143,19 @@ def dotted(path: np.ndarray, spacing: float, most: int, size: float) -> np.ndarr
 
 
 class SceneMarkers:
-    """Appends a frame's markers to a scene after ``mjv_updateScene``."""
+    """Appends a frame's markers to a scene after ``mjv_updateScene``.
+
+    What does not change from frame to frame (the volume's box, goal cubes, start rings, the
+    whole segments of the trails) is written into the scene once: ``mjv_updateScene`` rewrites
+    only the model's geoms, so the markers' geoms after them stay in place between frames, and a
+    frame writes what moves (balls, spheres, each trail's latest segment), the trail segments
+    that appeared since the frame before, and the close-pair lines and predictions. Layout after
+    the model's geoms: the fixed markers, then per UAV its ball, its sphere and its latest trail
+    segment, then every whole trail segment in the order they appear (those of a frame are a
+    prefix), then the close-pair lines and predictions, which overwrite segments of later frames
+    (rewritten when their turn comes). Everything is written again when the scene or its number
+    of model geoms changes.
+    """
 
     def __init__(
         self,
@@ -162,14 +194,27 @@ class SceneMarkers:
         self._red_halo[3] = CLOSE_SPHERE_ALPHA
         self._opaque = self.colors.copy()
         self._opaque[:, 3] = 1.0
+        # whole trail segments, knot k to k + 1 of each UAV, in the order their ends appear
+        trails = play.trails
+        appear = np.concatenate([np.zeros(0), *(trail.t[1:] for trail in trails)])
+        owner = np.concatenate([np.full(len(tr.t) - 1, i) for i, tr in enumerate(trails)] or [[]])
+        segments = [np.stack([tr.positions[:-1], tr.positions[1:]], axis=1) for tr in trails]
+        order = np.argsort(appear, kind="stable")
+        self._segment_t = appear[order]
+        self._segment_uav = owner[order].astype(int)
+        self._segments = np.concatenate([np.zeros((0, 2, 3)), *segments])[order]
+        self._fixed = 1 + (2 + RING_SEGMENTS) * play.n
+        self._per_uav = 1 + (sizes.body_radius_m > 0.0) + request.spheres
+        self._scene: mujoco.MjvScene | None = None
+        self._base = -1
+        self._valid = 0
 
     @property
     def budget(self) -> int:
         """Most geoms added to one frame."""
         n = self.play.n
         dots = n * PREDICTION_DOTS if self.play.predictions is not None else 0
-        trails = sum(len(trail.t) for trail in self.play.trails)
-        return trails + (5 + RING_SEGMENTS) * n + len(self.pairs) + dots + 1
+        return self._fixed + self._per_uav * n + len(self._segments) + len(self.pairs) + dots
 
     def _add(self, scene: mujoco.MjvScene, kind: int, rgba: np.ndarray) -> mujoco.MjvGeom:
         if scene.ngeom >= scene.maxgeom:
@@ -200,50 +245,77 @@ class SceneMarkers:
         centre: np.ndarray,
         size: float | tuple[float, float, float],
         rgba: np.ndarray,
-    ) -> None:
+    ) -> mujoco.MjvGeom:
         geom = self._add(scene, kind, rgba)
         geom.size[:] = size
         geom.pos[:] = centre
+        return geom
 
-    def add(self, scene: mujoco.MjvScene, j: int) -> None:
-        """Adds frame j's markers."""
+    def _write_fixed(self, scene: mujoco.MjvScene) -> None:
+        """The markers that no frame changes, and the per-UAV geoms that frames move."""
         play, sizes = self.play, self.sizes
-        close = [p for p, d in zip(self.pairs, self.distances[j], strict=True) if d < play.D]
-        near = {i for p in close for i in p}
         box = self._add(scene, mujoco.mjtGeom.mjGEOM_LINEBOX, np.array(VOLUME_RGBA, np.float32))
         box.pos[:] = play.volume.mean(axis=0)
         box.size[:] = 0.5 * (play.volume[1] - play.volume[0])
         half = sizes.goal_half_m
-        for i, trail in enumerate(play.trails):
-            knots = int(np.searchsorted(trail.t, play.t[j], side="right"))
-            path = np.concatenate([trail.positions[:knots], play.positions[j, i][None]])
-            for a, b in zip(path[:-1], path[1:], strict=True):
-                self._line(scene, a, b, self.colors[i])
+        for i in range(play.n):
             self._solid(scene, mujoco.mjtGeom.mjGEOM_BOX, play.goals[i], half, self._translucent[i])
             self._solid(scene, mujoco.mjtGeom.mjGEOM_LINEBOX, play.goals[i], half, self._opaque[i])
             ring = self._rings[i]
             for a, b in zip(ring[:-1], ring[1:], strict=True):
                 self._line(scene, a, b, self.colors[i])
-        if sizes.body_radius_m > 0.0:
-            for i in range(play.n):
-                centre = play.positions[j, i]
-                self._solid(
+        for i in range(play.n):
+            if sizes.body_radius_m > 0.0:
+                ball = self._solid(
                     scene,
                     mujoco.mjtGeom.mjGEOM_SPHERE,
-                    centre,
+                    self._zero,
                     sizes.body_radius_m,
                     self._opaque[i],
                 )
-                scene.geoms[scene.ngeom - 1].emission = BODY_EMISSION
-        if self.request.spheres:
-            for i in range(play.n):
-                rgba = self._red_halo if i in near else self._halo[i]
-                centre = play.positions[j, i]
-                self._solid(scene, mujoco.mjtGeom.mjGEOM_SPHERE, centre, play.D / 2, rgba)
+                ball.emission = BODY_EMISSION
+            if self.request.spheres:
+                self._solid(
+                    scene, mujoco.mjtGeom.mjGEOM_SPHERE, self._zero, play.D / 2, self._halo[i]
+                )
+            self._add(scene, mujoco.mjtGeom.mjGEOM_LINE, self.colors[i])  # latest segment
+
+    def add(self, scene: mujoco.MjvScene, j: int) -> None:
+        """Adds frame j's markers (call right after ``mjv_updateScene``)."""
+        play, sizes = self.play, self.sizes
+        base = scene.ngeom
+        if scene is not self._scene or base != self._base:
+            self._write_fixed(scene)
+            self._scene, self._base, self._valid = scene, base, 0
+        geoms = scene.geoms
+        close = [p for p, d in zip(self.pairs, self.distances[j], strict=True) if d < play.D]
+        near = {i for p in close for i in p}
+        g = base + self._fixed
+        line = mujoco.mjtGeom.mjGEOM_LINE
+        width = sizes.line_width_px
+        t = play.t[j]
+        for i, trail in enumerate(play.trails):
+            centre = play.positions[j, i]
+            if sizes.body_radius_m > 0.0:
+                geoms[g].pos[:] = centre
+                g += 1
+            if self.request.spheres:
+                geoms[g].pos[:] = centre
+                geoms[g].rgba[:] = self._red_halo if i in near else self._halo[i]
+                g += 1
+            knots = int(np.searchsorted(trail.t, t, side="right"))
+            mujoco.mjv_connector(geoms[g], line, width, trail.positions[knots - 1], centre)
+            g += 1
+        shown = int(np.searchsorted(self._segment_t, t, side="right"))
+        scene.ngeom = g + self._valid
+        for k in range(self._valid, shown):
+            self._line(scene, *self._segments[k], self.colors[self._segment_uav[k]])
+        scene.ngeom = g + shown
         if play.predictions is not None:
             self._add_predictions(scene, j)
         for a, b in close:
             self._line(scene, play.positions[j, a], play.positions[j, b], self._red)
+        self._valid = shown if scene.ngeom > g + shown else max(self._valid, shown)
 
     def _add_predictions(self, scene: mujoco.MjvScene, j: int) -> None:
         play, size = self.play, self.sizes.dot_m

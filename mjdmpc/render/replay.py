@@ -34,6 +34,13 @@ TRAIL_KNOTS = 2000
 TRAIL_KNOT_PX = 3.0
 """Least spacing of trail knots, in frame heights' worth of the volume's diagonal (pixels)."""
 
+TRAIL_TOLERANCE_PX = 0.5
+"""Most distance of a flown path from its drawn trail, in the same pixels (a straight stretch is
+one segment, however long)."""
+
+TRAIL_WINDOW = 128
+"""Most spaced knots that one drawn segment spans (bounds the work of simplifying a trail)."""
+
 SUMMARY_KEY = "summary_json"
 """The member of a saved run's ``.npz`` that holds its summary (``recorder.save``)."""
 
@@ -220,6 +227,54 @@ def decimate_path(t: np.ndarray, positions: np.ndarray, spacing: float) -> Trail
     return Trail(t[keep], positions[keep])
 
 
+def _trail(t: np.ndarray, positions: np.ndarray, spacing: float, tolerance: float) -> Trail:
+    spaced = decimate_path(t, positions, spacing)
+    return simplify_path(spaced.t, spaced.positions, tolerance)
+
+
+def _segment_distances(points: np.ndarray, a: np.ndarray, ends: np.ndarray) -> np.ndarray:
+    """Distance of each point from each segment a -> ends[k], (len(points), len(ends)) (m)."""
+    chord = ends - a  # (E, 3)
+    rel = points - a  # (P, 3)
+    length2 = np.maximum((chord * chord).sum(axis=1), 1e-300)
+    s = np.clip(rel @ chord.T / length2, 0.0, 1.0)  # (P, E)
+    closest = s[:, :, None] * chord[None]
+    return np.linalg.norm(rel[:, None] - closest, axis=2)
+
+
+def simplify_path(t: np.ndarray, positions: np.ndarray, tolerance: float) -> Trail:
+    """The fewest knots, chosen front to back, such that the path drawn up to any of its samples
+    (the knots so far, then that sample) stays within ``tolerance`` of the path.
+
+    Greedy: from each knot the next is the last sample whose segment from the knot passes within
+    ``tolerance`` of every sample between them (at most :data:`TRAIL_WINDOW` samples on). So at any
+    sample, the segment from the latest knot to it is as close to the path as the tolerance,
+    which is what a frame between knots draws.
+
+    Args:
+        t: Sample times, (M,) (s).
+        positions: One UAV's positions, (M, 3), world ENU (m).
+        tolerance: Most distance of a sample from the drawn segments (m), >= 0.
+
+    Returns:
+        A subset of the samples, the first and the last among them.
+    """
+    keep, a, last = [0], 0, len(t) - 1
+    while a < last:
+        top = min(last, a + TRAIL_WINDOW)
+        between = positions[a + 1 : top]  # candidates' inner samples, (W - 1, 3)
+        ends = positions[a + 1 : top + 1]  # candidate next knots, (W, 3)
+        off = _segment_distances(between, positions[a], ends)  # (W - 1, W)
+        # the segment to ends[k] passes when the samples strictly between, i < k, lie near it
+        inner = np.arange(len(between))[:, None] < np.arange(len(ends))
+        bad = ((off > tolerance) & inner).any(axis=0)
+        k = int(np.argmax(bad)) - 1 if bad.any() else len(ends) - 1
+        a += 1 + k
+        keep.append(a)
+    keep = np.asarray(keep)
+    return Trail(t[keep], positions[keep])
+
+
 @dataclass(frozen=True)
 class Predictions:
     """The positions the agents shared at each control step (K steps, n UAVs, H ahead)."""
@@ -299,7 +354,9 @@ def playback(
 
     Trails are decimated to knots at least :data:`TRAIL_KNOT_PX` frame heights' worth of the
     volume's diagonal apart (shorter segments break up when rasterised), and further where
-    needed so that all trails together have at most ``trail_knots`` knots.
+    needed so that all trails together have at most ``trail_knots`` knots; then straight
+    stretches are drawn as single segments (:func:`simplify_path`, within
+    :data:`TRAIL_TOLERANCE_PX` of the same pixels).
 
     Raises:
         RunFileError: the run lacks what a video needs (predictions too, if requested).
@@ -312,11 +369,8 @@ def playback(
     points = np.concatenate([fine_p.reshape(-1, 3), arrays["goals"]])
     volume = np.stack([points.min(axis=0), points.max(axis=0)])
     length = np.linalg.norm(np.diff(fine_p, axis=0), axis=2).sum()
-    spacing = max(
-        TRAIL_KNOT_PX * float(np.linalg.norm(volume[1] - volume[0])) / request.height,
-        float(length) / max(1, trail_knots - n),
-        1e-6,
-    )
+    pixel = float(np.linalg.norm(volume[1] - volume[0])) / request.height
+    spacing = max(TRAIL_KNOT_PX * pixel, float(length) / max(1, trail_knots - n), 1e-6)
     title = (
         f"{summary['scenario']}, {summary['controller']} MPC "
         f"({summary['preset']}, {summary['plant']})"
@@ -325,7 +379,7 @@ def playback(
         t,
         interpolate_positions(fine_t, fine_p, t),
         interpolate_quats(q_t, q, t),
-        tuple(decimate_path(fine_t, fine_p[:, i], spacing) for i in range(n)),
+        tuple(_trail(fine_t, fine_p[:, i], spacing, TRAIL_TOLERANCE_PX * pixel) for i in range(n)),
         np.asarray(fine_p[0], dtype=float),
         np.asarray(arrays["goals"], dtype=float),
         predicted,
