@@ -16,6 +16,7 @@ from bridge import (
     TYPE_MASK_VELOCITY_YAW_RATE,
     GeoPoint,
     SetpointMode,
+    TakeoverSettings,
 )
 from bridge.frames import enu_to_ned, flu_to_frd
 from controllers import kinematics
@@ -116,7 +117,10 @@ def test_realtime_run_streams_every_command_at_rate(tmp_path, realtime):
         stats = observer.stats()
     arrays = run.recorder.arrays()
     steps = len(arrays["inputs"])
-    assert steps == 10 and wall == pytest.approx(2.0, abs=0.3)
+    # paced: the setpoints span the run's 2 s (10 steps of T_c); the wall time adds the setup
+    assert steps == 10 and wall >= 2.0
+    sent = rx.of("SET_POSITION_TARGET_LOCAL_NED", 1)
+    assert sent[-1][0] - sent[0][0] == pytest.approx(2.0, abs=0.15)
     for i, system_id in enumerate((1, 2)):
         stream = rx.of("SET_POSITION_TARGET_LOCAL_NED", system_id)
         assert len(stream) == stats.setpoints_sent[system_id]
@@ -240,3 +244,30 @@ def test_position_setpoints_go_out_in_each_vehicles_own_frame(realtime):
             wire = np.array([msg.x, msg.y, msg.z])
             assert np.min(np.linalg.norm(predicted - wire, axis=1)) < 0.03
         np.testing.assert_allclose(tracks[i][1][-1], vehicle.local_enu + origins[i], atol=0.03)
+
+
+def test_each_link_streams_to_the_system_id_its_vehicle_says():
+    """Two PX4s on links of their own, system ids 7 and 3 (neither is its link's place): each
+    link carries setpoints and commands for its own vehicle only, as the MAVLink plant does."""
+    fast = TakeoverSettings(stream_first_s=0.1, command_timeout_s=1.0, retry_s=0.2)
+    settings = StreamSettings(rate_hz=50.0, realtime=True, speed=4.0, takeover=fast)
+    with FakeVehicle(7) as a, FakeVehicle(3) as b:
+        with MavlinkStreamObserver([a.url, b.url], 2, settings) as observer:
+            assert observer.system_ids == (7, 3)
+            _run([observer])
+        summary = observer.summary()
+    assert [h["system_id"] for h in summary["handshakes"]] == [7, 3]
+    assert summary["end"]["accepted"] == {"7": True, "3": True}
+    for vehicle in (a, b):
+        assert len(vehicle.setpoints) > 20
+        assert {m.target_system for m in vehicle.setpoints} == {vehicle.system_id}
+        assert {m.get_srcSystem() for m in vehicle.setpoints} == {vehicle.system_id}
+        assert mavlink2.MAV_CMD_COMPONENT_ARM_DISARM in [c[0] for c in vehicle.commands]
+
+
+def test_one_system_id_on_two_links_is_refused():
+    with FakeVehicle(4) as a, FakeVehicle(4) as b:
+        observer = MavlinkStreamObserver([a.url, b.url], 2)
+        with pytest.raises(ValueError, match=r"system id 4 answers on 'udpout:127.0.0.1:\d+'"):
+            observer.open()
+        observer.close()

@@ -79,6 +79,7 @@ __all__ = [
     "MavlinkPlantSettings",
     "TelemetryTimeoutError",
     "add_arguments",
+    "announced_system_id",
     "origins_from_args",
     "settings_from_args",
     "signing_from_args",
@@ -88,6 +89,21 @@ __all__ = [
 logger = logging.getLogger(__name__)
 
 _HOLD = Setpoint(velocity=(0.0, 0.0, 0.0), yaw_rate=0.0)
+
+
+def announced_system_id(msg: mavlink2.MAVLink_message) -> int | None:
+    """The system id a vehicle announces itself by: the source of its LOCAL_POSITION_NED or of
+    a HEARTBEAT from an autopilot that is not a ground station; None for anything else (a
+    ground station, a router such as MAVProxy, a companion computer)."""
+    kind = msg.get_type()
+    vehicle = kind == "LOCAL_POSITION_NED" or (
+        kind == "HEARTBEAT"
+        and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
+        and msg.type != mavlink2.MAV_TYPE_GCS
+    )
+    return msg.get_srcSystem() if vehicle else None
+
+
 """Zero NED velocity and yaw rate: what is streamed while control is taken or handed back."""
 
 _PING_S = 0.2
@@ -502,15 +518,9 @@ class MavlinkPlant:
             self._timesync_pending.add(stamp)
 
     def _learn(self, k: int, msg: mavlink2.MAVLink_message) -> None:
-        kind = msg.get_type()
-        vehicle = kind == "LOCAL_POSITION_NED" or (
-            kind == "HEARTBEAT"
-            and msg.autopilot != mavlink2.MAV_AUTOPILOT_INVALID
-            and msg.type != mavlink2.MAV_TYPE_GCS
-        )
-        if not vehicle:
+        sid = announced_system_id(msg)
+        if sid is None:
             return
-        sid = msg.get_srcSystem()
         if sid in self._system_ids:
             other = self._system_ids.index(sid)
             raise ValueError(

@@ -7,10 +7,13 @@ each control step it converts every UAV's command ``u_i`` at its measured attitu
 heartbeats at ``heartbeat_hz`` (1 Hz) from its own thread. UAV ``i`` is system id ``i + 1``. The
 position + velocity mode sends the MPC's predicted next position ``step.predictions[i, 0]``.
 
-Links: one URL is one link shared by all UAVs (setpoints told apart by target system); several
-URLs are one link per UAV, in system-id order. Sending never blocks, so an absent or slow
-consumer never slows the run. A thread reads the links (a ``udpin`` link learns its peer
-from what arrives) and keeps each vehicle's status and local position.
+Links: one URL is one link shared by all UAVs (system ids 1..n, setpoints told apart by target
+system); several URLs are one link per UAV, and UAV ``i`` is the vehicle on link ``i``, its
+system id learnt from the vehicle's HEARTBEAT or LOCAL_POSITION_NED within ``probe_s`` (as
+:class:`~mjdmpc.mavlink.plant.MavlinkPlant` does; a link that stays silent is streamed to as
+system ``i + 1``). Sending never blocks, so an absent or slow consumer never slows the run. A
+thread reads the links (a ``udpin`` link learns its peer from what arrives) and keeps each
+vehicle's status and local position.
 
 Autopilots: unless takeover is off, :meth:`MavlinkStreamObserver.open` listens for
 ``probe_s``; vehicles that answer with a PX4 or ArduPilot HEARTBEAT are taken into offboard
@@ -39,6 +42,7 @@ from types import TracebackType
 from typing import Any
 
 import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge import (
     MavIdentity,
@@ -54,6 +58,7 @@ from bridge import (
 from bridge.errors import BridgeError
 from bridge.frames import ned_to_enu
 from bridge.offboard.handshake import OffboardTakeover, TakeoverSettings, Vehicle
+from bridge.offboard.monitor import VehicleMonitor
 from bridge.offboard.origins import OriginSource, Placement, place_origins
 from bridge.transport.links import LinkSigning, wait_readable
 from bridge.transport.links import split_urls as _split
@@ -111,14 +116,15 @@ class StreamSettings:
     speed: float = 1.0
     """Simulated seconds per wall-clock second when pacing, > 0."""
     tlog_path: Path | None = None
-    """Record the frames sent here; with several links, one file per link with ``-sys<id>``
-    before the suffix. None records nothing."""
+    """Record the frames sent here; with several links, one file per link with ``-sys<i>``
+    before the suffix (``i`` = 1..n, the link's place in the list). None records nothing."""
     takeover: TakeoverSettings = field(default_factory=TakeoverSettings)
     """Whether and how autopilots are taken into offboard control and handed back."""
     probe_s: float = 0.3
-    """With takeover on: how long :meth:`MavlinkStreamObserver.open` listens for the far end
-    (s), > 0. An autopilot's telemetry arrives within it (PX4 streams tens of messages a
-    second); its HEARTBEAT is then waited for. A far end silent this long is only streamed to."""
+    """How long :meth:`MavlinkStreamObserver.open` listens for the far ends (s), > 0: with
+    several links, for each vehicle to say its system id; with takeover on, for autopilots.
+    An autopilot's telemetry arrives within it (PX4 streams tens of messages a second); its
+    HEARTBEAT is then waited for. A far end silent this long is only streamed to."""
     origin: OriginSource = OriginSource.AUTO
     """How each vehicle's local frame is placed in the run's world (position setpoints)."""
     origins: tuple[tuple[float, float, float], ...] | None = None
@@ -206,7 +212,11 @@ class MavlinkStreamObserver:
             )
         self.n = n
         self.settings = StreamSettings() if settings is None else settings
-        self._identities = [MavIdentity(i + 1) for i in range(n)]
+        self._identities: list[MavIdentity] = []
+        self._ids_lock = threading.Lock()
+        self._system_ids: list[int | None] = []
+        self._clash: str | None = None
+        self._monitor = VehicleMonitor()
         self._pacer = RealtimePacer(self.settings.speed) if self.settings.realtime else None
         self._stack: contextlib.ExitStack | None = None
         self._streamer: SetpointStreamer | None = None
@@ -231,40 +241,47 @@ class MavlinkStreamObserver:
         return path.with_name(f"{path.stem}-sys{system_id}{path.suffix}")
 
     def open(self) -> MavlinkStreamObserver:
-        """Open the links and start the streamer (heartbeats begin at once).
+        """Open the links and start the streamer (with several links, once each vehicle has
+        said its system id or ``probe_s`` has passed).
 
         Raises:
             LinkError: A link cannot be opened.
+            ValueError: One system id answers on two links.
         """
         s = self.settings
+        shared = len(self.urls) == 1
+        self._system_ids = list(range(1, self.n + 1)) if shared else [None] * self.n
+        self._clash = None
+        self._monitor = VehicleMonitor()
         with contextlib.ExitStack() as stack:
-            if len(self.urls) == 1:
-                link = stack.enter_context(
+            self._links = [
+                stack.enter_context(
                     MavLink(
-                        self.urls[0],
-                        self._identities[0],
-                        tlog_path=self._tlog(None),
+                        url,
+                        MavIdentity(k + 1),
+                        tlog_path=self._tlog(None if shared else k + 1),
                         signing=s.signing,
                     )
                 )
-                links: MavLink | dict[int, MavLink] = link
-                self._links = [link]
-            else:
-                links = {
-                    ident.system_id: stack.enter_context(
-                        MavLink(
-                            url, ident, tlog_path=self._tlog(ident.system_id), signing=s.signing
-                        )
-                    )
-                    for url, ident in zip(self.urls, self._identities, strict=True)
-                }
-                self._links = list(links.values())
+                for k, url in enumerate(self.urls)
+            ]
             self._reading.set()
             self._reader = threading.Thread(
                 target=self._read, name="mavlink-stream-reader", daemon=True
             )
             self._reader.start()
             stack.callback(self._stop_reading)
+            if not shared:
+                self._identify()
+            self._identities = [MavIdentity(sid) for sid in self._system_ids if sid is not None]
+            links: MavLink | dict[int, MavLink] = (
+                self._links[0]
+                if shared
+                else {
+                    ident.system_id: link
+                    for ident, link in zip(self._identities, self._links, strict=True)
+                }
+            )
             streamer = SetpointStreamer(
                 links, self._identities, StreamerSettings(s.rate_hz, s.heartbeat_hz)
             )
@@ -275,7 +292,7 @@ class MavlinkStreamObserver:
                 Vehicle(self._link_of(i), ident, ident.system_id)
                 for i, ident in enumerate(self._identities)
             ]
-            self._takeover = OffboardTakeover(vehicles, s.takeover)
+            self._takeover = OffboardTakeover(vehicles, s.takeover, monitor=self._monitor)
             if s.takeover.enabled:
                 self._take_control()
             self._stack = stack.pop_all()
@@ -283,6 +300,53 @@ class MavlinkStreamObserver:
 
     def _link_of(self, i: int) -> MavLink:
         return self._links[0] if len(self._links) == 1 else self._links[i]
+
+    @property
+    def system_ids(self) -> tuple[int | None, ...]:
+        """Each UAV's system id (None while its link has not said, before open ends)."""
+        return tuple(self._system_ids)
+
+    def _identify(self) -> None:
+        """Learn which system id answers on each link (open's part with several links); links
+        silent for ``probe_s`` keep their place's id, or the lowest free one."""
+        for link in self._links:  # tells a vehicle that answers whoever writes where we are
+            link.send(mavlink2.MAVLink_timesync_message(0, time.monotonic_ns()))
+        deadline = time.monotonic() + self.settings.probe_s
+        while time.monotonic() < deadline and None in self._system_ids and self._clash is None:
+            time.sleep(0.01)
+        with self._ids_lock:
+            if self._clash is not None:
+                raise ValueError(self._clash)
+            free = sorted(set(range(1, 256)) - set(self._system_ids))
+            for k, sid in enumerate(self._system_ids):
+                if sid is None:
+                    sid = k + 1 if k + 1 in free else free[0]
+                    free.remove(sid)
+                    self._system_ids[k] = sid
+                    logger.info(
+                        "nothing on %s said its system id within %.1f s: streaming to it as "
+                        "system %d",
+                        self._links[k].url,
+                        self.settings.probe_s,
+                        sid,
+                    )
+
+    def _learn(self, k: int, msg: mavlink2.MAVLink_message) -> None:
+        sid = mavlink_plant.announced_system_id(msg)
+        if sid is None:
+            return
+        with self._ids_lock:
+            if self._system_ids[k] is not None:
+                return
+            if sid in self._system_ids:
+                other = self._system_ids.index(sid)
+                self._clash = (
+                    f"system id {sid} answers on {self._links[k].url!r} and on "
+                    f"{self._links[other].url!r}: each --mavlink URL must reach its own vehicle"
+                )
+                return
+            self._system_ids[k] = sid
+        logger.info("uav%d is system %d on %s", k, sid, self._links[k].url)
 
     def _stop_reading(self) -> None:
         self._reading.clear()
@@ -309,10 +373,15 @@ class MavlinkStreamObserver:
         takeover = self._takeover
         if takeover is not None:
             takeover.absorb(messages)
+        else:
+            self._monitor.absorb(messages)
         now = time.monotonic()
+        shared = len(self._links) == 1
         for msg in messages:
-            i = msg.get_srcSystem() - 1 if len(self._links) == 1 else k
-            if not 0 <= i < self.n or msg.get_srcSystem() != self._identities[i].system_id:
+            if not shared and self._system_ids[k] is None:
+                self._learn(k, msg)
+            i = msg.get_srcSystem() - 1 if shared else k
+            if not 0 <= i < self.n or msg.get_srcSystem() != self._system_ids[i]:
                 continue
             self._heard[i] = True
             if msg.get_type() == "LOCAL_POSITION_NED":
