@@ -68,6 +68,26 @@ static double now_s(void) {
   return (double)t.tv_sec + 1e-9 * (double)t.tv_nsec;
 }
 
+/* One collision or plane residual r with gradient c (3,) in the position at one step: its
+   Jacobian row c' dX_k/du into g and (the upper triangle of) h, or, with t non-NULL, r and
+   the row into the finishing stage's 7 numbers t. dp_k: dX_k/du (3 rows of a column-major
+   (rows x 6) matrix). */
+static void add_term(double r, const double *c, const double *dp_k, int rows, double *g,
+                     double *h, double *t) {
+  double jrow[NU];
+  for (int i = 0; i < NU; i++)
+    jrow[i] = c[0] * dp_k[i * rows] + c[1] * dp_k[i * rows + 1] + c[2] * dp_k[i * rows + 2];
+  if (t) {
+    t[0] = r;
+    memcpy(t + 1, jrow, sizeof jrow);
+    return;
+  }
+  for (int i = 0; i < NU; i++) {
+    g[i] += jrow[i] * r;
+    for (int jj = i; jj < NU; jj++) h[i * NU + jj] += jrow[i] * jrow[jj];
+  }
+}
+
 /* f = ||r(u)||^2 from the predicted positions; with g and h non-NULL also J^T r and J^T J.
    With hinge non-NULL, every collision term k of every neighbour (active or not) is written
    there as 7 numbers, its pre-hinge residual a = sqrt(w_ij) (D_eff - d) and gradient b = da/du,
@@ -77,6 +97,9 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
   const mjd_agent *a = wk->a;
   const int rows = 3 * s->horizon;
   const double *pos = wk->pos, *dp = wk->dpos;
+  /* Beyond this squared distance a collision term is zero (d >= D_eff after rounding, the
+     margin covers sqrt's): its square root is skipped where the term's value is all it needs. */
+  const double far2 = s->d_eff * s->d_eff * (1.0 + 1e-12);
   double f = 0.0, jrow[NU];
   if (g) {
     memset(g, 0, NU * sizeof(double));
@@ -91,7 +114,7 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
       for (int i = 0; i < NU; i++) jrow[i] = s->sqrt_w[c] * dp[i * rows + row];
       for (int i = 0; i < NU; i++) {
         g[i] += jrow[i] * r;
-        for (int j = 0; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
+        for (int j = i; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
       }
     }
   }
@@ -111,7 +134,7 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
       for (int i = 0; i < NU; i++) jrow[i] = s->sqrt_watt * wk->datt[i * arows + row];
       for (int i = 0; i < NU; i++) {
         g[i] += jrow[i] * r;
-        for (int j = 0; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
+        for (int j = i; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
       }
     }
   }
@@ -126,38 +149,36 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
   }
   const int terms = s->half_plane ? 2 : 1; /* per neighbour and step */
   for (int j = 0; j < a->n_others; j++) {
-    for (int q = 0; q < terms * s->n_d; q++) {
-      const int k = q / terms;
+    for (int k = 0; k < s->n_d; k++) {
       const double *o = a->others + ROW * (j * s->n_d + k);
-      double r, cx, cy, cz;
-      if (q % terms == 1) { /* the plane o[3..6] */
-        r = s->sqrt_rho * (o[6] + a->mu[j * s->n_d + k] - o[3] * pos[3 * k] -
-                           o[4] * pos[3 * k + 1] - o[5] * pos[3 * k + 2]);
-        cx = -s->sqrt_rho * o[3], cy = -s->sqrt_rho * o[4], cz = -s->sqrt_rho * o[5];
-      } else {
-        const double dx = pos[3 * k] - o[0], dy = pos[3 * k + 1] - o[1],
-                     dz = pos[3 * k + 2] - o[2];
-        const double d = sqrt(dx * dx + dy * dy + dz * dz + s->distance_eps);
-        r = s->sqrt_wij * (s->d_eff - d);
-        cx = -s->sqrt_wij * dx / d, cy = -s->sqrt_wij * dy / d, cz = -s->sqrt_wij * dz / d;
+      const double *pk = pos + 3 * k;
+      double *t = hinge ? hinge + 7 * (terms * (j * s->n_d + k)) : NULL;
+      const double dx = pk[0] - o[0], dy = pk[1] - o[1], dz = pk[2] - o[2];
+      const double d2 = dx * dx + dy * dy + dz * dz + s->distance_eps;
+      if (hinge || d2 <= far2) { /* the collision term */
+        const double d = sqrt(d2);
+        const double r = s->sqrt_wij * (s->d_eff - d);
+        if (r > 0.0) f += r * r;
+        if (g && (r > 0.0 || hinge)) {
+          const double c[3] = {-s->sqrt_wij * dx / d, -s->sqrt_wij * dy / d,
+                               -s->sqrt_wij * dz / d};
+          add_term(r, c, dp + 3 * k, rows, g, h, t);
+        }
       }
-      if (r > 0.0) f += r * r;
-      if (!g || (r <= 0.0 && !hinge)) continue; /* the term and its Jacobian are zero */
-      for (int i = 0; i < NU; i++)
-        jrow[i] = cx * dp[i * rows + 3 * k] + cy * dp[i * rows + 3 * k + 1] +
-                  cz * dp[i * rows + 3 * k + 2];
-      if (hinge) {
-        double *t = hinge + 7 * (j * terms * s->n_d + q);
-        t[0] = r;
-        memcpy(t + 1, jrow, sizeof jrow);
-        continue;
-      }
-      for (int i = 0; i < NU; i++) {
-        g[i] += jrow[i] * r;
-        for (int jj = 0; jj < NU; jj++) h[i * NU + jj] += jrow[i] * jrow[jj];
+      if (terms == 2) { /* the plane o[3..6] */
+        const double r = s->sqrt_rho * (o[6] + a->mu[j * s->n_d + k] - o[3] * pk[0] -
+                                         o[4] * pk[1] - o[5] * pk[2]);
+        if (r > 0.0) f += r * r;
+        if (g && (r > 0.0 || hinge)) {
+          const double c[3] = {-s->sqrt_rho * o[3], -s->sqrt_rho * o[4], -s->sqrt_rho * o[5]};
+          add_term(r, c, dp + 3 * k, rows, g, h, t ? t + 7 : NULL);
+        }
       }
     }
   }
+  if (g) /* J^T J is symmetric: its lower triangle is the upper one's (the same products) */
+    for (int i = 1; i < NU; i++)
+      for (int j = 0; j < i; j++) h[i * NU + j] = h[j * NU + i];
   return f;
 }
 
