@@ -6,6 +6,8 @@ figures."""
 import json
 import math
 import socket
+import subprocess
+import sys
 import time
 from collections import Counter
 
@@ -708,6 +710,56 @@ def test_a_fleet_beyond_ten_vehicles_answers_with_every_system_id():
     assert [sid for sid, armed in stats.armed.items() if armed] == [n]
     with pytest.raises(ValueError, match="1..255 vehicles"):
         SitlVehicles("udpin:127.0.0.1:0", np.zeros((256, 3)), np.zeros(256))
+
+
+def test_a_hundred_vehicles_start_and_publish_at_their_rates():
+    """`mjdmpc sitl swap-100` in a process of its own: every system id 1..100 publishes
+    LOCAL_POSITION_NED and ATTITUDE at --rate-hz (25 Hz), GLOBAL_POSITION_INT at PX4's 10 Hz and
+    HEARTBEAT at 1 Hz. Rates are read on the vehicles' own clock (time_boot_ms, the simulated
+    time), so a machine too busy to keep 100 vehicles in real time still shows every period:
+    no sample missing, none twice."""
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4 << 20)
+        sock.bind(("127.0.0.1", 0))
+        sock.settimeout(0.05)
+        sitl = subprocess.Popen(
+            [sys.executable, "-m", "mjdmpc.mavlink.sitl_cli", "swap-100", "--rate-hz", "25"]
+            + ["--listen", "udpin:127.0.0.1:0", "--duration", "2"]
+            + ["--send-to", f"127.0.0.1:{sock.getsockname()[1]}"],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+        try:
+            ready = sitl.stdout.readline()
+            parser, received = mavlink2.MAVLink(None), []
+            while sitl.poll() is None:
+                try:
+                    received.extend(parser.parse_buffer(sock.recv(65536)) or [])
+                except TimeoutError:
+                    continue
+            out, _ = sitl.communicate(timeout=10)
+        finally:
+            sitl.kill()
+    stats = json.loads(out[out.index("{") :])
+    assert "swap-100 (px4), system ids 1..100" in ready, ready
+    by = {}
+    for msg in received:
+        by.setdefault((msg.get_type(), msg.get_srcSystem()), []).append(msg)
+    sim_s = stats["sim_time_s"]
+    print(f"100 vehicles: {sim_s:.2f} s simulated in 2 s, overruns {stats['overruns']}")
+    assert sim_s > 0.5
+    for sid in range(1, 101):
+        for kind, period_ms in (
+            ("LOCAL_POSITION_NED", 40),
+            ("ATTITUDE", 40),
+            ("GLOBAL_POSITION_INT", 100),
+        ):
+            stamps = np.array([m.time_boot_ms for m in by[(kind, sid)]])
+            assert np.all(np.diff(stamps) == period_ms), (kind, sid, stamps)
+            assert stamps[-1] >= 1e3 * sim_s - period_ms - 10  # up to the end, one tick
+        beats = len(by[("HEARTBEAT", sid)])
+        assert abs(beats - (math.floor(sim_s) + 1)) <= 1, (sid, beats)
+    assert set(stats["link"]["sent"]) == {str(sid) for sid in range(1, 101)}
 
 
 def test_the_sitl_flies_the_vehicle_asked_for(capsys):

@@ -236,7 +236,7 @@ class PlainEndpoint:
         """
         self._euler = euler
         if ticks % self._telemetry_periods == 0:
-            stamp = int(t * 1000.0) % _UINT32_MODULUS
+            stamp = round(t * 1000.0) % _UINT32_MODULUS  # t sums dt: 0.13 is 0.12999...
             position, velocity = enu_to_ned(positions), enu_to_ned(velocities)
             attitude, rates = attitude_enu_to_ned(euler), flu_to_frd(body_rates)
             for i, identity in enumerate(self._ids):

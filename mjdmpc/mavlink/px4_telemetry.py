@@ -131,7 +131,7 @@ class Px4Telemetry:
     def message(self, i: int, mid: int) -> mavlink2.MAVLink_message | None:
         """The message with id ``mid`` of vehicle ``i`` now; None for ids it does not send."""
         commander, origin = self._commanders[i], self._origin
-        stamp_ms = int(self._t * 1000.0) % _UINT32_MODULUS
+        stamp_ms = round(self._t * 1000.0) % _UINT32_MODULUS  # t sums dt: 0.13 is 0.12999...
         stamp_us = int(self._t * 1e6)
         if mid == mavlink2.MAVLINK_MSG_ID_HEARTBEAT:
             return px4_messages.heartbeat(
