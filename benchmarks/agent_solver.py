@@ -1,9 +1,13 @@
 """One agent's solve, by solver, and a team's batch by threads (prints figures).
 
 The same random agent problems (safe preset unless --preset; --neighbours of them each, placed
-as in tests/test_gauss_newton.py) are solved by IPOPT (the reference), the Python
-Gauss-Newton and the compiled one; then batches of 100 and 500 such problems by the compiled
-solver on one thread and on all cores. Medians of repeated runs, all in this one process.
+as in tests/test_gauss_newton.py; with the safe preset each neighbour's row carries the
+half-planes between the agent's held-input prediction and the neighbour's) are solved by IPOPT
+(the reference), the Python Gauss-Newton and the compiled one; then batches of such problems
+by the compiled solver on one thread and on all cores, from 2 to 500 agents, 1 and 16
+neighbours each, the two thread counts interleaved (medians of repeated calls, all in this one
+process, under the OpenMP wait policy the solvers set): where the cores pay is where
+``gauss_newton_native.PARALLEL_MIN_WORK`` belongs.
 
     python benchmarks/agent_solver.py [--preset safe] [--neighbours 4] [--count 200]
 """
@@ -19,7 +23,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from controllers.mpc import formulation  # noqa: E402
+from controllers.mpc import formulation, safe_parameters  # noqa: E402
 from controllers.mpc.agent_problem import AgentProblem  # noqa: E402
 from controllers.solvers.gauss_newton_native import NativeGaussNewton, available_cores  # noqa: E402
 from controllers.solvers.nlp import Solver  # noqa: E402
@@ -36,7 +40,7 @@ def main() -> None:
     preset = presets.get(args.preset)
     p, lim = preset.mpc, preset.limits
     rng = np.random.default_rng(0)
-    cases = [random_case(rng, p, args.neighbours) for _ in range(args.count)]
+    cases = [_with_planes(random_case(rng, p, args.neighbours), p) for _ in range(args.count)]
     x0, goal, u_prev = (np.array([c[i] for c in cases]) for i in range(3))
     lb, ub = formulation.move_bounds(u_prev, p, lim)
     others = [c[3] for c in cases]
@@ -70,23 +74,43 @@ def main() -> None:
         print(f"  {name:36} {value * 1e3:8.3f} ms   ({base / value:6.0f}x IPOPT)")
 
     cores = available_cores()
-    print(f"a team's batch (compiled), median of 20 calls; this machine has {cores} cores:")
-    for n in (100, 500):
-        idx = rng.integers(0, len(cases), n)
-        args_n = (x0[idx], goal[idx], u_prev[idx], lb[idx], ub[idx], u_prev[idx])
-        rows = [others[i] for i in idx]
-        medians = {}
-        for threads in sorted({1, cores}):
-            solver = NativeGaussNewton(p, threads=threads)
-            t = []
-            for _ in range(20):
-                t0 = time.perf_counter()
-                solver.solve(*args_n, rows)
-                t.append(time.perf_counter() - t0)
-            medians[threads] = np.median(t)
-            print(f"  {n} agents, {threads} thread(s): {medians[threads] * 1e3:7.2f} ms")
-        if cores > 1:
-            print(f"  {n} agents: {medians[1] / medians[cores]:.2f}x faster on {cores} cores")
+    print(f"a team's batch (compiled), median of repeated calls; this machine has {cores} cores:")
+    for k in (1, 16):
+        team = [_with_planes(random_case(rng, p, k), p) for _ in range(500)]
+        for n in (2, 4, 8, 16, 32, 64, 100, 500):
+            part = team[:n]
+            x, g, u = (np.array([c[i] for c in part]) for i in range(3))
+            lo, hi = formulation.move_bounds(u, p, lim)
+            rows = [c[3] for c in part]
+            solvers = {
+                t: NativeGaussNewton(p, threads=t, adaptive_threads=False)
+                for t in sorted({1, cores})
+            }
+            t = {threads: [] for threads in solvers}
+            for _ in range(max(5, 2000 // n)):
+                for threads, solver in solvers.items():
+                    t0 = time.perf_counter()
+                    solver.solve(x, g, u, lo, hi, u, rows)
+                    t[threads].append(time.perf_counter() - t0)
+            med = {threads: np.median(v) for threads, v in t.items()}
+            work = NativeGaussNewton.work(n, sum(len(r) for r in rows))
+            line = f"  {n:4} agents, {k:2} neighbours (work {work:5.0f}): 1 thread "
+            line += f"{med[1] * 1e3:7.3f} ms"
+            if cores > 1:
+                line += f", {cores} threads {med[cores] * 1e3:7.3f} ms"
+                line += f" ({med[1] / med[cores]:.2f}x)"
+            print(line)
+
+
+def _with_planes(case, p):
+    """A random case with its neighbours' rows as the solvers take them: the positions, and with
+    half-plane separation the planes between the agent's held-input prediction and each."""
+    x0, goal, u_prev, others = case
+    if others is None or not safe_parameters.half_planes(p):
+        return case
+    own = formulation.predict_positions(x0[None], u_prev[None, None], p)[0]
+    planes = formulation.separation_planes(own, others, p)
+    return x0, goal, u_prev, np.concatenate([others[:, : p.N_D], planes], axis=-1)
 
 
 if __name__ == "__main__":

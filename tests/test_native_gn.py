@@ -97,7 +97,9 @@ def test_a_batch_of_mixed_neighbour_counts_equals_each_problem_alone():
     bounds = [formulation.move_bounds(u, p, LIMITS) for u in u_prev]
     lb, ub = np.array([b[0] for b in bounds]), np.array([b[1] for b in bounds])
     others = [c[3] for c in cases]
-    together = NativeGaussNewton(p, threads=2).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    together = NativeGaussNewton(p, threads=2, adaptive_threads=False).solve(
+        x0, goal, u_prev, lb, ub, u_prev, others
+    )
     alone = NativeGaussNewton(p, threads=1)
     for i in range(len(cases)):
         s = alone.solve(x0[i : i + 1], goal[i : i + 1], u_prev[i : i + 1], lb[i : i + 1],
@@ -211,10 +213,47 @@ def test_a_compiler_without_openmp_builds_the_solver_serially(tmp_path, monkeypa
     gauss_newton_native._library.cache_clear()
     p = presets.get("paper").mpc
     try:
-        serial = NativeGaussNewton(p, threads=2)
+        serial = NativeGaussNewton(p, threads=2, adaptive_threads=False)
         x0, goal, u_prev, lb, ub, others = batch(p, 4, 20, seed=3)
         a = serial.solve(x0, goal, u_prev, lb, ub, u_prev, others)
     finally:
         gauss_newton_native._library.cache_clear()
     b = NativeGaussNewton(p, threads=1).solve(x0, goal, u_prev, lb, ub, u_prev, others)
     assert np.array_equal(a.x, b.x)
+
+
+def test_a_batch_runs_on_the_threads_its_work_pays_for():
+    """One thread below PARALLEL_MIN_WORK; above it every thread on a quiet machine; on a
+    busy one only the CPUs the others leave free (at least one) below LOADED_MIN_WORK."""
+    small, medium = (
+        gauss_newton_native.PARALLEL_MIN_WORK / 2,
+        gauss_newton_native.LOADED_MIN_WORK / 2,
+    )
+    large = 2 * gauss_newton_native.LOADED_MIN_WORK
+    assert gauss_newton_native.batch_threads(small, 4, busy=0, cpus=4) == 1
+    assert gauss_newton_native.batch_threads(medium, 4, busy=0, cpus=4) == 4
+    assert gauss_newton_native.batch_threads(medium, 4, busy=2, cpus=4) == 2
+    assert gauss_newton_native.batch_threads(medium, 4, busy=7, cpus=4) == 1
+    assert gauss_newton_native.batch_threads(large, 4, busy=7, cpus=4) == 4
+    assert gauss_newton_native.batch_threads(medium, 4, busy=None, cpus=4) == 4
+    assert gauss_newton_native.batch_threads(large, 1, busy=0, cpus=4) == 1
+    p = presets.get("safe").mpc
+    solver = NativeGaussNewton(p, threads=2)
+    assert solver.threads_for(5, 20) == 1  # paper-5: one thread, whatever the load
+    assert NativeGaussNewton(p, threads=2, adaptive_threads=False).threads_for(5, 20) == 2
+
+
+def test_others_running_counts_a_busy_process_beside_this_one():
+    import subprocess
+    import sys
+    import time
+
+    busy = subprocess.Popen([sys.executable, "-c", "while True: pass"])
+    try:
+        time.sleep(0.2)
+        seen = [gauss_newton_native.others_running() for _ in range(20)]
+    finally:
+        busy.kill()
+        busy.wait()
+    assert all(s is not None for s in seen)
+    assert max(seen) >= 1

@@ -37,8 +37,19 @@ from controllers.solvers.nlp import SolveOutcome, Solver
 FINISH_MAX_ITER = 100
 """Iterations of the C-only finishing stage (semismooth Gauss-Newton, ``gauss_newton.c``)
 where Gauss-Newton stops unconverged; 0 leaves those solves to IPOPT, as the Python path."""
-PARALLEL_MIN_AGENTS = 8
-"""Below this many agents one thread solves them all (starting threads costs more)."""
+AGENT_WORK = 1.0
+ROW_WORK = 0.3
+"""A batch's work, in units of one agent's solve without neighbours (about 10 us here): each
+agent AGENT_WORK, each neighbour row ROW_WORK more (its terms in every evaluation, and the
+iterations they add); ``python benchmarks/agent_solver.py`` measures both."""
+PARALLEL_MIN_WORK = 64.0
+"""Below this much work one thread solves the whole batch: waking the sleeping OpenMP threads
+(the passive wait policy, ``controllers.solvers.native``) costs more than they save there, and
+above it the cores pay (``benchmarks/agent_solver.py`` prints the crossover)."""
+LOADED_MIN_WORK = 300.0
+"""Where other processes keep the machine's cores busy, a parallel batch ends only when its
+last thread is scheduled again (a time slice, milliseconds) and threads lose below about this
+much work: such a batch runs on the cores that are free (one where none is)."""
 
 _SOURCE = Path(__file__).with_name("gauss_newton.c")
 
@@ -148,6 +159,42 @@ def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
     return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape))
 
 
+def others_running() -> int | None:
+    """How many other tasks are runnable on the machine now (the running count of Linux's
+    /proc/loadavg, less this thread), or None where it cannot be read."""
+    try:
+        with open("/proc/loadavg") as f:
+            running = int(f.read().split()[3].split("/")[0])
+    except (OSError, IndexError, ValueError):
+        return None
+    return max(0, running - 1)
+
+
+def batch_threads(
+    work: float,
+    threads: int,
+    busy: int | None,
+    cpus: int,
+    min_work: float = PARALLEL_MIN_WORK,
+    loaded_min_work: float = LOADED_MIN_WORK,
+) -> int:
+    """The threads a batch of ``work`` (:meth:`NativeGaussNewton.work`) runs on.
+
+    Args:
+        threads: the solver's threads.
+        busy: other runnable tasks on the machine (:func:`others_running`; None: unknown,
+            taken as none).
+        cpus: the machine's CPUs (what ``busy`` is counted against).
+        min_work: below this, one thread (waking threads costs more than they save).
+        loaded_min_work: below this, only the CPUs the other tasks leave free (at least one).
+    """
+    if threads <= 1 or work < min_work:
+        return 1
+    if work >= loaded_min_work or busy is None:
+        return threads
+    return max(1, min(threads, cpus - busy))
+
+
 def available_cores() -> int:
     """The cores this process may run on."""
     affinity = getattr(os, "sched_getaffinity", None)  # Linux
@@ -162,6 +209,8 @@ class NativeGaussNewton:
         threads: worker threads (default: the cores this process may use).
         finish_max_iter: iterations of the finishing stage (default FINISH_MAX_ITER; 0: none,
             exactly the Python solver's algorithm).
+        adaptive_threads: each batch on the threads that pay for its :meth:`work`
+            (:func:`batch_threads`); False: every batch of two agents or more on ``threads``.
 
     Raises:
         ValueError: N_c > 1.
@@ -173,6 +222,7 @@ class NativeGaussNewton:
         params: MPCParameters,
         threads: int | None = None,
         finish_max_iter: int | None = None,
+        adaptive_threads: bool = True,
     ):
         if params.N_c != 1:
             raise ValueError(
@@ -180,6 +230,7 @@ class NativeGaussNewton:
             )
         self.params = params
         self.threads = threads or available_cores()
+        self.adaptive_threads = adaptive_threads
         self._lib = _library(params.T_c, params.horizon)
         g = gauss_newton
         self._settings = _Settings(
@@ -248,7 +299,7 @@ class NativeGaussNewton:
         x = np.empty((n, 6))
         success, iterations = np.empty(n, dtype=np.intc), np.empty(n, dtype=np.intc)
         cost, violation, time_s = np.empty(n), np.empty(n), np.empty(n)
-        threads = self.threads if n >= PARALLEL_MIN_AGENTS else 1
+        threads = self.threads_for(n, int(offsets[-1]))
         rc = self._lib.mjd_solve(
             n,
             ctypes.byref(self._settings),
@@ -274,6 +325,21 @@ class NativeGaussNewton:
         return BatchSolution(
             x, success.astype(bool), iterations.astype(int), cost, violation, time_s
         )
+
+    def threads_for(self, n: int, rows: int) -> int:
+        """The threads a batch of ``n`` agents with ``rows`` neighbour rows runs on."""
+        if not self.adaptive_threads:
+            return self.threads
+        work = self.work(n, rows)
+        if self.threads <= 1 or work < PARALLEL_MIN_WORK:
+            return 1  # without reading the machine's load
+        return batch_threads(work, self.threads, others_running(), os.cpu_count() or 1)
+
+    @staticmethod
+    def work(n: int, rows: int) -> float:
+        """The estimated work of a batch of ``n`` agents with ``rows`` neighbour rows in all,
+        in units of one agent's solve without neighbours (AGENT_WORK, ROW_WORK)."""
+        return AGENT_WORK * n + ROW_WORK * rows
 
     def predict(self, x0: np.ndarray, u: np.ndarray) -> np.ndarray:
         """(n, H, 3) positions predicted under the held (n, 6) moves (as
