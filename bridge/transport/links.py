@@ -56,6 +56,10 @@ logger = logging.getLogger(__name__)
 
 _STREAM_READ_SIZE: Final = 4096
 _IDLE_SLEEP_S: Final = 0.01
+_UDP_RECEIVE_BUFFER: Final = 4 << 20
+"""Receive buffer asked of a UDP socket (bytes; the kernel caps it at net.core.rmem_max): a
+fleet's telemetry (100 vehicles of ``mjdmpc sitl``: about 13,000 frames, 0.7 MB a second)
+waits there through a long control step instead of being dropped."""
 _TLOG_LINK_ID_BITS: Final = 0x3
 _LOG_SUFFIXES: Final = (".tlog", ".bin", ".log", ".px4log", ".mavlink", ".raw", ".csv")
 
@@ -377,6 +381,7 @@ class MavLink:
         self._datagram = isinstance(conn, mavutil.mavudp | mavutil.mavmcast)
         if isinstance(conn, mavutil.mavudp) and not conn.broadcast:
             self._transport = _Transport.UDP
+            conn.port.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, _UDP_RECEIVE_BUFFER)
             if not conn.udp_server:
                 conn.port.connect(conn.destination_addr)
         elif isinstance(conn, mavutil.mavtcp):
