@@ -1,9 +1,11 @@
 """Neighbour pruning never drops an agent that could come within D in the look-ahead."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 
-from controllers.mpc import neighbours
+from controllers.mpc import formulation, neighbours
 from controllers.mpc.distributed import SLOT_CAP, DistributedMPC, PredictionMessage
 from controllers.parameters import MPCParameters, VehicleLimits
 from mjdmpc import presets
@@ -125,3 +127,59 @@ def test_the_ipopt_finish_of_a_large_team_keeps_only_the_neighbours_it_can_reach
     assert set(ctrl.problems._built) == {SLOT_CAP}
     full = ctrl.problems.get(len(rows)).refine(state, request.goal, u_prev, rows, u_prev)
     np.testing.assert_allclose(finished.moves, full.moves, atol=1e-6)
+
+
+def random_team(rng, n, params):
+    """n agents' shared paths in a 12 m box (moving up to 3 m/s, some pairs coincident at a
+    step, so a plane has no direction there) and their right-hand shifts."""
+    start = rng.uniform(0, 12, (n, 1, 3))
+    v = rng.uniform(-3, 3, (n, 1, 3))
+    steps = np.arange(1, params.horizon + 1)[None, :, None] * params.T_c
+    shared = start + v * steps
+    shared[1] = shared[0]  # one pair meets at every step
+    shift = params.right_hand * formulation.left_unit(shared[:, 0], rng.uniform(0, 12, (n, 3)))
+    return shared, shift
+
+
+def all_pairs(n):
+    mine, theirs = np.nonzero(~np.eye(n, dtype=bool))
+    return mine, theirs
+
+
+def test_the_compiled_pair_screen_equals_the_formulations_distance_change():
+    """The change of each pair's distance is formulation.distance_change's; a pair is near
+    where its closest predicted distance is under its first agent's radius."""
+    p = presets.get("safe").mpc
+    rng = np.random.default_rng(8)
+    shared, _ = random_team(rng, 60, p)
+    mine, theirs = all_pairs(60)
+    radius = rng.uniform(1, 8, 60)
+    change, near = neighbours.screen_pairs(shared, mine, theirs, radius, p)
+    expected = formulation.distance_change(shared[mine, : p.N_D], shared[theirs, : p.N_D], p)
+    np.testing.assert_array_equal(change, expected)
+    assert (change == -1).any() and (change == 0).any() and (change == 1).any()
+    gaps = np.linalg.norm(shared[mine, : p.N_D] - shared[theirs, : p.N_D], axis=-1)
+    np.testing.assert_array_equal(near, gaps.min(axis=1) < radius[mine])
+    assert near.any() and not near.all()
+
+
+@pytest.mark.parametrize("right_hand", [0.0, 0.2])
+def test_the_compiled_pair_rows_are_the_formulations_planes_bit_for_bit(right_hand):
+    """Rows: the neighbour's positions with the agent's shift, then formulation.pair_planes,
+    bit for bit; which can matter: distributed._can_matter's answer."""
+    from controllers.mpc.distributed import _can_matter
+
+    p = dataclasses.replace(presets.get("safe").mpc, right_hand=right_hand)
+    rng = np.random.default_rng(9)
+    n = 40
+    shared, shift = random_team(rng, n, p)
+    mine, theirs = all_pairs(n)
+    change = formulation.distance_change(shared[mine, : p.N_D], shared[theirs, : p.N_D], p)
+    reach = rng.uniform(0.5, 4, n)
+    rows, keep = neighbours.pair_rows(shared, mine, theirs, change, shift, reach, p)
+    own, other = shared[mine, : p.N_D], shared[theirs, : p.N_D]
+    planes = formulation.pair_planes(own, other, change < 0, p)
+    expected = np.concatenate([other + shift[mine][:, None, :], planes], axis=-1)
+    assert np.array_equal(rows, expected)
+    np.testing.assert_array_equal(keep, _can_matter(expected, own, reach[mine], p))
+    assert keep.any() and not keep.all()

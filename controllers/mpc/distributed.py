@@ -338,6 +338,8 @@ class DistributedMPC:
             DistributedAgent(i, goals[i], params, limits, n, self.problems) for i in range(n)
         ]
         self.radius = neighbours.pruning_radius(params, limits)
+        if self.native is not None:
+            neighbours.screen_library()  # built with the solver, not in the first step
         self._goals = goals
         self._team: tuple[np.ndarray, ...] = ()
         self._reach = np.zeros(n)
@@ -371,7 +373,11 @@ class DistributedMPC:
         """Every agent's :meth:`DistributedAgent.view` in one pass over all its pairs (the
         same numbers). With half-plane separation an agent keeps only the planes some move of
         its box can reach from its last shared path (``neighbours.move_box_reach``): the
-        others hold for every move, so leaving them out changes nothing.
+        others hold for every move, so leaving them out changes nothing. The pairs are
+        screened, and the planes of those that pass built, in compiled C
+        (``neighbours.screen_pairs``, ``neighbours.pair_rows``): in a crowd most of the pairs
+        within the pruning radius are left out, and numpy's temporaries for all of them cost
+        more than the agents' solves.
 
         Args:
             shared: (n, H, 3) every agent's last message.
@@ -385,29 +391,27 @@ class DistributedMPC:
         counts = np.array([len(k) for k in near])
         mine = np.repeat(np.arange(n), counts)
         theirs = np.concatenate(near).astype(int) if counts.sum() else np.zeros(0, dtype=int)
-        own, other = shared[mine, :nd], shared[theirs, :nd]
-        change = formulation.distance_change(own, other, p)
-        holding = np.bincount(mine, weights=change == 0, minlength=n) > 0
-        closes = np.bincount(mine, weights=change < 0, minlength=n) > 0
-        formation = holding & ~closes
-        yaw = np.array([safe_parameters.yaw_weight(p, formation=bool(f)) for f in formation])
         shift = np.array([a.shift for a in self.agents])
-        if not safe_parameters.half_planes(p):
-            rows = other + shift[mine][:, None, :]
-            return [r if len(r) else None for r in np.split(rows, np.cumsum(counts)[:-1])], yaw
+        planes = safe_parameters.half_planes(p)
         # A plane can matter only if c = n'(X_i - X_j) / 2 - D_s / 2 >= |X_i - X_j| / 2 -
         # right_hand - D_s / 2 comes below the reach, the collision term only within
         # D_eff + right_hand + reach: the other pairs are left out before their planes are built.
         reach = self._reach
-        rel = own - other
-        closest = np.sqrt(np.min(np.einsum("mkc,mkc->mk", rel, rel), axis=1))
         d_s = safe_parameters.separation_distance(p)
         radius = np.maximum(d_s + 2.0 * (reach + p.right_hand), p.D_eff + p.right_hand + reach)
-        cand = np.flatnonzero(closest < radius[mine])
-        own, other, at = own[cand], other[cand], mine[cand]
-        rows = other + shift[at][:, None, :]
-        rows = np.concatenate([rows, formulation.pair_planes(own, other, change[cand] < 0, p)], -1)
-        keep = _can_matter(rows, own, reach[at], p)
+        change, close = neighbours.screen_pairs(
+            shared, mine, theirs, radius if planes else np.full(n, np.inf), p
+        )
+        holding = np.bincount(mine, weights=change == 0, minlength=n) > 0
+        closes = np.bincount(mine, weights=change < 0, minlength=n) > 0
+        formation = holding & ~closes
+        yaw = np.array([safe_parameters.yaw_weight(p, formation=bool(f)) for f in formation])
+        if not planes:
+            rows = shared[theirs, :nd] + shift[mine][:, None, :]
+            return [r if len(r) else None for r in np.split(rows, np.cumsum(counts)[:-1])], yaw
+        cand = np.flatnonzero(close)
+        at = mine[cand]
+        rows, keep = neighbours.pair_rows(shared, at, theirs[cand], change[cand], shift, reach, p)
         rows, at = rows[keep], at[keep]
         split = np.cumsum(np.bincount(at, minlength=n))[:-1]
         return [r if len(r) else None for r in np.split(rows, split)], yaw

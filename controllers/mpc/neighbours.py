@@ -21,15 +21,27 @@ Euler-rate map's gain (sqrt(3) when level), taken at the largest pitch the horiz
 every step of the look-ahead cannot enter the solve's collision term (used to keep the
 reference problem small in large teams). Near theta = +-90 deg F is unbounded and the reach
 is infinite: such an agent keeps every neighbour.
+
+In each Jacobi iteration a team screens the pairs within R (:func:`screen_pairs`, compiled C:
+one pass over the pairs) for how their distance changes over the look-ahead and whether they
+come within the radius where a plane or the collision term can matter; only those pairs get
+their planes built.
 """
 
 from __future__ import annotations
 
+import ctypes
+import functools
 import math
+from pathlib import Path
 
 import numpy as np
 
+from controllers.mpc import formulation, safe_parameters
 from controllers.parameters import MPCParameters, VehicleLimits
+from controllers.solvers import native
+
+_SCREEN_SOURCE = Path(__file__).with_name("pair_screen.c")
 
 
 def pruning_radius(params: MPCParameters, limits: VehicleLimits) -> float:
@@ -99,3 +111,118 @@ def neighbours_within(points: np.ndarray, radius: float) -> list[np.ndarray]:
         for row, i in enumerate(own):
             out[i] = cand[close[row]]
     return out
+
+
+@functools.cache
+def screen_library() -> ctypes.CDLL:
+    """The compiled pair screen (built once, cached; raises ``native.CompilerError``)."""
+    lib = native.load("mjdmpc_pair_screen", _SCREEN_SOURCE.read_text())
+    dp, lp = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_long)
+    bp = ctypes.POINTER(ctypes.c_byte)
+    lib.mjd_screen_pairs.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, dp, lp, lp]
+    lib.mjd_screen_pairs.argtypes += [ctypes.c_double, dp, bp, ctypes.POINTER(ctypes.c_ubyte)]
+    lib.mjd_screen_pairs.restype = None
+    cp, ub = ctypes.POINTER(ctypes.c_byte), ctypes.POINTER(ctypes.c_ubyte)
+    lib.mjd_pair_rows.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, dp, lp, lp, dp, dp]
+    lib.mjd_pair_rows.argtypes += [cp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
+    lib.mjd_pair_rows.argtypes += [dp, ub]
+    lib.mjd_pair_rows.restype = None
+    return lib
+
+
+def screen_pairs(
+    shared: np.ndarray,
+    mine: np.ndarray,
+    theirs: np.ndarray,
+    radius: np.ndarray,
+    params: MPCParameters,
+) -> tuple[np.ndarray, np.ndarray]:
+    """For M pairs of agents, from every agent's last shared positions: how each pair's
+    distance changes over the look-ahead (:func:`controllers.mpc.formulation.distance_change`)
+    and whether it comes within its first agent's radius at some step 1..N_D.
+
+    Args:
+        shared: (n, H, 3) every agent's last message, H >= N_D [m].
+        mine, theirs: (M,) the pairs' agents.
+        radius: (n,) per agent [m].
+
+    Returns:
+        (M,) change, -1 / 0 / +1, and (M,) bool: min_k ||X_mine,k - X_theirs,k|| < radius[mine].
+    """
+    shared = np.ascontiguousarray(shared, dtype=float)
+    mine = np.ascontiguousarray(mine, dtype=np.int_)
+    theirs = np.ascontiguousarray(theirs, dtype=np.int_)
+    radius = np.ascontiguousarray(radius, dtype=float)
+    m = len(mine)
+    change, near = np.empty(m, dtype=np.int8), np.empty(m, dtype=np.uint8)
+    band = formulation.CLOSING_SPEED * (params.N_D - 1) * params.T_c
+    screen_library().mjd_screen_pairs(
+        m,
+        shared.shape[1],
+        params.N_D,
+        native.pointer(shared),
+        native.pointer(mine, ctypes.c_long),
+        native.pointer(theirs, ctypes.c_long),
+        band,
+        native.pointer(radius),
+        native.pointer(change, ctypes.c_byte),
+        native.pointer(near, ctypes.c_ubyte),
+    )
+    return change, near.view(bool)
+
+
+def pair_rows(
+    shared: np.ndarray,
+    at: np.ndarray,
+    theirs: np.ndarray,
+    change: np.ndarray,
+    shift: np.ndarray,
+    reach: np.ndarray,
+    params: MPCParameters,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The half-plane rows of M pairs as an agent's problem takes them, and which can matter.
+
+    Row k of pair (i, j) is j's shared position shifted by i's right-hand shift, then the
+    plane of :func:`controllers.mpc.formulation.pair_planes` (the same operations in the same
+    order: the same numbers). A pair can matter where some move within ``reach[i]`` of i's
+    path can enter its plane or its collision term at some step (the others hold, or are zero,
+    for every move of the box).
+
+    Args:
+        shared: (n, H, 3) every agent's last message, H >= N_D [m].
+        at, theirs: (M,) the pairs' agents i and j.
+        change: (M,) :func:`screen_pairs`' change of each pair (-1: closing in).
+        shift: (n, 3) each agent's right-hand shift [m].
+        reach: (n,) each agent's ``move_box_reach`` [m].
+
+    Returns:
+        (M, N_D, 7) rows and (M,) bool: can matter.
+    """
+    nd = params.N_D
+    shared = np.ascontiguousarray(shared, dtype=float)
+    left = np.ascontiguousarray(formulation.left_unit(shared[:, 0], shared[:, nd - 1]))
+    at = np.ascontiguousarray(at, dtype=np.int_)
+    theirs = np.ascontiguousarray(theirs, dtype=np.int_)
+    change = np.ascontiguousarray(change, dtype=np.int8)
+    shift = np.ascontiguousarray(shift, dtype=float)
+    reach = np.ascontiguousarray(reach, dtype=float)
+    m = len(at)
+    rows, keep = np.empty((m, nd, 7)), np.empty(m, dtype=np.uint8)
+    screen_library().mjd_pair_rows(
+        m,
+        shared.shape[1],
+        nd,
+        native.pointer(shared),
+        native.pointer(at, ctypes.c_long),
+        native.pointer(theirs, ctypes.c_long),
+        native.pointer(shift),
+        native.pointer(left),
+        native.pointer(change, ctypes.c_byte),
+        params.right_hand,
+        0.5 * safe_parameters.separation_distance(params),
+        params.D_eff,
+        native.pointer(reach),
+        native.pointer(rows),
+        native.pointer(keep, ctypes.c_ubyte),
+    )
+    return rows, keep.view(bool)

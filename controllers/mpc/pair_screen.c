@@ -1,0 +1,80 @@
+/* The pair screen of a distributed team's Jacobi iteration (controllers/mpc/neighbours.py,
+   screen_pairs): for every pair (i, j) of agents within the pruning radius, from their last
+   shared positions X (n, H, 3), how their distance changes over the look-ahead and whether
+   they come within agent i's radius at some step. One pass over the pairs, no temporaries:
+   the numpy version built (M, N_D, 3) arrays for M pairs, most of them left out at once.
+
+   change: -1 where d(N_D) - d(1) < -band (closing in), +1 where > band (opening), else 0.
+   near:   1 where min_k ||X_i,k - X_j,k|| < radius[i], k = 1..N_D. */
+
+#include <math.h>
+#include <stddef.h>
+
+void mjd_screen_pairs(long m, int horizon, int n_d, const double *x, const long *mine,
+                      const long *theirs, double band, const double *radius,
+                      signed char *change, unsigned char *near) {
+  for (long p = 0; p < m; p++) {
+    const double *a = x + 3 * (size_t)horizon * mine[p];
+    const double *b = x + 3 * (size_t)horizon * theirs[p];
+    double closest = INFINITY, ends[2];
+    for (int k = 0; k < n_d; k++) {
+      const double rx = a[3 * k] - b[3 * k], ry = a[3 * k + 1] - b[3 * k + 1],
+                   rz = a[3 * k + 2] - b[3 * k + 2];
+      const double d2 = rx * rx + ry * ry + rz * rz;
+      if (d2 < closest) closest = d2;
+      if (k == 0) ends[0] = sqrt(d2);
+      if (k == n_d - 1) ends[1] = sqrt(d2);
+    }
+    const double c = ends[1] - ends[0];
+    change[p] = c < -band ? -1 : (c > band ? 1 : 0);
+    near[p] = sqrt(closest) < radius[mine[p]];
+  }
+}
+
+/* The rows of the m screened pairs (formulation.pair_planes, then the shift, in the same
+   operations in the same order as the numpy version, so the same numbers): for pair p of
+   agent i = at[p] and neighbour j = theirs[p], at step k,
+     rows[p, k] = (X_j,k + shift_i, n, b),  n = (rel + bias) / |rel + bias|, rel = X_i,k - X_j,k,
+     bias = right_hand / 2 (left_j - left_i) where the pair closes in (0 otherwise),
+     b = n'(X_i,k + X_j,k) / 2 + D_s / 2,
+   and keep[p]: whether some move within reach[i] of i's path can enter the plane or the
+   collision term at some step (distributed.py, _can_matter). */
+void mjd_pair_rows(long m, int horizon, int n_d, const double *x, const long *at,
+                   const long *theirs, const double *shift, const double *left,
+                   const signed char *closes, double right_hand, double half_d_s, double d_eff,
+                   const double *reach, double *rows, unsigned char *keep) {
+  const double half_rh = 0.5 * right_hand;
+  for (long p = 0; p < m; p++) {
+    const long i = at[p], j = theirs[p];
+    const double *a = x + 3 * (size_t)horizon * i, *b = x + 3 * (size_t)horizon * j;
+    double bias[3] = {0.0, 0.0, 0.0};
+    const int tilt = right_hand > 0.0;
+    if (tilt)
+      for (int c = 0; c < 3; c++)
+        bias[c] = half_rh * (left[3 * j + c] - left[3 * i + c]) * (closes[p] < 0 ? 1.0 : 0.0);
+    int matters = 0;
+    for (int k = 0; k < n_d; k++) {
+      const double *xi = a + 3 * k, *xj = b + 3 * k;
+      double *row = rows + 7 * ((size_t)n_d * p + k);
+      double rel[3], n[3];
+      for (int c = 0; c < 3; c++) {
+        rel[c] = xi[c] - xj[c];
+        if (tilt) rel[c] = rel[c] + bias[c];
+      }
+      const double norm = sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]);
+      for (int c = 0; c < 3; c++)
+        n[c] = norm > 1e-9 ? rel[c] / (norm > 1e-9 ? norm : 1e-9) : (c == 2 ? 1.0 : 0.0);
+      double plane_b = 0.0;
+      for (int c = 0; c < 3; c++) plane_b += n[c] * (0.5 * (xi[c] + xj[c]));
+      plane_b = plane_b + half_d_s;
+      for (int c = 0; c < 3; c++) row[c] = xj[c] + shift[3 * i + c];
+      for (int c = 0; c < 3; c++) row[3 + c] = n[c];
+      row[6] = plane_b;
+      const double c_plane = n[0] * xi[0] + n[1] * xi[1] + n[2] * xi[2] - plane_b;
+      const double dx = row[0] - xi[0], dy = row[1] - xi[1], dz = row[2] - xi[2];
+      const double dist = sqrt(dx * dx + dy * dy + dz * dz);
+      if (c_plane < reach[i] || dist < d_eff + reach[i]) matters = 1;
+    }
+    keep[p] = matters;
+  }
+}
