@@ -249,3 +249,102 @@ def test_the_run_summary_counts_the_solves_handed_to_ipopt(monkeypatch):
     assert s["steps"] == 5 and s["reference_solves"] == 5  # every step handed over
     req = runner.RunRequest(paper_scenario(2), runner.ControllerKind.DECENTRALIZED, t_max=1.0)
     assert isinstance(runner.execute(req, progress=False).summary()["reference_solves"], int)
+
+
+@pytest.mark.parametrize("preset", ["paper", "safe"])
+def test_the_reach_bounds_every_feasible_path_and_is_reached(preset):
+    """No moves within the box and the rate bounds carry a UAV farther than its reach by step
+    N_D (seeded random states, inputs and moves, checked on the prediction itself); a UAV
+    flying level at the box's corner speed and holding it covers exactly that distance."""
+    p = presets.get(preset)
+    params, limits = p.params_for("centralized"), p.limits
+    rng = np.random.default_rng(7)
+    n, N_c, du = 64, params.N_c, limits.du_max(params.T_c)
+    state = np.zeros((n, 6))
+    state[:, :3] = rng.uniform(-5.0, 5.0, (n, 3))
+    state[:, 3:] = rng.normal(scale=0.3, size=(n, 3))
+    u_prev = rng.uniform(-1.0, 1.0, (n, 6)) * limits.u_max
+    lbx, ubx = formulation.move_bounds(u_prev, params, limits)
+    moves = np.empty((n, N_c, 6))
+    moves[:, 0] = rng.uniform(lbx[:, :6], ubx[:, :6])
+    for j in range(1, N_c):
+        step = rng.uniform(-du, du, (n, 6))
+        moves[:, j] = np.clip(moves[:, j - 1] + step, -limits.u_max, limits.u_max)
+    reach = centralized.reach(lbx.ravel(), ubx.ravel(), params, limits)
+    paths = formulation.predict_positions(state, moves, params)[:, : params.N_D]
+    moved = np.linalg.norm(paths - state[:, None, :3], axis=2).max(axis=1)
+    assert np.all(moved <= reach + 1e-12)
+    corner = np.zeros((1, 6))
+    corner[0, :3] = limits.v_max
+    lb, ub = formulation.move_bounds(corner, params, limits)
+    fastest = formulation.predict_positions(np.zeros((1, 6)), np.tile(corner, (1, N_c, 1)), params)
+    exact = np.linalg.norm(fastest[0, params.N_D - 1])
+    assert centralized.reach(lb.ravel(), ub.ravel(), params, limits)[0] == pytest.approx(exact)
+
+
+def test_pairs_left_out_cannot_meet_and_leave_the_solution_unchanged():
+    """Seeded random steps of six UAVs, some pairs far apart: the pairs ruled out keep D_eff
+    at the solution of the problem without them, which is the full problem's solution."""
+    p = presets.get("safe")
+    params, limits = p.params_for("centralized"), p.limits
+    rng = np.random.default_rng(4)
+    n = 6
+    goals = rng.uniform(-10.0, 10.0, (n, 3)) + [0.0, 0.0, 15.0]
+    team = TeamProblem(n, params, limits)
+    mpc = CentralizedMPC(goals, params, limits, solver=Solver.NATIVE)
+    left_out = compared = 0
+    for guess, pv, lbx, ubx in _random_steps(rng, n, params, goals, 8, spacing=3.0):
+        step = TeamStep.from_parameters(pv, n)
+        reach = centralized.reach(lbx, ubx, params, limits)
+        pairs = centralized.pairs_that_can_meet(
+            step.x0[:, :3], step.shift, reach, mpc._pair_index, params.D_eff
+        )
+        left_out += len(mpc.pairs) - len(pairs)
+        full = team.at(step).solve(guess, lbx, ubx)
+        pruned = team.at(step, pairs).solve(guess, lbx, ubx)
+        assert pruned.success == full.success
+        if not full.success:
+            continue
+        compared += 1
+        np.testing.assert_allclose(pruned.x, full.x, rtol=0, atol=1e-6)
+        _, c = team.at(step).values(pruned.x)
+        assert c.min() >= -1e-7  # every pair's rows hold, the rate rows too
+    assert left_out > 0 and compared >= 4
+
+
+def test_a_saddle_point_is_not_reported_as_converged():
+    """paper-5 at rest, its pairs too far apart to meet in the look-ahead: every UAV holding
+    its body rates at zero is a KKT point of a cost concave in them. The method stops there
+    as a saddle (unconverged: IPOPT takes over), and IPOPT, from the same guess, finds moves
+    of lower cost."""
+    p = presets.get("safe")
+    params, limits = p.params_for("centralized"), p.limits
+    scn = paper_scenario(5)
+    mpc = CentralizedMPC(scn.goals, params, limits, solver=Solver.NATIVE)
+    state, u_prev = scn.initial_state(), np.zeros((5, 6))
+    lbx, ubx = (b.ravel() for b in formulation.move_bounds(u_prev, params, limits))
+    shift = params.right_hand * formulation.left_unit(state[:, :3], scn.goals)
+    pv = np.concatenate([state.ravel(), scn.goals.ravel(), u_prev.ravel(), shift.ravel()])
+    step = TeamStep.from_parameters(pv, 5)
+    reach = centralized.reach(lbx, ubx, params, limits)
+    pairs = centralized.pairs_that_can_meet(
+        state[:, :3], shift, reach, mpc._pair_index, params.D_eff
+    )
+    assert len(pairs) == 0
+    guess = np.clip(np.zeros(mpc.team.nx), lbx, ubx)
+    out = mpc.team.at(step, pairs).solve(guess, lbx, ubx)
+    assert (out.success, out.status) == (False, "saddle point")
+    assert np.abs(out.x.reshape(5, params.N_c, 6)[:, :, 3:]).max() < 1e-6
+    ref = mpc._solvers["exact"][0].solve(guess, pv, lbx, ubx, mpc._lbg, mpc._ubg)
+    assert ref.success
+    problem = mpc.team.at(step)
+    assert problem.values(ref.x)[0] < problem.values(out.x)[0] - 1e-3
+
+
+def test_bad_pairs_are_named():
+    team = TeamProblem(3, CASES["paper"], LIMITS)
+    step = TeamStep.from_parameters(np.zeros(54), 3)
+    for bad in ([1, 0], [0, 3], [-1], [0.5]):
+        with pytest.raises(ValueError, match=r"pairs must be increasing indices into the 3 pairs"):
+            team.at(step, np.array(bad))
+    assert team.at(step, np.array([], dtype=int)).m == team.n_rate

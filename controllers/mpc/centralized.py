@@ -65,6 +65,61 @@ INTERIOR_POINT = InteriorPointSettings()
 """The compiled solver's settings (IPOPT's tolerance, 60 iterations before IPOPT takes over)."""
 
 
+PRUNE_MARGIN = 1e-3
+"""Distance [m] a pair must clear beyond D_eff and the reach of both before its collision rows
+are left out: it covers the solvers' tolerance on the rate rows (1e-8) many times over."""
+
+
+def reach(lbx: np.ndarray, ubx: np.ndarray, params: MPCParameters, limits: VehicleLimits):
+    """(n,) how far [m] each UAV's predicted position can move from its state by the last
+    collision step N_D, for any moves within this step's box and rate bounds.
+
+    RK4 moves a position by T_c times a weighted mean (weights summing to 1) of R v at its
+    stages, R a rotation: at most T_c |v| per step. |v| is bounded component-wise by the first
+    move's box (|u_prev| + du) and by du more per later move (the rate rows), within v_max.
+
+    Args:
+        lbx, ubx: (n 6 N_c,) the moves' box bounds (``formulation.move_bounds``).
+    """
+    N_c = params.N_c
+    lb = np.asarray(lbx, dtype=float).reshape(-1, N_c, kinematics.NU)[:, 0, :3]
+    ub = np.asarray(ubx, dtype=float).reshape(-1, N_c, kinematics.NU)[:, 0, :3]
+    first = np.maximum(np.abs(lb), np.abs(ub))
+    dv = limits.du_max(params.T_c)[:3]
+    speed = np.stack(
+        [np.linalg.norm(np.minimum(first + j * dv, limits.v_max), axis=1) for j in range(N_c)],
+        axis=1,
+    )  # (n, N_c) bound on |v| of each move
+    held = [min(k, N_c - 1) for k in range(params.N_D)]
+    return params.T_c * speed[:, held].sum(axis=1)
+
+
+def pairs_that_can_meet(
+    positions: np.ndarray,
+    shift: np.ndarray,
+    reach_m: np.ndarray,
+    pairs: tuple[np.ndarray, np.ndarray],
+    D_eff: float,
+) -> np.ndarray:
+    """Indices of the pairs whose collision constraint can be active within the look-ahead.
+
+    Pair (i, j) keeps ||p_ik - p_jk - s_ij|| >= D_eff, s_ij = (shift_i - shift_j) / 2; each
+    position moves by at most its reach, so a pair with ||p_i - p_j - s_ij|| > D_eff +
+    reach_i + reach_j + PRUNE_MARGIN now keeps it at every step of every feasible input: its
+    rows are inactive on the whole feasible set, and leaving them out changes no solution.
+
+    Args:
+        positions: (n, 3) positions now [m]; shift: (n, 3) right-hand offsets [m].
+        reach_m: (n,) :func:`reach`; pairs: the (P,) first and second UAVs of each pair.
+
+    Returns:
+        (P',) increasing indices into the pairs.
+    """
+    i, j = pairs
+    gap = np.linalg.norm(positions[i] - positions[j] - 0.5 * (shift[i] - shift[j]), axis=1)
+    return np.flatnonzero(gap <= D_eff + reach_m[i] + reach_m[j] + PRUNE_MARGIN)
+
+
 STRUCTURED_MAX_HORIZON_MOVES = 14
 """... and up to this H N_c: the generated C grows with it, and so does its one-time build
 (measured with gcc -O2 here: 25 s for H = 7, N_c = 2; 56 s for H = 14, N_c = 1, the time
@@ -114,6 +169,9 @@ class CentralizedMPC:
             converge (needs a C compiler). IPOPT: IPOPT alone (the reference). AUTO
             (default): NATIVE up to NATIVE_MAX_UAVS and STRUCTURED_MAX_HORIZON_MOVES where a
             compiler works (else IPOPT; without a compiler with a warning).
+        prune: True (default): the compiled solver gets the collision rows of the pairs that
+            can come within D_eff in the look-ahead only (:func:`pairs_that_can_meet`).
+            False: every pair's (the same solutions; for comparisons).
     """
 
     def __init__(
@@ -124,6 +182,7 @@ class CentralizedMPC:
         solver_options: dict | None = None,
         structured_hessian: bool | None = None,
         solver: Solver = Solver.AUTO,
+        prune: bool = True,
     ):
         if structured_hessian is not None and not isinstance(structured_hessian, bool):
             raise ValueError(
@@ -157,6 +216,10 @@ class CentralizedMPC:
             ubg.append(rate_ub)
             positions.append([s[0:3] for s in states])
         self.pairs = [(i, j) for i in range(n) for j in range(i + 1, n)]
+        self._pair_index = (
+            np.array([i for i, _ in self.pairs], dtype=int),
+            np.array([j for _, j in self.pairs], dtype=int),
+        )
         d2 = params.D_eff**2
         collide = []
         for i, j in self.pairs:
@@ -203,16 +266,20 @@ class CentralizedMPC:
         self.team = _team_problem(n, params, limits, solver)
         """The compiled problem and solver (None: IPOPT alone)."""
         self.solver = Solver.IPOPT if self.team is None else Solver.NATIVE
+        self.prune = prune
+        """Whether the compiled solver leaves out the pairs :func:`pairs_that_can_meet` rules
+        out (their rows are inactive on the whole feasible set)."""
         self.reference_solves = 0
         """Hard problems the compiled solver did not converge on, handed to IPOPT."""
         self.u_prev = np.zeros((n, 6))
         self._warm: np.ndarray | None = None
 
-    def _solve_hard(self, guess, pv, lbx, ubx, hessian) -> SolveOutcome:
-        """The hard problem: the compiled solver first (exact Hessian only), then IPOPT."""
+    def _solve_hard(self, guess, pv, lbx, ubx, hessian, pairs=None) -> SolveOutcome:
+        """The hard problem: the compiled solver first (exact Hessian only; with the collision
+        rows of ``pairs`` only, those that can be active), then IPOPT."""
         spent = 0.0
         if self.team is not None and hessian == "exact":
-            problem = self.team.at(TeamStep.from_parameters(pv, self.n))
+            problem = self.team.at(TeamStep.from_parameters(pv, self.n), pairs)
             fast = problem.solve(guess, lbx, ubx, INTERIOR_POINT)
             if fast.success:
                 return fast
@@ -221,10 +288,10 @@ class CentralizedMPC:
         out = self._solvers[hessian][0].solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
         return dataclasses.replace(out, time_s=out.time_s + spent)
 
-    def _solve(self, guess, pv, lbx, ubx, hessian="exact"):
+    def _solve(self, guess, pv, lbx, ubx, hessian="exact", pairs=None):
         """The hard problem, then its elastic version if that fails: (outcome, relaxed 0/1)."""
         soft = self._solvers[hessian][1]
-        out = self._solve_hard(guess, pv, lbx, ubx, hessian)
+        out = self._solve_hard(guess, pv, lbx, ubx, hessian, pairs)
         if out.success or not self._n_slack:
             return out, 0
         z = np.zeros(self._n_slack)
@@ -262,7 +329,11 @@ class CentralizedMPC:
         shift = p.right_hand * formulation.left_unit(state[:, :3], self.goals)
         pv = np.concatenate([state.ravel(), self.goals.ravel(), self.u_prev.ravel(), shift.ravel()])
         guess = np.clip(guess, lbx, ubx)
-        out, relaxed = self._solve(guess, pv, lbx, ubx)
+        pairs = None
+        if self.team is not None and self.prune:
+            reach_m = reach(lbx, ubx, p, self.limits)
+            pairs = pairs_that_can_meet(state[:, :3], shift, reach_m, self._pair_index, p.D_eff)
+        out, relaxed = self._solve(guess, pv, lbx, ubx, pairs=pairs)
         if not out.success:  # start again away from the guess, toward the goals
             guess = self._toward_goals(state, lbx, ubx)
             retry, relaxed = self._solve(guess, pv, lbx, ubx, hessian="bfgs")

@@ -4,9 +4,11 @@
      minimise f(x)  subject to  lb <= x <= ub,  c(x) >= 0     (x: n values, c: m rows)
 
    The problem comes as two callbacks: ipm_eval (f, c and, when asked, the gradient and the
-   dense row-major (m, n) Jacobian A) and ipm_hess (the Hessian of lam_f f - z^T c at the x of
-   the last ipm_eval with derivatives). Rows of A are mostly zero (a collision row touches two
-   UAVs): the condensed matrix is accumulated from each row's nonzeros. */
+   Jacobian A's nonzeros) and ipm_hess (the Hessian of lam_f f - z^T c at the x of the last
+   ipm_eval with derivatives, dense). A is stored by rows: row r's nonzeros are
+   A[start[r] .. start[r + 1]) in the columns col[start[r] ..], a pattern fixed for the solve
+   (a collision row touches two UAVs' inputs, a rate row two values): every product with A and
+   the condensed matrix's accumulation cost its nonzeros, not m n. */
 
 #include <math.h>
 #include <stdlib.h>
@@ -18,7 +20,7 @@ typedef int (*ipm_hess_fn)(void *ctx, const double *x, double lam_f, const doubl
                            double *H);
 
 enum { IPM_CONVERGED = 0, IPM_MAX_ITER = 1, IPM_LINE_SEARCH = 2, IPM_SINGULAR = 3,
-       IPM_EVAL_FAILED = 4, IPM_NO_MEMORY = 5 };
+       IPM_EVAL_FAILED = 4, IPM_NO_MEMORY = 5, IPM_SADDLE = 6 };
 
 /* The order of interior_point.InteriorPointSettings's fields. */
 enum { S_TOL, S_MAX_ITER, S_TAU_MIN, S_ARMIJO, S_MIN_STEP, S_BOUND_PUSH, S_BOUND_FRAC,
@@ -46,18 +48,32 @@ static double max_step(int k, const double *v, const double *dv, double sign, do
   return alpha;
 }
 
+/* sum_k<len a[k] b[k], in four partial sums: independent chains the CPU overlaps (the
+   Cholesky below is most of an iteration's time for a few hundred unknowns). */
+static double dot(int len, const double *a, const double *b) {
+  double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+  int k = 0;
+  for (; k + 4 <= len; k += 4) {
+    s0 += a[k] * b[k];
+    s1 += a[k + 1] * b[k + 1];
+    s2 += a[k + 2] * b[k + 2];
+    s3 += a[k + 3] * b[k + 3];
+  }
+  for (; k < len; ++k) s0 += a[k] * b[k];
+  return (s0 + s1) + (s2 + s3);
+}
+
 /* In-place lower Cholesky of the (n, n) row-major L; 0 if positive definite. */
 static int cholesky(int n, double *L) {
   for (int j = 0; j < n; ++j) {
-    double d = L[j * n + j];
-    for (int k = 0; k < j; ++k) d -= L[j * n + k] * L[j * n + k];
+    const double *Lj = L + (size_t)j * n;
+    double d = Lj[j] - dot(j, Lj, Lj);
     if (!(d > 0.0) || !isfinite(d)) return 1;
     d = sqrt(d);
-    L[j * n + j] = d;
+    L[(size_t)j * n + j] = d;
     for (int i = j + 1; i < n; ++i) {
-      double v = L[i * n + j];
-      for (int k = 0; k < j; ++k) v -= L[i * n + k] * L[j * n + k];
-      L[i * n + j] = v / d;
+      double *Li = L + (size_t)i * n;
+      Li[j] = (Li[j] - dot(j, Li, Lj)) / d;
     }
   }
   return 0;
@@ -87,21 +103,16 @@ static double merit(int n, int m, double f, const double *x, const double *s, co
   return f - mu * barrier + nu * infeasibility;  /* NaN outside the bounds: rejected */
 }
 
-/* Solves from x (the guess on entry, the last iterate on return). Returns an IPM_ status;
-   *iterations gets the count. */
-static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx,
-                     const double *st, const double *lb, const double *ub, double *x,
-                     int *iterations) {
+/* Solves from x (the guess on entry, the last iterate on return), A's pattern in start
+   (m + 1,) and col (start[m],). Returns an IPM_ status; *iterations gets the count. */
+static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn eval,
+                     ipm_hess_fn hess, void *ctx, const double *st, const double *lb,
+                     const double *ub, double *x, int *iterations) {
   const double tol = st[S_TOL];
   const int max_iter = (int)st[S_MAX_ITER];
-  const size_t nn = (size_t)n * n, mn = (size_t)m * n;
+  const size_t nn = (size_t)n * n, mn = (size_t)start[m];
   double *buf = malloc((3 * nn + mn + 11 * (size_t)n + 9 * (size_t)m + 1) * sizeof(double));
-  int *nz = malloc(((size_t)n + 1) * sizeof(int));
-  if (!buf || !nz) {
-    free(buf);
-    free(nz);
-    return IPM_NO_MEMORY;
-  }
+  if (!buf) return IPM_NO_MEMORY;
   double *H = buf, *K = H + nn, *L = K + nn, *A = L + nn, *g = A + mn;
   double *xl = g + n, *xu = xl + n, *zl = xu + n, *zu = zl + n, *rd = zu + n, *dx = rd + n;
   double *dzl = dx + n, *dzu = dzl + n, *x_new = dzu + n, *tmp = x_new + n;
@@ -144,9 +155,7 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
       compl = dmax(compl, dmax(xl[i] * zl[i], xu[i] * zu[i]));
     }
     for (int r = 0; r < m; ++r) {
-      const double *a = A + (size_t)r * n;
-      if (z[r] != 0.0)
-        for (int i = 0; i < n; ++i) rd[i] -= a[i] * z[r];
+      for (int p = start[r]; p < start[r + 1]; ++p) rd[col[p]] -= A[p] * z[r];
       rp[r] = c[r] - s[r];
       zsum += z[r];
       err_p = dmax(err_p, fabs(rp[r]));
@@ -155,16 +164,17 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
     for (int i = 0; i < n; ++i) err_d = dmax(err_d, fabs(rd[i]));
     const double s_d = dmax(st[S_S_MAX], zsum / n_products) / st[S_S_MAX];
     const double error = dmax(dmax(err_d / s_d, err_p), compl / s_d);
-    if (error <= tol) {
-      status = IPM_CONVERGED;
-      break;
+    /* A KKT point is a minimum only if the condensed matrix there factorises without a
+       regularisation: assembled below, then tested instead of taking a step. */
+    const int stationary = error <= tol;
+    if (!stationary) {
+      if (!isfinite(error)) {
+        status = IPM_EVAL_FAILED;
+        break;
+      }
+      if (it >= max_iter) break;
+      ++it;
     }
-    if (!isfinite(error)) {
-      status = IPM_EVAL_FAILED;
-      break;
-    }
-    if (it >= max_iter) break;
-    ++it;
 
     /* The barrier parameter: LOQO's rule. */
     double sum = 0.0, smallest = INFINITY;
@@ -193,19 +203,21 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
       tmp[i] = -g[i] + mu / xl[i] - mu / xu[i];
     }
     for (int r = 0; r < m; ++r) {
-      const double *a = A + (size_t)r * n;
       const double sig = z[r] / s[r], coef = mu / s[r] - sig * rp[r];
-      int k = 0;
-      for (int i = 0; i < n; ++i)
-        if (a[i] != 0.0) nz[k++] = i;
-      for (int p = 0; p < k; ++p) {
-        const int i = nz[p];
-        tmp[i] += a[i] * coef;
-        const double ai = sig * a[i];
-        for (int q = 0; q < k; ++q) K[(size_t)i * n + nz[q]] += ai * a[nz[q]];
+      const int r0 = start[r], r1 = start[r + 1];
+      for (int p = r0; p < r1; ++p) {
+        const int i = col[p];
+        tmp[i] += A[p] * coef;
+        const double ai = sig * A[p];
+        double *Ki = K + (size_t)i * n;
+        for (int q = r0; q < r1; ++q) Ki[col[q]] += ai * A[q];
       }
     }
     memcpy(L, K, nn * sizeof(double));
+    if (stationary) {
+      status = cholesky(n, L) ? IPM_SADDLE : IPM_CONVERGED;
+      break;
+    }
     double delta = 0.0;
     if (cholesky(n, L)) {
       const double first = st[S_DELTA_FIRST];
@@ -226,9 +238,8 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
     memcpy(dx, tmp, (size_t)n * sizeof(double));
     chol_solve(n, L, dx);
     for (int r = 0; r < m; ++r) {
-      const double *a = A + (size_t)r * n;
       double v = rp[r];
-      for (int i = 0; i < n; ++i) v += a[i] * dx[i];
+      for (int p = start[r]; p < start[r + 1]; ++p) v += A[p] * dx[col[p]];
       ds[r] = v;
       dz[r] = mu / s[r] - z[r] - z[r] / s[r] * v;
     }
@@ -306,7 +317,6 @@ static int ipm_solve(int n, int m, ipm_eval_fn eval, ipm_hess_fn hess, void *ctx
 done:
   *iterations = it;
   free(buf);
-  free(nz);
   return status;
 }
 

@@ -1,4 +1,4 @@
-"""A dense primal-dual interior-point method for small NLPs with inequality constraints.
+"""A primal-dual interior-point method for small NLPs with inequality constraints.
 
     minimise f(x)  subject to  lb <= x <= ub,  c(x) >= 0
 
@@ -6,9 +6,10 @@ The centralized MPC's problem is of this kind and small (6 N_c inputs per UAV, a
 constraints). IPOPT solves it, but spends about 1 ms an iteration on it in work that does not
 depend on its size (its general sparse machinery and CasADi's calls around it). This is the
 textbook method (Nocedal & Wright, *Numerical Optimization*, 2nd ed., ch. 19; IPOPT's
-choices where there are several) on dense matrices, for a problem that supplies its own
-derivatives. It is written in C (``interior_point.c``, compiled with the problem that calls
-it: ``controllers.solvers.team_problem``); this module holds its description and settings.
+choices where there are several) on a dense condensed matrix and a constraint Jacobian stored
+by its rows' nonzeros, for a problem that supplies its own derivatives and the Jacobian's
+pattern. It is written in C (``interior_point.c``, compiled with the problem that calls it:
+``controllers.solvers.team_problem``); this module holds its description and settings.
 
 - slacks s > 0 turn c(x) >= 0 into c(x) = s; the bounds keep x strictly inside;
 - Newton steps on the perturbed KKT conditions, condensed to the (n, n) system
@@ -25,7 +26,12 @@ it: ``controllers.solvers.team_problem``); this module holds its description and
 - IPOPT's overall stopping test: the dual infeasibility and the complementarity, both divided
   by IPOPT's s_d (from the mean multiplier), and the primal infeasibility all at most ``tol``
   (IPOPT's separate unscaled tolerances and its constraint scaling are not reproduced);
-- a non-finite value anywhere in an evaluation ends the solve ("evaluation failed").
+- a non-finite value anywhere in an evaluation ends the solve ("evaluation failed");
+- a point that passes the stopping test is a minimum only where the condensed matrix there
+  is positive definite as it is, with no regularisation (H positive definite on the active
+  constraints' null space, the second-order condition, as mu -> 0): elsewhere it is a
+  saddle ("saddle point", unconverged). From a team at rest the first moves can meet one:
+  every UAV's body rates at zero, a stationary point of a cost that is concave in them.
 
 It has no feasibility restoration and no second-order correction. Where the line search
 fails or the iterations run out it returns unconverged, and the caller's reference (IPOPT)
@@ -46,6 +52,7 @@ STATUS = {
     3: "singular KKT system",
     4: "evaluation failed",
     5: "out of memory",
+    6: "saddle point",
 }
 """The C solver's return codes (``IPM_*`` in ``interior_point.c``)."""
 

@@ -22,9 +22,10 @@
    (pair-major, k = 1..N_D).
 
    Layouts: x = u (n, nm), x0 (n, 6), goal (n, 3), s (P, 3), u_prev (n, 6), du (6,),
-   pos (n, 3H), jac (n, nm, 3H) (each agent's Jacobian column-major), A (m, n nm) and
-   H (n nm, n nm) dense row-major. dims = {n, nm, H, N_p, N_D, P};
-   consts = {w_x, w_y, w_z, D_eff^2, w_u}. */
+   pos (n, 3H), jac (n, nm, 3H) (each agent's Jacobian column-major), H (n nm, n nm) dense
+   row-major. The solver's A holds each row's nonzeros (interior_point.c): a rate row's two
+   (u_ij-1, u_ij), a collision row's 2 nm (u_i, then u_j); mjd_team_values returns it dense
+   (m, n nm). dims = {n, nm, H, N_p, N_D, P}; consts = {w_x, w_y, w_z, D_eff^2, w_u}. */
 
 #include <stdlib.h>
 #include <string.h>
@@ -34,6 +35,9 @@
 #else
 #define MAX_THREADS 1
 #endif
+
+/* Agents from which a Hessian's second derivatives run on several threads. */
+#define PARALLEL_MIN_AGENTS 12
 
 typedef int (*tp_work_fn)(casadi_int *, casadi_int *, casadi_int *, casadi_int *);
 typedef int (*tp_eval_fn)(const casadi_real **, casadi_real **, casadi_int *, casadi_real *, int);
@@ -94,8 +98,8 @@ static void offset(const double *pos, int h3, int i, int j, int k, const double 
 }
 
 /* f_T and the collision values c (P N_D,) at u; with jac != NULL also the gradient of f_T
-   (n nm,) and the collisions' Jacobian A (P N_D, n nm). pos (and jac) are outputs too, for
-   collision_hessian at the same u. */
+   (n nm,) and the collisions' Jacobian A, each row's nonzeros (P N_D, 2 nm): d c / d u_i,
+   then d c / d u_j. pos (and jac) are outputs too, for collision_hessian at the same u. */
 static int collision_terms(const int *dims, const double *consts, const int *pi, const int *pj,
                  const double *x0, const double *goal, const double *s, const double *u,
                  double *pos, double *jac, double *f, double *grad, double *c, double *A) {
@@ -119,7 +123,6 @@ static int collision_terms(const int *dims, const double *consts, const int *pi,
     }
   }
   *f = total;
-  if (jac) memset(A, 0, (size_t)P * N_D * nx * sizeof(double));
   for (int q = 0; q < P; ++q) {
     const int i = pi[q], j = pj[q];
     for (int k = 0; k < N_D; ++k) {
@@ -129,15 +132,15 @@ static int collision_terms(const int *dims, const double *consts, const int *pi,
       c[row] = d[0] * d[0] + d[1] * d[1] + d[2] * d[2] - consts[3];
       if (!jac) continue;
       const double *Ji = jac + (size_t)i * nm * h3, *Jj = jac + (size_t)j * nm * h3;
-      double *a = A + (size_t)row * nx;
+      double *a = A + (size_t)row * 2 * nm;
       for (int m = 0; m < nm; ++m) {
         double gi = 0.0, gj = 0.0;
         for (int cc = 0; cc < 3; ++cc) {
           gi += d[cc] * Ji[m * h3 + 3 * k + cc];
           gj += d[cc] * Jj[m * h3 + 3 * k + cc];
         }
-        a[i * nm + m] = 2.0 * gi;
-        a[j * nm + m] = -2.0 * gj;
+        a[m] = 2.0 * gi;
+        a[nm + m] = -2.0 * gj;
       }
     }
   }
@@ -166,42 +169,49 @@ static int collision_hessian(const int *dims, const double *consts, const int *p
   const int N_D = dims[4], P = dims[5], nx = n * nm;
   double *mu = calloc((size_t)n * h3, sizeof(double));
   double *second = malloc((size_t)n * nm * nm * sizeof(double));
-  double *wt = malloc((size_t)h3 * sizeof(double));
-  if (!mu || !second || !wt) {
+  /* wt: each agent's weights on its rows of J^T J (tracking, and the collision terms of all
+     its pairs: one product per agent, not per pair); wq: one pair's. */
+  double *wt = calloc((size_t)n * h3, sizeof(double));
+  double *wq = malloc((size_t)h3 * sizeof(double));
+  if (!mu || !second || !wt || !wq) {
     free(mu);
     free(second);
     free(wt);
+    free(wq);
     return 1;
   }
   memset(H, 0, (size_t)nx * nx * sizeof(double));
-  for (int i = 0; i < n; ++i) {
+  for (int i = 0; i < n; ++i)
     for (int k = 0; k < N_p; ++k)
       for (int cc = 0; cc < 3; ++cc) {
         const int r = 3 * k + cc;
         mu[i * h3 + r] = 2.0 * lam_f * consts[cc] * (pos[i * h3 + r] - goal[3 * i + cc]);
-        wt[r] = consts[cc];
+        wt[i * h3 + r] = 2.0 * lam_f * consts[cc];
       }
-    const double *Ji = jac + (size_t)i * nm * h3;
-    add_jtj(H + (size_t)i * nm * nx + i * nm, nx, nm, h3, Ji, Ji, 0, 3 * N_p, wt, 2.0 * lam_f);
-  }
   for (int q = 0; q < P; ++q) {
     const int i = pi[q], j = pj[q];
-    const double *Ji = jac + (size_t)i * nm * h3, *Jj = jac + (size_t)j * nm * h3;
+    int any = 0;
     for (int k = 0; k < N_D; ++k) {
       const double l = lam[q * N_D + k];
+      for (int cc = 0; cc < 3; ++cc) wq[3 * k + cc] = -2.0 * l;
       if (l == 0.0) continue;
+      any = 1;
       double d[3];
       offset(pos, h3, i, j, k, s + 3 * q, d);
       for (int cc = 0; cc < 3; ++cc) {
         mu[i * h3 + 3 * k + cc] += 2.0 * l * d[cc];
         mu[j * h3 + 3 * k + cc] -= 2.0 * l * d[cc];
+        wt[i * h3 + 3 * k + cc] += 2.0 * l;
+        wt[j * h3 + 3 * k + cc] += 2.0 * l;
       }
-      const double ones[3] = {1.0, 1.0, 1.0};
-      const int r0 = 3 * k, r1 = 3 * k + 3;
-      add_jtj(H + (size_t)i * nm * nx + i * nm, nx, nm, h3, Ji, Ji, r0, r1, ones, 2.0 * l);
-      add_jtj(H + (size_t)j * nm * nx + j * nm, nx, nm, h3, Jj, Jj, r0, r1, ones, 2.0 * l);
-      add_jtj(H + (size_t)i * nm * nx + j * nm, nx, nm, h3, Ji, Jj, r0, r1, ones, -2.0 * l);
     }
+    if (!any) continue;
+    const double *Ji = jac + (size_t)i * nm * h3, *Jj = jac + (size_t)j * nm * h3;
+    add_jtj(H + (size_t)i * nm * nx + j * nm, nx, nm, h3, Ji, Jj, 0, 3 * N_D, wq, 1.0);
+  }
+  for (int i = 0; i < n; ++i) {
+    const double *Ji = jac + (size_t)i * nm * h3;
+    add_jtj(H + (size_t)i * nm * nx + i * nm, nx, nm, h3, Ji, Ji, 0, h3, wt + i * h3, 1.0);
   }
   for (int q = 0; q < P; ++q) { /* the lower block (j, i) mirrors (i, j) */
     const int i = pi[q], j = pj[q];
@@ -213,8 +223,12 @@ static int collision_hessian(const int *dims, const double *consts, const int *p
   const int in_size[3] = {6, nm, h3};
   double *out[1] = {second};
   const int out_size[1] = {nm * nm};
-  /* The second derivatives are most of a Hessian's cost: spread over the cores. */
-  int rc = run_batch(tp_hmu_work, tp_hmu, n, 3, in, in_size, 1, out, out_size, MAX_THREADS);
+  /* The second derivatives are most of a large team's Hessian: spread over the cores from
+     PARALLEL_MIN_AGENTS on. Below it a parallel region costs more than it saves: its sleeping
+     threads (OMP_WAIT_POLICY=passive, controllers/solvers/native.py) take longer to wake than
+     a few agents' second derivatives take to compute. */
+  const int threads = n >= PARALLEL_MIN_AGENTS ? MAX_THREADS : 1;
+  int rc = run_batch(tp_hmu_work, tp_hmu, n, 3, in, in_size, 1, out, out_size, threads);
   if (rc == 0)
     for (int i = 0; i < n; ++i)
       for (int m = 0; m < nm; ++m)
@@ -223,15 +237,18 @@ static int collision_hessian(const int *dims, const double *consts, const int *p
   free(mu);
   free(second);
   free(wt);
+  free(wq);
   return rc;
 }
 
-/* One step's problem: the data the entry points below receive, and the work space. */
+/* One step's problem: the data the entry points below receive, the work space and A's
+   pattern (start, col: interior_point.c's layout). */
 typedef struct {
   const int *dims, *pi, *pj;
   const double *consts, *x0, *goal, *s, *u_prev, *du;
   int n, nm, nx, n_rate, m;
   double *pos, *jac;
+  int *start, *col;
 } team;
 
 static int team_open(team *t, const int *dims, const double *consts, const int *pi,
@@ -243,29 +260,51 @@ static int team_open(team *t, const int *dims, const double *consts, const int *
   t->n_rate = 2 * t->n * (t->nm - 6);
   t->m = t->n_rate + dims[5] * dims[4];
   const size_t h3 = 3 * (size_t)dims[2];
+  const int nm = t->nm, n_col = t->m - t->n_rate, nnz = 2 * t->n_rate + 2 * nm * n_col;
   t->pos = malloc((t->n * h3 + 1) * sizeof(double));
   t->jac = malloc((t->n * h3 * t->nm + 1) * sizeof(double));
-  return !t->pos || !t->jac;
+  t->start = malloc(((size_t)t->m + 1) * sizeof(int));
+  t->col = malloc(((size_t)nnz + 1) * sizeof(int));
+  if (!t->pos || !t->jac || !t->start || !t->col) return 1;
+  int p = 0, row = 0;
+  for (int side = 0; side < 2; ++side) /* the "-" rate rows, then the "+" ones */
+    for (int i = 0; i < t->n; ++i)
+      for (int j = 1; j < nm / 6; ++j)
+        for (int k = 0; k < 6; ++k) {
+          const int at = i * nm + 6 * j + k;
+          t->start[row++] = p;
+          t->col[p++] = at - 6;
+          t->col[p++] = at;
+        }
+  for (int q = 0; q < dims[5]; ++q)
+    for (int k = 0; k < dims[4]; ++k) {
+      t->start[row++] = p;
+      for (int m = 0; m < nm; ++m) t->col[p++] = pi[q] * nm + m;
+      for (int m = 0; m < nm; ++m) t->col[p++] = pj[q] * nm + m;
+    }
+  t->start[row] = p;
+  return 0;
 }
 
 static void team_close(team *t) {
   free(t->pos);
   free(t->jac);
+  free(t->start);
+  free(t->col);
 }
 
 /* ipm_eval: f (tracking and smoothness), c (rate rows, collisions), and with derivatives the
-   gradient and A. */
+   gradient and A's nonzeros (team_open's pattern). */
 static int team_eval(void *ctx, const double *x, int derivatives, double *f, double *g,
                      double *c, double *A) {
   team *t = ctx;
-  const int n = t->n, nm = t->nm, nx = t->nx, nr = t->n_rate / 2;
-  double *A_col = derivatives ? A + (size_t)t->n_rate * nx : NULL;
+  const int n = t->n, nm = t->nm, nr = t->n_rate / 2;
+  double *A_col = derivatives ? A + 2 * (size_t)t->n_rate : NULL;
   if (collision_terms(t->dims, t->consts, t->pi, t->pj, t->x0, t->goal, t->s, x, t->pos,
                       derivatives ? t->jac : NULL, f, derivatives ? g : NULL, c + t->n_rate,
                       A_col))
     return 1;
   const double w_u = t->consts[4];
-  if (derivatives) memset(A, 0, (size_t)t->n_rate * nx * sizeof(double));
   int row = 0;
   for (int i = 0; i < n; ++i)
     for (int j = 0; j < nm / 6; ++j)
@@ -281,9 +320,9 @@ static int team_eval(void *ctx, const double *x, int derivatives, double *f, dou
         if (j == 0) continue;
         c[row] = t->du[k] - r;
         c[nr + row] = t->du[k] + r;
-        if (derivatives) {
-          A[(size_t)row * nx + at] = -1.0, A[(size_t)row * nx + at - 6] = 1.0;
-          A[(size_t)(nr + row) * nx + at] = 1.0, A[(size_t)(nr + row) * nx + at - 6] = -1.0;
+        if (derivatives) { /* the pattern's (u_ij-1, u_ij) of each row */
+          A[2 * (size_t)row] = 1.0, A[2 * (size_t)row + 1] = -1.0;
+          A[2 * (size_t)(nr + row)] = -1.0, A[2 * (size_t)(nr + row) + 1] = 1.0;
         }
         ++row;
       }
@@ -329,11 +368,24 @@ static int team_hess(void *ctx, const double *x, double lam_f, const double *z, 
       const double *goal, const double *s, const double *u_prev, const double *du
 #define TEAM_OPEN(t) team_open(&t, dims, consts, pi, pj, x0, goal, s, u_prev, du)
 
-/* f and c at x; with derivatives != 0 also the gradient and A. 0, or 1 (no memory). */
+/* f and c at x; with derivatives != 0 also the gradient and the dense (m, n nm) A. 0, or 1
+   (no memory). */
 int mjd_team_values(TEAM_ARGS, const double *x, int derivatives, double *f, double *g,
                     double *c, double *A) {
   team t;
-  int rc = TEAM_OPEN(t) || team_eval(&t, x, derivatives, f, g, c, A);
+  int rc = TEAM_OPEN(t);
+  double *nz = NULL;
+  if (!rc && derivatives) {
+    nz = malloc(((size_t)t.start[t.m] + 1) * sizeof(double));
+    rc = !nz;
+  }
+  rc = rc || team_eval(&t, x, derivatives, f, g, c, nz);
+  if (!rc && derivatives) {
+    memset(A, 0, (size_t)t.m * t.nx * sizeof(double));
+    for (int r = 0; r < t.m; ++r)
+      for (int p = t.start[r]; p < t.start[r + 1]; ++p) A[(size_t)r * t.nx + t.col[p]] = nz[p];
+  }
+  free(nz);
   team_close(&t);
   return rc;
 }
@@ -358,7 +410,8 @@ int mjd_team_solve(TEAM_ARGS, const double *settings, const double *lb, const do
     team_close(&t);
     return IPM_NO_MEMORY;
   }
-  const int rc = ipm_solve(t.nx, t.m, team_eval, team_hess, &t, settings, lb, ub, x, iterations);
+  const int rc = ipm_solve(t.nx, t.m, t.start, t.col, team_eval, team_hess, &t, settings, lb, ub,
+                           x, iterations);
   team_close(&t);
   return rc;
 }

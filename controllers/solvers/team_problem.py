@@ -132,9 +132,10 @@ class TeamProblem:
         """Rows of c before the collisions: du - (u_ij - u_ij-1), then du + (...), j >= 1."""
         self.m = self.n_rate + self.n_collisions
 
-    def at(self, step: TeamStep) -> TeamInstance:
-        """The problem of one control step."""
-        return TeamInstance(self, step)
+    def at(self, step: TeamStep, pairs: np.ndarray | None = None) -> TeamInstance:
+        """The problem of one control step, with the collision rows of every pair or, given
+        ``pairs``, of those pairs only (indices into the pairs i < j in order, increasing)."""
+        return TeamInstance(self, step, pairs)
 
 
 def _c(array: np.ndarray, kind=ctypes.c_double):
@@ -143,20 +144,50 @@ def _c(array: np.ndarray, kind=ctypes.c_double):
 
 class TeamInstance:
     """One step's problem: its values and derivatives (as the C solver sees them) and its
-    interior-point solve."""
+    interior-point solve.
 
-    def __init__(self, problem: TeamProblem, step: TeamStep):
+    Attributes:
+        pairs: (P,) the pairs whose collision rows it has (indices into the problem's pairs).
+        n_collisions: P N_D, its collision rows.
+        m: its rows of c, rate rows first.
+    """
+
+    def __init__(self, problem: TeamProblem, step: TeamStep, pairs: np.ndarray | None = None):
         pr = self.pr = problem
         n = pr.n
+        n_pairs = len(pr.pi)
+        if pairs is None:
+            pairs = np.arange(n_pairs)
+        pairs = np.asarray(pairs)
+        if pairs.ndim != 1 or (
+            len(pairs)
+            and (
+                not np.issubdtype(pairs.dtype, np.integer)
+                or pairs[0] < 0
+                or pairs[-1] >= n_pairs
+                or np.any(np.diff(pairs) <= 0)
+            )
+        ):
+            raise ValueError(
+                f"pairs must be increasing indices into the {n_pairs} pairs, got {pairs!r}"
+            )
+        self.pairs = pairs
+        self.n_collisions = len(pairs) * pr.params.N_D
+        self.m = pr.n_rate + self.n_collisions
+        self._dims = pr.dims.copy()
+        self._dims[5] = len(pairs)
+        pi = np.ascontiguousarray(pr.pi[pairs], dtype=np.intc)
+        pj = np.ascontiguousarray(pr.pj[pairs], dtype=np.intc)
         shift = np.asarray(step.shift, dtype=float)
         self._arrays = [
             np.ascontiguousarray(step.x0, dtype=float).reshape(n, kinematics.NX),
             np.ascontiguousarray(step.goals, dtype=float).reshape(n, 3),
-            np.ascontiguousarray(0.5 * (shift[pr.pi] - shift[pr.pj])).reshape(-1, 3),
+            np.ascontiguousarray(0.5 * (shift[pi] - shift[pj])).reshape(-1, 3),
             np.ascontiguousarray(step.u_prev, dtype=float).reshape(n, kinematics.NU),
         ]
-        self._head = [_c(pr.dims, ctypes.c_int), _c(pr.consts), _c(pr.pi, ctypes.c_int)]
-        self._head += [_c(pr.pj, ctypes.c_int)] + [_c(a) for a in self._arrays] + [_c(pr.du)]
+        self._index = (pi, pj)  # kept alive: the C reads them through _head
+        self._head = [_c(self._dims, ctypes.c_int), _c(pr.consts), _c(pi, ctypes.c_int)]
+        self._head += [_c(pj, ctypes.c_int)] + [_c(a) for a in self._arrays] + [_c(pr.du)]
 
     def _x(self, x: np.ndarray) -> np.ndarray:
         x = np.ascontiguousarray(x, dtype=float)
@@ -174,7 +205,7 @@ class TeamInstance:
     def values(self, x: np.ndarray) -> tuple[float, np.ndarray]:
         """f(x) and the (m,) constraints c(x) (>= 0 where satisfied)."""
         x = self._x(x)
-        f, c = np.empty(1), np.empty(self.pr.m)
+        f, c = np.empty(1), np.empty(self.m)
         rc = self.pr.lib.mjd_team_values(*self._head, _c(x), 0, _c(f), None, _c(c), None)
         self._check(rc, "values")
         return float(f[0]), c
@@ -182,18 +213,18 @@ class TeamInstance:
     def derivatives(self, x: np.ndarray) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
         """f, its (nx,) gradient, c and the (m, nx) constraint Jacobian at x."""
         x, pr = self._x(x), self.pr
-        f, g, c, a = np.empty(1), np.empty(pr.nx), np.empty(pr.m), np.empty((pr.m, pr.nx))
+        f, g, c, a = np.empty(1), np.empty(pr.nx), np.empty(self.m), np.empty((self.m, pr.nx))
         rc = pr.lib.mjd_team_values(*self._head, _c(x), 1, _c(f), _c(g), _c(c), _c(a))
         self._check(rc, "derivatives")
         return float(f[0]), g, c, a
 
     def hessian(self, x: np.ndarray, lam_f: float, lam_col: np.ndarray) -> np.ndarray:
-        """(nx, nx) Hessian of lam_f f + sum lam_col,r c_r over the collision rows (IPOPT's
+        """(nx, nx) Hessian of lam_f f + sum lam_col,r c_r over its collision rows (IPOPT's
         convention: its g's multipliers; the rate rows are linear)."""
         x, pr = self._x(x), self.pr
         lam = np.ascontiguousarray(lam_col, dtype=float)
-        if lam.shape != (pr.n_collisions,):
-            raise ValueError(f"lam_col must have shape ({pr.n_collisions},), got {lam.shape}")
+        if lam.shape != (self.n_collisions,):
+            raise ValueError(f"lam_col must have shape ({self.n_collisions},), got {lam.shape}")
         out = np.empty((pr.nx, pr.nx))
         rc = pr.lib.mjd_team_hessian(*self._head, _c(x), float(lam_f), _c(lam), _c(out))
         self._check(rc, "Hessian")
