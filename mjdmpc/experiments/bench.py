@@ -10,14 +10,24 @@ Each run has a process of its own (``BenchSettings.isolate``), so its time and p
 its own: not slowed by the heap an earlier, larger run left behind (the distributed swap-500
 ran 1.6x slower after a centralized swap-50 run that had peaked at 6.7 GiB), and a run that
 dies or raises is logged, not the end of the benchmark.
+
+With ``BenchSettings.load`` K > 0 every run is made twice in turn, quiet and then beside K
+CPU-bound processes (:func:`busy_processes`: plain busy loops, always stopped, on an error or
+Ctrl-C too, and each stops by itself should this process die), and the report gives each
+loaded row's median step as a ratio to its quiet run's.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
 import multiprocessing
+import os
 import resource
-from collections.abc import Sequence
+import subprocess
+import sys
+import time
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ProcessPoolExecutor
 from concurrent.futures.process import BrokenProcessPool
 from dataclasses import dataclass
@@ -30,8 +40,15 @@ from mjdmpc.experiments import paper
 from mjdmpc.runner import ControllerKind, RunRequest
 
 SWAP_SIZES = {"centralized": (2, 5, 10, 20, 50, 100),
-              "distributed": (2, 5, 10, 20, 50, 100, 200, 500)}  # fmt: skip
+              "distributed": (2, 5, 10, 20, 50, 100, 200, 500, 1000)}  # fmt: skip
 """The issue's sizes of swap-N per controller."""
+WALL_SCALE_N = 100
+"""A swap-N run with N above this gets N / WALL_SCALE_N times the wall limit: at the
+distributed step's near-linear growth, the same share of its flight."""
+T_MAX_SCALE_N = 500
+"""A swap-N run with N above this gets sqrt(N / T_MAX_SCALE_N) times the simulated time limit:
+the flight grows with the sphere's radius, which grows as sqrt(N) (swap-500 flies about 34 s,
+swap-1000 about 42 s)."""
 
 
 @dataclass(frozen=True)
@@ -49,6 +66,10 @@ class BenchSettings:
     isolate: bool = True
     """Each run in a fresh process (its peak RSS its own); False: all in this process (the
     peak RSS is then this process's peak so far)."""
+    load: int = 0
+    """CPU-bound processes beside a second, loaded run of every case (0: quiet runs only)."""
+    paper_sizes: tuple[int, ...] = (2, 3, 4, 5)
+    """The paper's cases to run (Table II's sizes)."""
 
     def __post_init__(self) -> None:
         for name in ("wall_limit_s", "t_max"):
@@ -57,6 +78,47 @@ class BenchSettings:
                 raise ValueError(f"BenchSettings.{name} must be > 0 and finite, got {value!r}")
         if not isinstance(self.isolate, bool):
             raise ValueError(f"BenchSettings.isolate must be True or False, got {self.isolate!r}")
+        if isinstance(self.load, bool) or not isinstance(self.load, int) or self.load < 0:
+            raise ValueError(f"BenchSettings.load must be an integer >= 0, got {self.load!r}")
+
+    def limits(self, family: str, n: int) -> tuple[float, float]:
+        """(wall limit [s], simulated time limit [s]) of a run of ``family``-``n``: raised for
+        large swap-N (WALL_SCALE_N, T_MAX_SCALE_N)."""
+        if family != "swap":
+            return self.wall_limit_s, self.t_max
+        wall = self.wall_limit_s * max(1.0, n / WALL_SCALE_N)
+        return wall, self.t_max * max(1.0, math.sqrt(n / T_MAX_SCALE_N))
+
+
+_BURN = """
+import os, sys
+parent = int(sys.argv[1])
+while os.getppid() == parent:  # ends by itself once its parent is gone
+    for _ in range(2_000_000):
+        pass
+"""
+"""A busy loop, run by a bare interpreter (no imports: it starts in milliseconds)."""
+
+
+@contextlib.contextmanager
+def busy_processes(k: int) -> Iterator[list[subprocess.Popen]]:
+    """K CPU-bound processes for the block, stopped (terminated, then killed) when it ends,
+    however it ends."""
+    procs: list[subprocess.Popen] = []
+    try:
+        for _ in range(k):
+            procs.append(subprocess.Popen([sys.executable, "-c", _BURN, str(os.getpid())]))
+        time.sleep(0.1 if k else 0.0)  # the loops are up and busy before the run
+        yield procs
+    finally:
+        for proc in procs:
+            proc.terminate()
+        for proc in procs:
+            try:
+                proc.wait(timeout=5)
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
 
 
 def peak_rss_mib() -> float:
@@ -93,24 +155,27 @@ def _run_isolated(request: RunRequest, wall_limit_s: float, progress: bool) -> t
             raise RunDied(f"{request.stem}: the run's process died ({e})") from e
 
 
-def _attempt(execute, request: RunRequest, settings: BenchSettings, progress: bool):
+def _attempt(execute, request: RunRequest, wall_limit_s: float, progress: bool):
     """(summary, peak RSS) of one run, or RunDied: a run that fails is reported, and the rows
     already measured are kept."""
     try:
-        return execute(request, settings.wall_limit_s, progress)
+        return execute(request, wall_limit_s, progress)
     except RunDied:
         raise
     except Exception as e:  # any failure of one run: logged by the caller, the bench goes on
         raise RunDied(f"{request.stem}: {type(e).__name__}: {e}") from e
 
 
-def _row(run_summary: dict, n: int, family: str, controller: str, rss_mib: float) -> dict:
+def _row(
+    run_summary: dict, n: int, family: str, controller: str, rss_mib: float, load: int = 0
+) -> dict:
     arrivals = run_summary["arrival_times_s"]
     st = run_summary["step_time_s"]
     return {
         "family": family,
         "n": n,
         "controller": controller,
+        "load": load,
         "outcome": run_summary["outcome"],
         "steps": run_summary["steps"],
         "step_time_s": st,
@@ -124,48 +189,62 @@ def _row(run_summary: dict, n: int, family: str, controller: str, rss_mib: float
     }
 
 
+def _case(execute, req, settings: BenchSettings, family: str, n: int, progress: bool, log):
+    """The rows of one case: its quiet run and, with ``settings.load``, its loaded one.
+    Raises RunDied where the quiet run fails; a loaded run that fails is logged."""
+    wall, _ = settings.limits(family, n)
+    rows = []
+    for load in (0, settings.load) if settings.load else (0,):
+        try:
+            with busy_processes(load):
+                summary, rss = _attempt(execute, req, wall, progress)
+        except RunDied as e:
+            if not load:
+                raise
+            log(f"{e} (beside {load} busy processes); no loaded row for it")
+            continue
+        rows.append(_row(summary, n, family, req.controller.value, rss, load))
+        log(_line(rows[-1]))
+    return rows
+
+
 def run(settings: BenchSettings, progress: bool = True, log=print) -> list[dict]:
     """Runs the benchmark; ``log`` gets a line per finished run."""
     rows = []
     execute = _run_isolated if settings.isolate else _execute
-    for n in (2, 3, 4, 5):
+    for n in settings.paper_sizes:
         for kind in paper.CONTROLLERS:
             req = RunRequest(
                 scenario.paper_scenario(n), kind, settings.preset, t_max=settings.t_max
             )
             try:
-                summary, rss = _attempt(execute, req, settings, progress)
+                rows += _case(execute, req, settings, "paper", n, progress, log)
             except RunDied as e:
                 log(f"{e}; no row for it")
-                continue
-            rows.append(_row(summary, n, "paper", kind.value, rss))
-            log(_line(rows[-1]))
     for controller, sizes in settings.swap_sizes:
         for n in sizes:
+            quiet = [r for r in rows if r["family"] == "swap" and r["load"] == 0]
             if (
-                rows
-                and rows[-1]["family"] == "swap"
-                and rows[-1]["controller"] == controller
-                and rows[-1]["outcome"] == "wall-limit"
+                quiet
+                and quiet[-1]["controller"] == controller
+                and (quiet[-1]["outcome"] == "wall-limit")
             ):
                 log(
-                    f"swap-{n} {controller}: not run (swap-{rows[-1]['n']} hit the "
-                    f"{settings.wall_limit_s:g} s limit)"
+                    f"swap-{n} {controller}: not run (swap-{quiet[-1]['n']} hit its "
+                    f"{settings.limits('swap', quiet[-1]['n'])[0]:g} s limit)"
                 )
                 break
             req = RunRequest(
                 scenario.load(f"swap-{n}"),
                 ControllerKind(controller),
                 settings.preset,
-                t_max=settings.t_max,
+                t_max=settings.limits("swap", n)[1],
             )
             try:
-                summary, rss = _attempt(execute, req, settings, progress)
+                rows += _case(execute, req, settings, "swap", n, progress, log)
             except RunDied as e:
                 log(f"{e}; larger sizes of swap-N {controller} not run")
                 break
-            rows.append(_row(summary, n, "swap", controller, rss))
-            log(_line(rows[-1]))
     return rows
 
 
@@ -179,8 +258,9 @@ def _us(x: float | None) -> str:
 
 def _line(r: dict) -> str:
     st = r["step_time_s"]
+    beside = f" beside {r['load']} busy processes" if r.get("load") else ""
     return (
-        f"{r['family']}-{r['n']} {r['controller']}: step min/median/mean/max/std "
+        f"{r['family']}-{r['n']} {r['controller']}{beside}: step min/median/mean/max/std "
         f"{'/'.join(_ms(st[k]) for k in ('min', 'median', 'mean', 'max', 'std'))} ms over "
         f"{r['steps']} steps ({r['outcome']}); reached {r['reached_share']:.0%}, "
         f"min separation {r['min_separation_m']:.2f} m, flight "
@@ -195,8 +275,25 @@ def growth_exponent(ns: Sequence[int], times: Sequence[float]) -> float | None:
     return float(np.polyfit(np.log(ns), np.log(times), 1)[0])
 
 
+def _loaded(r: dict, rows: list[dict]) -> str:
+    """For a loaded row: its load and its median step over its quiet run's; '' for a quiet row."""
+    if not r.get("load"):
+        return ""
+    quiet = [
+        q["step_time_s"]["median"]
+        for q in rows
+        if not q.get("load")
+        and (q["family"], q["n"], q["controller"])
+        == (r["family"], r["n"], r["controller"])  # fmt: skip
+    ]
+    median = r["step_time_s"]["median"]
+    ratio = f"{median / quiet[0]:.2f}x quiet" if quiet and quiet[0] and median else "no quiet run"
+    return f"  [load {r['load']}: {ratio}]"
+
+
 def format_report(rows: list[dict]) -> str:
-    """Table II beside the paper, the swap-N table, growth exponents."""
+    """Table II beside the paper, the swap-N table, growth exponents (of the quiet runs); each
+    loaded row follows its quiet one, with its median step as a ratio to the quiet run's."""
     out = [
         "Table II form, paper cases [ms]: min / median / mean / max / std | paper's "
         "min / mean / max / std"
@@ -205,7 +302,7 @@ def format_report(rows: list[dict]) -> str:
         st = r["step_time_s"]
         mine = " / ".join(_ms(st[k]) for k in ("min", "median", "mean", "max", "std"))
         theirs = " / ".join(f"{v * 1e3:.0f}" for v in paper.TABLE_II[r["controller"]][r["n"]])
-        out.append(f"  n = {r['n']} {r['controller']:12} {mine} | {theirs}")
+        out.append(f"  n = {r['n']} {r['controller']:12} {mine} | {theirs}{_loaded(r, rows)}")
     out.append(
         "\nswap-N [ms]: median step | largest agent's median"
         " | agent solve [us] | reached | min sep [m] | flight [s] | peak RSS [MiB]"
@@ -216,13 +313,16 @@ def format_report(rows: list[dict]) -> str:
             f"{_ms(r['agent_time_max_median_s']):>8} | {_us(r['agent_solve_median_s']):>6} | "
             f"{r['reached_share']:4.0%} | {r['min_separation_m']:5.2f} | "
             f"{'-' if r['flight_time_s'] is None else format(r['flight_time_s'], '.1f'):>5} | "
-            f"{r['peak_rss_mib']:.0f}  ({r['outcome']})"
+            f"{r['peak_rss_mib']:.0f}  ({r['outcome']}){_loaded(r, rows)}"
         )
     for controller in ("centralized", "distributed"):
         sel = [
             r
             for r in rows
-            if r["controller"] == controller and r["steps"] >= 10 and r["step_time_s"]["median"]
+            if r["controller"] == controller
+            and not r.get("load")
+            and r["steps"] >= 10
+            and r["step_time_s"]["median"]
         ]
         for family in ("paper", "swap"):
             part = [r for r in sel if r["family"] == family]
@@ -237,7 +337,8 @@ def plot(rows: list[dict], path: Path) -> Path:
     series = {}
     for controller in ("centralized", "distributed"):
         part = sorted(
-            (r for r in rows if r["controller"] == controller and r["steps"]), key=lambda r: r["n"]
+            (r for r in rows if r["controller"] == controller and r["steps"] and not r.get("load")),
+            key=lambda r: r["n"],
         )
         ns = sorted({r["n"] for r in part})
         series[f"{controller} (this machine)"] = (
