@@ -105,6 +105,34 @@ def camera_path(play: Playback, request: VideoRequest, fovy_deg: float, pad: flo
     return CameraPath(centre, np.full(count, FRAMING_MARGIN * d), azimuth % 360.0, elevation)
 
 
+HORIZON_MARGIN_DEG = 1.0
+"""The top of the frame must look this far below the horizon for the sky to be left out."""
+
+
+def sees_sky(path: CameraPath, fovy_deg: float, ground_z: float | None, far_m: float) -> bool:
+    """Whether any frame shows sky: above the horizon, or past the ground's far end.
+
+    The top edge of the frame looks ``fovy / 2`` above the viewing direction (its middle
+    highest); when that stays :data:`HORIZON_MARGIN_DEG` below the horizon in every frame and
+    the ground it meets lies within the far clipping distance, the ground fills the frame's
+    background and the skybox drawn behind it would be hidden (software GL still pays for it).
+
+    Args:
+        path: The camera of each frame.
+        fovy_deg: Vertical field of view (deg).
+        ground_z: Height of the ground plane (m); None: there is none.
+        far_m: Far clipping distance (m): the ground is drawn to there.
+    """
+    if ground_z is None:
+        return True
+    top = np.radians(path.elevation + fovy_deg / 2.0)
+    if np.any(top >= -np.radians(HORIZON_MARGIN_DEG)):
+        return True
+    el = np.radians(path.elevation)
+    height = path.lookat[:, 2] - path.distance * np.sin(el) - ground_z  # camera above ground
+    return bool(np.any(height <= 0.0) or np.any(height / np.sin(-top) >= far_m))
+
+
 def metres_per_pixel(distance: float, fovy_deg: float, height: int) -> float:
     """Size of one pixel at ``distance`` from the camera (m), for a frame ``height`` px high."""
     return 2.0 * distance * math.tan(math.radians(fovy_deg) / 2.0) / height

@@ -26,7 +26,7 @@ import numpy as np
 from tqdm import tqdm
 
 from mjdmpc import palette
-from mjdmpc.render.camera import camera_path, metres_per_pixel, project
+from mjdmpc.render.camera import camera_path, metres_per_pixel, project, sees_sky
 from mjdmpc.render.gl import OffscreenRenderer, check_gl
 from mjdmpc.render.markers import GOAL_HALF_M, MarkerSizes, SceneMarkers, round_slices
 from mjdmpc.render.overlay import Overlay
@@ -174,6 +174,10 @@ def frames(
         scene = mujoco.MjvScene(model, maxgeom=model.ngeom + markers.budget)
         # a shadow pass draws unlit lines twice (doubling their colour); software GL pays for it
         scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
+        planes = np.flatnonzero(model.geom_type == mujoco.mjtGeom.mjGEOM_PLANE)
+        ground_z = float(model.geom_pos[planes, 2].max()) if len(planes) else None
+        far_m = float(model.vis.map.zfar * model.stat.extent)
+        scene.flags[mujoco.mjtRndFlag.mjRND_SKYBOX] = sees_sky(cameras, fovy, ground_z, far_m)
         for j in range(len(play.t)):
             data.qpos[i_pos] = play.positions[j]
             data.qpos[i_quat] = play.quats[j]

@@ -14,6 +14,8 @@ from __future__ import annotations
 
 import enum
 import math
+import queue
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 from types import TracebackType
@@ -36,6 +38,9 @@ MP4_CRF = 20
 
 MP4_PRESET = "veryfast"
 """libx264 speed preset: the flat-shaded frames compress well without the slower searches."""
+
+MP4_QUEUE = 2
+"""Frames waiting for the encoder at most (each held until ffmpeg has read it)."""
 
 _PROBE_NAME = ".mjdmpc-video-write-test"
 
@@ -181,7 +186,9 @@ def frame_times(duration: float, fps: float, speed: float) -> np.ndarray:
 class VideoWriter:
     """Writes RGB frames to the request's file, as H.264 MP4 or animated GIF.
 
-    MP4 frames stream to ffmpeg (imageio-ffmpeg's binary). GIF frames are quantised to 256
+    MP4 frames stream to ffmpeg (imageio-ffmpeg's binary) from a thread, through a queue of at
+    most :data:`MP4_QUEUE` frames, so that ffmpeg reads and encodes a frame while the next one is
+    drawn; the arrays are passed as they are, without copies. GIF frames are quantised to 256
     colours each (median cut: about 20 ms a 640x480 frame; faster quantisers made files four
     times larger) and written when the writer closes (Pillow writes a GIF at once), holding
     width x height bytes per frame. On an exception inside the ``with`` block the partial file is
@@ -193,6 +200,9 @@ class VideoWriter:
         self.frames = 0
         self._gif: list[Image.Image] = []
         self._mp4 = None
+        self._queue: queue.Queue[np.ndarray | None] = queue.Queue(MP4_QUEUE)
+        self._sender: threading.Thread | None = None
+        self._error: BaseException | None = None
         if request.suffix == ".mp4":
             self._mp4 = imageio_ffmpeg.write_frames(
                 str(request.path),
@@ -206,23 +216,55 @@ class VideoWriter:
                 output_params=["-crf", str(MP4_CRF), "-preset", MP4_PRESET],
             )
             self._mp4.send(None)
+            self._sender = threading.Thread(target=self._send, name="mp4-writer", daemon=True)
+            self._sender.start()
+
+    def _send(self) -> None:
+        """Hands queued frames to ffmpeg until None; after an error, drops the rest."""
+        while (frame := self._queue.get()) is not None:
+            if self._error is None:
+                try:
+                    self._mp4.send(frame)
+                except Exception as e:  # handed to the caller by write or close
+                    self._error = e
+
+    def _raise(self) -> None:
+        if self._error is not None:
+            error, self._error = self._error, None
+            raise OSError(f"writing {self.request.path}: {error}") from error
 
     def write(self, frame: np.ndarray) -> None:
-        """Appends one frame, (height, width, 3) uint8 RGB."""
+        """Appends one frame, (height, width, 3) uint8 RGB; the writer may read it later, so the
+        caller must not change it.
+
+        Raises:
+            ValueError: a frame of another size or type.
+            OSError: the encoder failed on an earlier frame.
+        """
         shape = (self.request.height, self.request.width, 3)
         if frame.shape != shape or frame.dtype != np.uint8:
             raise ValueError(f"frame: expected {shape} uint8, got {frame.shape} {frame.dtype}")
         if self._mp4 is not None:
-            self._mp4.send(np.ascontiguousarray(frame))
+            self._raise()
+            self._queue.put(np.ascontiguousarray(frame))
         else:
             self._gif.append(Image.fromarray(frame).quantize(256, dither=Image.Dither.NONE))
         self.frames += 1
 
     def close(self) -> None:
-        """Finishes the file (a GIF is written now)."""
+        """Finishes the file (a GIF is written now).
+
+        Raises:
+            OSError: the encoder failed.
+        """
         if self._mp4 is not None:
-            self._mp4.close()
-            self._mp4 = None
+            self._queue.put(None)
+            self._sender.join()
+            mp4, self._mp4 = self._mp4, None
+            try:
+                self._raise()
+            finally:
+                mp4.close()
         elif self._gif:
             first, *rest = self._gif
             first.save(
@@ -247,7 +289,10 @@ class VideoWriter:
             self.close()
             return
         self._gif = []
-        self.close()
+        try:
+            self.close()
+        except OSError:
+            pass  # the exception in flight says what went wrong
         self.request.path.unlink(missing_ok=True)
 
 
