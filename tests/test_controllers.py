@@ -172,3 +172,26 @@ def test_at_the_goal_the_papers_cost_keeps_a_body_rate_turning():
             np.r_[goal, 0.1, -0.2, 0.3], goal, u_prev
         )
         np.testing.assert_allclose(sol.moves[0], u_prev, atol=1e-6)
+
+
+@pytest.mark.parametrize(
+    "name, preset, flight_s, separation_m, relaxed",
+    [
+        ("paper-5", "safe", 10.54, 2.1682178698493826, 0),
+        ("swap-20", "safe", 10.00, 2.0574280012100363, 5),
+    ],
+)
+def test_the_distributed_mpc_flies_as_before_its_speed_ups(
+    name, preset, flight_s, separation_m, relaxed
+):
+    """The figures these closed loops had before the compiled pair screen, the compiled
+    neighbour grid, the team's conclusion in numpy and the solver's leaner C (each keeps the
+    arithmetic: the same applied inputs bit for bit), on the kinematic plant."""
+    from mjdmpc import runner, scenario
+
+    req = runner.RunRequest(scenario.load(name), runner.ControllerKind.DISTRIBUTED, preset)
+    summary = runner.execute(req, progress=False).summary()
+    assert summary["outcome"] == "settled"
+    assert summary["flight_time_s"] == pytest.approx(flight_s, abs=1e-9)
+    assert summary["min_separation_m"] == pytest.approx(separation_m, abs=1e-9)
+    assert summary["relaxed_steps"] == relaxed

@@ -183,3 +183,20 @@ def test_the_compiled_pair_rows_are_the_formulations_planes_bit_for_bit(right_ha
     assert np.array_equal(rows, expected)
     np.testing.assert_array_equal(keep, _can_matter(expected, own, reach[mine], p))
     assert keep.any() and not keep.all()
+
+
+def test_the_compiled_grid_search_equals_the_numpy_one():
+    """The same lists, pairs exactly at the radius included (a lattice of spacing radius),
+    crowds in one cell and points on both sides of the origin's cell boundaries."""
+    rng = np.random.default_rng(12)
+    lattice = np.stack(np.meshgrid(*[np.arange(-3, 4) * 2.5] * 3), axis=-1).reshape(-1, 3)
+    crowd = rng.normal(0, 0.5, (200, 3))
+    spread = rng.uniform(-40, 40, (300, 3))
+    points = np.concatenate([lattice, crowd, spread])
+    for radius in (2.5, 7.0):
+        compiled = neighbours.neighbours_within(points, radius)
+        reference = neighbours._neighbours_numpy(points, radius)
+        assert len(compiled) == len(reference)
+        for a, b in zip(compiled, reference, strict=True):
+            np.testing.assert_array_equal(a, b)
+    assert len(neighbours.neighbours_within(lattice, 2.5)[171]) == 6  # the centre's 6 at 2.5 m

@@ -182,12 +182,18 @@ class DistributedAgent:
         return self._shift
 
     def begin_step(
-        self, state: np.ndarray, positions: np.ndarray | None = None
+        self,
+        state: np.ndarray,
+        positions: np.ndarray | None = None,
+        shift: np.ndarray | None = None,
     ) -> PredictionMessage:
         """Takes the agent's own measured (6,) state; returns its iteration-0 message (with
-        the (H, 3) ``positions`` a team predicted for it in one batch, if given)."""
+        the (H, 3) ``positions`` a team predicted for it in one batch, if given, and the (3,)
+        right-hand ``shift`` a team computed for it, the same numbers)."""
         self._state = np.asarray(state, dtype=float)
-        self._shift = self.params.right_hand * formulation.left_unit(self._state[:3], self.goal)
+        if shift is None:
+            shift = self.params.right_hand * formulation.left_unit(self._state[:3], self.goal)
+        self._shift = shift
         self._moves = np.tile(self.u_prev, (self.params.N_c, 1))
         self.compute_time_s = 0.0
         self.failures = 0
@@ -272,6 +278,20 @@ class DistributedAgent:
         self._moves = moves_new
         return k_i
 
+    def settle(
+        self, moves: np.ndarray, warm: np.ndarray | None, time_s: float, relaxed: bool
+    ) -> None:
+        """What :meth:`conclude` keeps, where a team computed it for all its agents at once:
+        the new (N_c, 6) iterate, the next warm start (None: the solve failed and the safe
+        fallback was taken), the solve's time [s] and whether its slack was used."""
+        self.compute_time_s += time_s
+        self.relaxed = relaxed
+        if warm is None:
+            self.failures += 1
+            self.fell_back = True
+        self._warm = warm
+        self._moves = moves
+
     def iterate(self, inbox: list[PredictionMessage]) -> float:
         """One Jacobi iteration on its own: request, solve, conclude; returns K_i."""
         return self.conclude(self.solve(self.request(inbox)))
@@ -342,34 +362,48 @@ class DistributedMPC:
             neighbours.screen_library()  # built with the solver, not in the first step
         self._goals = goals
         self._team: tuple[np.ndarray, ...] = ()
+        self._positions = np.zeros((n, params.horizon, 3))
+        """(n, H, 3) the team's last messages, as predicted in one batch (compiled path)."""
         self._reach = np.zeros(n)
         """(n,) each agent's ``neighbours.move_box_reach`` at its pitch this step [m]."""
 
-    def _solve_all(
+    def _iterate_team(
         self, inbox: list[PredictionMessage], near: list[np.ndarray]
-    ) -> list[AgentSolution]:
-        """Every agent's problem of this iteration, from the messages of the last one."""
-        agents = self.agents
-        if self.native is None:
-            return [a.solve(a.request([inbox[j] for j in near[a.index]])) for a in agents]
-        shared = np.array([m.positions for m in inbox])  # inbox[j] is agent j's message
-        rows, yaw = self._team_views(shared, near)
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """One Jacobi iteration of the whole team on the compiled path: every agent's problem
+        in one batch (IPOPT finishing those that did not converge), then every agent's
+        conclusion in numpy over the team (:meth:`DistributedAgent.conclude`'s arithmetic,
+        element by element: the same numbers), kept by each agent
+        (:meth:`DistributedAgent.settle`).
+
+        Returns:
+            (n,) K_i and (n,) each agent's solve time [s].
+        """
+        agents, p = self.agents, self.params
+        rows, yaw = self._team_views(self._positions, near)
         guess = np.array([a.u_prev if a.warm is None else a.warm[0] for a in agents])
         states, u_prev, lb, ub = self._team
         batch = self.native.solve(states, self._goals, u_prev, lb, ub, guess, rows, yaw)
-        out = []
-        for a in agents:
-            i = a.index
-            if batch.success[i]:
-                out.append(AgentSolution(batch.x[i][None], batch.outcome(i)))
-            else:
-                request = a.request([inbox[j] for j in near[i]])
-                out.append(self._finish(request, batch.x[i], batch.time_s[i]))
-        return out
+        x, success = batch.x.copy(), batch.success.copy()
+        time_s, violation = batch.time_s.copy(), batch.violation.copy()
+        for i in np.flatnonzero(~batch.success):
+            request = agents[i].request([inbox[j] for j in near[i]])
+            sol = self._finish(request, batch.x[i], batch.time_s[i])
+            x[i], success[i] = sol.moves[0], sol.outcome.success
+            time_s[i], violation[i] = sol.outcome.time_s, sol.outcome.violation
+        fallback = formulation.safe_fallback(u_prev, p, self.limits)
+        star = np.where(success[:, None], x, fallback)[:, None, :]  # (n, N_c = 1, 6)
+        before = np.array([a.moves for a in agents])
+        after = p.w_i * star + (1.0 - p.w_i) * before
+        k = np.max(np.abs(after - before), axis=(1, 2))
+        relaxed = success & (violation > RELAXED_M)
+        for i, a in enumerate(agents):
+            a.settle(after[i], star[i] if success[i] else None, time_s[i], bool(relaxed[i]))
+        return k, time_s
 
     def _team_views(
         self, shared: np.ndarray, near: list[np.ndarray]
-    ) -> tuple[list[np.ndarray | None], np.ndarray]:
+    ) -> tuple[gauss_newton_native.PackedRows, np.ndarray]:
         """Every agent's :meth:`DistributedAgent.view` in one pass over all its pairs (the
         same numbers). With half-plane separation an agent keeps only the planes some move of
         its box can reach from its last shared path (``neighbours.move_box_reach``): the
@@ -384,7 +418,7 @@ class DistributedMPC:
             near: each agent's neighbours.
 
         Returns:
-            Per agent its rows (or None) and (n,) the yaw-rate weights w_R,i.
+            Every agent's rows, packed agent after agent, and (n,) the yaw-rate weights w_R,i.
         """
         p, n = self.params, len(self.agents)
         nd = p.N_D
@@ -408,13 +442,11 @@ class DistributedMPC:
         yaw = np.array([safe_parameters.yaw_weight(p, formation=bool(f)) for f in formation])
         if not planes:
             rows = shared[theirs, :nd] + shift[mine][:, None, :]
-            return [r if len(r) else None for r in np.split(rows, np.cumsum(counts)[:-1])], yaw
+            return gauss_newton_native.PackedRows(rows, counts), yaw
         cand = np.flatnonzero(close)
         at = mine[cand]
         rows, keep = neighbours.pair_rows(shared, at, theirs[cand], change[cand], shift, reach, p)
-        rows, at = rows[keep], at[keep]
-        split = np.cumsum(np.bincount(at, minlength=n))[:-1]
-        return [r if len(r) else None for r in np.split(rows, split)], yaw
+        return gauss_newton_native.PackedRows(rows[keep], np.bincount(at[keep], minlength=n)), yaw
 
     def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:
         """IPOPT finishes a compiled solve that did not converge, from its last iterate. In a
@@ -440,8 +472,8 @@ class DistributedMPC:
         if self.native is None:
             return [a.message() for a in self.agents]
         moves = np.array([a.moves[0] for a in self.agents])
-        positions = self.native.predict(self._team[0], moves)
-        return [a.message(positions[a.index]) for a in self.agents]
+        self._positions = self.native.predict(self._team[0], moves)
+        return [a.message(self._positions[a.index]) for a in self.agents]
 
     def _begin(self, state: np.ndarray) -> list[PredictionMessage]:
         if self.native is None:
@@ -452,8 +484,12 @@ class DistributedMPC:
         self._reach = np.array(
             [neighbours.move_box_reach(self.params, self.limits, t) for t in state[:, 4]]
         )
-        positions = self.native.predict(state, u_prev)
-        return [a.begin_step(state[a.index], positions[a.index]) for a in self.agents]
+        self._positions = self.native.predict(state, u_prev)
+        shift = self.params.right_hand * formulation.left_unit(state[:, :3], self._goals)
+        return [
+            a.begin_step(state[a.index], self._positions[a.index], shift[a.index])
+            for a in self.agents
+        ]
 
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
@@ -464,12 +500,17 @@ class DistributedMPC:
         iteration = 0
         solve_times = []
         while np.max(k) > p.eps and iteration < p.P_max:
-            near = neighbours.neighbours_within(
-                np.array([m.positions[0] for m in inbox]), self.radius
-            )
-            solutions = self._solve_all(inbox, near)
-            solve_times += [s.outcome.time_s for s in solutions]
-            k = np.array([a.conclude(s) for a, s in zip(self.agents, solutions, strict=True)])
+            first = np.array([m.positions[0] for m in inbox])
+            near = neighbours.neighbours_within(first, self.radius)
+            if self.native is None:
+                solutions = [
+                    a.solve(a.request([inbox[j] for j in near[a.index]])) for a in self.agents
+                ]
+                solve_times += [s.outcome.time_s for s in solutions]
+                k = np.array([a.conclude(s) for a, s in zip(self.agents, solutions, strict=True)])
+            else:
+                k, times = self._iterate_team(inbox, near)
+                solve_times += list(times)
             inbox = self._messages()
             iteration += 1
         u = np.array([a.commit() for a in self.agents])

@@ -88,8 +88,40 @@ def neighbours_within(points: np.ndarray, radius: float) -> list[np.ndarray]:
     """For each of the (n, 3) points, the sorted indices of the others within ``radius``.
 
     Uses a uniform grid of cells of side ``radius``: a point's candidates are the points of
-    the 27 cells around its own, and the distances are computed one cell at a time.
+    the 27 cells around its own. Compiled C where a compiler works (``pair_screen.c``), else
+    numpy one cell at a time: the same squared distances, the same lists.
     """
+    points = np.ascontiguousarray(points, dtype=float)
+    lib = _screen_or_none()
+    if lib is None or not len(points):
+        return _neighbours_numpy(points, radius)
+    n = len(points)
+    offsets = np.empty(n + 1, dtype=np.int_)
+    while True:
+        indices = np.empty(max(1, _capacity[0]), dtype=np.int_)
+        total = lib.mjd_neighbours(
+            n,
+            native.pointer(points),
+            float(radius),
+            float(radius) * float(radius),
+            native.pointer(offsets, ctypes.c_long),
+            native.pointer(indices, ctypes.c_long),
+            len(indices),
+        )
+        if total < 0:
+            raise MemoryError(f"the neighbour search ran out of memory for {n} points")
+        if total <= len(indices):
+            break
+        _capacity[0] = int(total * 1.25)
+    return np.split(indices[:total], offsets[1:-1])
+
+
+_capacity = [4096]
+"""The neighbour search's output buffer [indices], grown to the largest team seen."""
+
+
+def _neighbours_numpy(points: np.ndarray, radius: float) -> list[np.ndarray]:
+    """:func:`neighbours_within` in numpy, one cell at a time."""
     points = np.asarray(points, dtype=float)
     n = len(points)
     out: list[np.ndarray] = [np.zeros(0, dtype=int)] * n
@@ -114,6 +146,14 @@ def neighbours_within(points: np.ndarray, radius: float) -> list[np.ndarray]:
 
 
 @functools.cache
+def _screen_or_none() -> ctypes.CDLL | None:
+    try:
+        return screen_library()
+    except native.CompilerError:
+        return None
+
+
+@functools.cache
 def screen_library() -> ctypes.CDLL:
     """The compiled pair screen (built once, cached; raises ``native.CompilerError``)."""
     lib = native.load("mjdmpc_pair_screen", _SCREEN_SOURCE.read_text())
@@ -127,6 +167,9 @@ def screen_library() -> ctypes.CDLL:
     lib.mjd_pair_rows.argtypes += [cp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
     lib.mjd_pair_rows.argtypes += [dp, ub]
     lib.mjd_pair_rows.restype = None
+    lib.mjd_neighbours.argtypes = [ctypes.c_long, dp, ctypes.c_double, ctypes.c_double, lp, lp]
+    lib.mjd_neighbours.argtypes += [ctypes.c_long]
+    lib.mjd_neighbours.restype = ctypes.c_long
     return lib
 
 

@@ -78,3 +78,92 @@ void mjd_pair_rows(long m, int horizon, int n_d, const double *x, const long *at
     keep[p] = matters;
   }
 }
+
+/* The neighbours of n points within radius (neighbours.neighbours_within): a uniform grid of
+   cells of side radius, each point's candidates the points of the 27 cells around its own,
+   the same squared distance as numpy's ((p_i - p_j)^2).sum() compared with r2 = radius^2.
+   Writes per point its sorted neighbours into indices[offsets[i] .. offsets[i+1]) while they
+   fit in capacity; returns the number of neighbours in all (the caller retries with that
+   capacity where it is larger), or -1 when memory ran out. */
+
+#include <stdlib.h>
+
+typedef struct {
+  long key, index;
+} mjd_cell_entry;
+
+static int by_key(const void *a, const void *b) {
+  const mjd_cell_entry *x = a, *y = b;
+  if (x->key != y->key) return x->key < y->key ? -1 : 1;
+  return (x->index > y->index) - (x->index < y->index);
+}
+
+static int by_value(const void *a, const void *b) {
+  const long x = *(const long *)a, y = *(const long *)b;
+  return (x > y) - (x < y);
+}
+
+long mjd_neighbours(long n, const double *points, double radius, double r2, long *offsets,
+                    long *indices, long capacity) {
+  long *cell = malloc((size_t)(3 * n + 1) * sizeof(long));
+  mjd_cell_entry *sorted = malloc((size_t)(n + 1) * sizeof(mjd_cell_entry));
+  long *found = malloc((size_t)(n + 1) * sizeof(long));
+  if (!cell || !sorted || !found) {
+    free(cell);
+    free(sorted);
+    free(found);
+    return -1;
+  }
+  long lo[3] = {0, 0, 0}, extent[3] = {1, 1, 1};
+  for (long i = 0; i < n; i++)
+    for (int c = 0; c < 3; c++) {
+      cell[3 * i + c] = (long)floor(points[3 * i + c] / radius);
+      if (i == 0 || cell[3 * i + c] < lo[c]) lo[c] = cell[3 * i + c];
+    }
+  for (long i = 0; i < n; i++)
+    for (int c = 0; c < 3; c++)
+      if (cell[3 * i + c] - lo[c] + 1 > extent[c]) extent[c] = cell[3 * i + c] - lo[c] + 1;
+  for (long i = 0; i < n; i++) {
+    sorted[i].key = ((cell[3 * i] - lo[0]) * extent[1] + (cell[3 * i + 1] - lo[1])) * extent[2] +
+                    (cell[3 * i + 2] - lo[2]);
+    sorted[i].index = i;
+  }
+  qsort(sorted, (size_t)n, sizeof *sorted, by_key);
+  long total = 0;
+  offsets[0] = 0;
+  for (long i = 0; i < n; i++) {
+    long count = 0;
+    const double *pi = points + 3 * i;
+    for (int dx = -1; dx <= 1; dx++)
+      for (int dy = -1; dy <= 1; dy++)
+        for (int dz = -1; dz <= 1; dz++) {
+          const long c[3] = {cell[3 * i] - lo[0] + dx, cell[3 * i + 1] - lo[1] + dy,
+                             cell[3 * i + 2] - lo[2] + dz};
+          if (c[0] < 0 || c[1] < 0 || c[2] < 0 || c[0] >= extent[0] || c[1] >= extent[1] ||
+              c[2] >= extent[2])
+            continue;
+          const long key = (c[0] * extent[1] + c[1]) * extent[2] + c[2];
+          long a = 0, b = n; /* the first entry with this key */
+          while (a < b) {
+            const long mid = a + (b - a) / 2;
+            if (sorted[mid].key < key) a = mid + 1; else b = mid;
+          }
+          for (long s = a; s < n && sorted[s].key == key; s++) {
+            const long j = sorted[s].index;
+            if (j == i) continue;
+            const double *pj = points + 3 * j;
+            const double ex = pi[0] - pj[0], ey = pi[1] - pj[1], ez = pi[2] - pj[2];
+            if (ex * ex + ey * ey + ez * ez <= r2) found[count++] = j;
+          }
+        }
+    qsort(found, (size_t)count, sizeof *found, by_value);
+    for (long k = 0; k < count; k++)
+      if (total + k < capacity) indices[total + k] = found[k];
+    total += count;
+    offsets[i + 1] = total;
+  }
+  free(cell);
+  free(sorted);
+  free(found);
+  return total;
+}

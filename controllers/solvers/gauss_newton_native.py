@@ -93,6 +93,21 @@ SEPARATION_TOL = 1e-6
 
 
 @dataclass(frozen=True)
+class PackedRows:
+    """Every agent's neighbour rows in one array, agent after agent (what the C reads), so a
+    team need not split them per agent.
+
+    Attributes:
+        rows: (M, N_D, 3) shifted positions, or with half-plane separation (M, N_D, ROW)
+            positions and planes.
+        counts: (n,) each agent's number of rows, in agent order (sum M).
+    """
+
+    rows: np.ndarray
+    counts: np.ndarray
+
+
+@dataclass(frozen=True)
 class BatchSolution:
     """Solutions of n agent problems.
 
@@ -269,7 +284,7 @@ class NativeGaussNewton:
         lb: np.ndarray,
         ub: np.ndarray,
         guess: np.ndarray,
-        neighbours: list[np.ndarray | None],
+        neighbours: list[np.ndarray | None] | PackedRows,
         yaw_weight: np.ndarray | None = None,
     ) -> BatchSolution:
         """Solves n agents' problems.
@@ -281,7 +296,7 @@ class NativeGaussNewton:
             neighbours: per agent, the (k_i, >= N_D, 3) positions its neighbours shared
                 (already shifted by the right-hand rule), with half-plane separation followed
                 by the planes (n, b) of ``formulation.separation_planes``, (k_i, N_D, 7); or
-                None.
+                None; or all of them in one :class:`PackedRows`.
             yaw_weight: (n,) each agent's w_R,i on its yaw rate [s^2/rad^2] (default w_omega;
                 ``safe_parameters.yaw_weight``).
         """
@@ -291,11 +306,22 @@ class NativeGaussNewton:
         goal = _c_array(goal, (n, 3))
         base = safe_parameters.rate_weight(self.params)
         sqrt_wr = np.sqrt(_c_array(base if yaw_weight is None else yaw_weight, (n,)))
-        rows = [_rows(o, nd, self.half_planes) for o in neighbours]
-        counts = np.array([len(r) for r in rows], dtype=np.intc)
+        if isinstance(neighbours, PackedRows):
+            packed = _rows(neighbours.rows, nd, self.half_planes)
+            counts = np.asarray(neighbours.counts, dtype=np.intc)
+            if counts.shape != (n,) or counts.sum() != len(packed):
+                raise ValueError(
+                    f"PackedRows.counts must be ({n},) summing to its {len(packed)} rows, "
+                    f"got shape {counts.shape} summing to {counts.sum()}"
+                )
+            rows = [packed, np.zeros((1, nd, ROW))]
+        else:
+            rows = [_rows(o, nd, self.half_planes) for o in neighbours]
+            counts = np.array([len(r) for r in rows], dtype=np.intc)
+            rows.append(np.zeros((1, nd, ROW)))
         offsets = np.zeros(n + 1, dtype=np.intc)
         np.cumsum(counts, out=offsets[1:])
-        others = np.ascontiguousarray(np.concatenate(rows + [np.zeros((1, nd, ROW))]), dtype=float)
+        others = np.ascontiguousarray(np.concatenate(rows), dtype=float)
         x = np.empty((n, 6))
         success, iterations = np.empty(n, dtype=np.intc), np.empty(n, dtype=np.intc)
         cost, violation, time_s = np.empty(n), np.empty(n), np.empty(n)
