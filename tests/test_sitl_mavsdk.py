@@ -246,27 +246,43 @@ def _px4_launcher(tmp: Path) -> Path:
     return root / "px4-sitl"
 
 
-@pytest.fixture
-def real_px4(tmp_path) -> Iterator[int]:
-    """A fresh real PX4 instance; yields the port MAVSDK listens on; stopped at the end."""
-    if not PX4_SITL.is_file():
-        pytest.skip(f"no PX4 SITL at {PX4_SITL}")
-    ports = (14540 + PX4_INSTANCE, 14580 + PX4_INSTANCE)
-    for port in ports:
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
-            try:
-                probe.bind(("127.0.0.1", port))
-            except OSError:
-                pytest.skip(f"UDP port {port} on 127.0.0.1 is in use")
-    launcher = _px4_launcher(tmp_path)
-    env = dict(os.environ, PX4_SITL_WORK=str(tmp_path / "work"))
-    pid_file = tmp_path / "work" / str(PX4_INSTANCE) / "px4.pid"
-    try:
-        subprocess.run([str(launcher), "start", str(PX4_INSTANCE)], env=env, check=True, timeout=60)
-        yield ports[0]
-    finally:
+class RealPx4:
+    """One real PX4 instance shared by this module's tests, and the state it was left in."""
+
+    BOOT = "boot"
+    """As it booted: disarmed on the ground in HOLD, nothing asked of it yet."""
+    HOLD = "hold"
+    """Disarmed on the ground in HOLD, after commands."""
+
+    def __init__(self, tmp: Path):
+        self.launcher = _px4_launcher(tmp)
+        self.work = tmp / "work"
+        self.env = dict(os.environ, PX4_SITL_WORK=str(self.work))
+        self.port = 14540 + PX4_INSTANCE
+        self.state: str | None = None
+        """BOOT, HOLD or None (not started, or left in a state a test cannot start from)."""
+
+    def ready(self, *states: str) -> int:
+        """The port to listen on, once PX4 is in one of ``states`` (restarted otherwise); the
+        test sets ``state`` to what it leaves."""
+        if self.state not in states:
+            self.stop()
+            subprocess.run(
+                [str(self.launcher), "start", str(PX4_INSTANCE)],
+                env=self.env,
+                check=True,
+                timeout=60,
+            )
+            self.state = self.BOOT
+        self.state = None
+        return self.port
+
+    def stop(self) -> None:
+        pid_file = self.work / str(PX4_INSTANCE) / "px4.pid"
         pid = int(pid_file.read_text()) if pid_file.exists() else None
-        subprocess.run([str(launcher), "stop", str(PX4_INSTANCE)], env=env, capture_output=True)
+        subprocess.run(
+            [str(self.launcher), "stop", str(PX4_INSTANCE)], env=self.env, capture_output=True
+        )
         deadline = time.monotonic() + 5.0
         while pid is not None and time.monotonic() < deadline:
             try:
@@ -277,21 +293,26 @@ def real_px4(tmp_path) -> Iterator[int]:
         else:
             if pid is not None:
                 os.kill(pid, signal.SIGKILL)
+        self.state = None
 
 
-def test_the_same_mavsdk_flight_on_the_real_px4(real_px4):
-    t0 = time.perf_counter()
-    flight = asyncio.run(asyncio.wait_for(_fly(f"udpin://127.0.0.1:{real_px4}", 9.0, 5.0), 80.0))
-    print(f"MAVSDK on the real PX4: {flight}, {time.perf_counter() - t0:.1f} s")
-    # PX4 takes its time from the ground (spool-up, takeoff detection, a velocity ramp): the
-    # climb rate reaches the command some 9 s after offboard starts. Its own LOCAL_POSITION_NED
-    # vz (climb_reported) may read up to ~15 % off its position's rate meanwhile; not checked.
-    assert flight["climb"] == pytest.approx(CLIMB_M_S, abs=PX4_CLIMB_TOLERANCE_M_S)
-    assert flight["mode"] == FlightMode.OFFBOARD
-    assert flight["in_air"] == LandedState.IN_AIR
-    assert flight["landed"] == LandedState.ON_GROUND
-    # The body-frame leg is printed, not checked: on this shared machine PX4's SIH reached only
-    # 0.5-0.7 m/s of the 1 m/s within 5 s, its heading drifting by up to 17 degrees.
+@pytest.fixture(scope="module")
+def real_px4(tmp_path_factory) -> Iterator[RealPx4]:
+    """A real PX4 instance shared by this module's tests (its launch and boot take seconds);
+    stopped at the end."""
+    if not PX4_SITL.is_file():
+        pytest.skip(f"no PX4 SITL at {PX4_SITL}")
+    for port in (14540 + PX4_INSTANCE, 14580 + PX4_INSTANCE):
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as probe:
+            try:
+                probe.bind(("127.0.0.1", port))
+            except OSError:
+                pytest.skip(f"UDP port {port} on 127.0.0.1 is in use")
+    px4 = RealPx4(tmp_path_factory.mktemp("px4"))
+    try:
+        yield px4
+    finally:
+        px4.stop()
 
 
 class RawClient:
@@ -327,6 +348,20 @@ class RawClient:
     def heartbeat(self):
         return next(m for m in reversed(self.received) if m.get_type() == "HEARTBEAT")
 
+    def next_heartbeat(self, after: int, settle_s: float = 0.1):
+        """The first HEARTBEAT received at least ``settle_s`` after message ``after`` (a 1 Hz
+        heartbeat, so within about a second): it shows the state the acknowledged command
+        left."""
+        self.pump(settle_s)
+        start = max(after, len(self.received))
+        end = time.monotonic() + 1.5
+        while time.monotonic() < end:
+            beats = [m for m in self.received[start:] if m.get_type() == "HEARTBEAT"]
+            if beats:
+                return beats[0]
+            self.pump(0.02)
+        raise AssertionError(f"no HEARTBEAT from system {self.target} within 1.5 s")
+
     def command(self, command, *params):
         params = list(params) + [0.0] * (7 - len(params))
         start = len(self.received)
@@ -340,8 +375,7 @@ class RawClient:
                 if m.get_type() == "COMMAND_ACK" and m.command == command
             ]
             if acks:
-                self.pump(1.1)  # the next heartbeat shows the new state
-                beat = self.heartbeat()
+                beat = self.next_heartbeat(after=len(self.received))
                 result = mavlink2.enums["MAV_RESULT"][acks[0].result].name
                 mode = Px4Mode.from_custom_mode(beat.custom_mode).name
                 return (command, result.removeprefix("MAV_RESULT_"), mode, beat.base_mode)
@@ -382,10 +416,33 @@ def _answers(port: int, target: int) -> list:
 
 def test_the_stand_in_answers_commands_as_the_real_px4(real_px4, start_sitl):
     t0 = time.perf_counter()
-    px4 = _answers(real_px4, PX4_INSTANCE + 1)
+    px4 = _answers(real_px4.ready(RealPx4.BOOT), PX4_INSTANCE + 1)
+    last = px4[-1]  # the disarm on the ground
+    if (
+        last[1:3] == ("ACCEPTED", "AUTO.LOITER")
+        and not last[3] & mavlink2.MAV_MODE_FLAG_SAFETY_ARMED
+    ):
+        real_px4.state = RealPx4.HOLD  # as the flight starts: disarmed on the ground in HOLD
     client_port = _free_udp_port()
     proc, _ = start_sitl("--listen", "udpin:127.0.0.1:0", "--send-to", f"127.0.0.1:{client_port}")
     stand_in = _answers(client_port, 1)
     _stop(proc)
     print(f"real PX4: {px4}\nstand-in: {stand_in}\n{time.perf_counter() - t0:.1f} s")
     assert stand_in == px4
+
+
+def test_the_same_mavsdk_flight_on_the_real_px4(real_px4):
+    """After the commands above (PX4 left disarmed in HOLD) or on a fresh PX4."""
+    t0 = time.perf_counter()
+    port = real_px4.ready(RealPx4.BOOT, RealPx4.HOLD)
+    flight = asyncio.run(asyncio.wait_for(_fly(f"udpin://127.0.0.1:{port}", 9.0, 5.0), 80.0))
+    print(f"MAVSDK on the real PX4: {flight}, {time.perf_counter() - t0:.1f} s")
+    # PX4 takes its time from the ground (spool-up, takeoff detection, a velocity ramp): the
+    # climb rate reaches the command some 9 s after offboard starts. Its own LOCAL_POSITION_NED
+    # vz (climb_reported) may read up to ~15 % off its position's rate meanwhile; not checked.
+    assert flight["climb"] == pytest.approx(CLIMB_M_S, abs=PX4_CLIMB_TOLERANCE_M_S)
+    assert flight["mode"] == FlightMode.OFFBOARD
+    assert flight["in_air"] == LandedState.IN_AIR
+    assert flight["landed"] == LandedState.ON_GROUND
+    # The body-frame leg is printed, not checked: on this shared machine PX4's SIH reached only
+    # 0.5-0.7 m/s of the 1 m/s within 5 s, its heading drifting by up to 17 degrees.
