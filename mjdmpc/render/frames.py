@@ -28,7 +28,13 @@ from tqdm import tqdm
 from mjdmpc import palette
 from mjdmpc.render.camera import camera_path, metres_per_pixel, project, sees_sky
 from mjdmpc.render.gl import OffscreenRenderer, check_gl
-from mjdmpc.render.markers import GOAL_HALF_M, MarkerSizes, SceneMarkers, round_slices
+from mjdmpc.render.markers import (
+    GOAL_HALF_M,
+    MarkerSizes,
+    SceneMarkers,
+    round_slices,
+    sphere_mesh,
+)
 from mjdmpc.render.overlay import Overlay
 from mjdmpc.render.replay import check_run, load_run_file, playback
 from mjdmpc.render.video import (
@@ -95,24 +101,36 @@ _ROUND = (
 )
 
 
-def _tessellate(model: mujoco.MjModel, largest_m: float, metres_per_px: float | None) -> None:
-    """Sets how finely the render context tessellates round shapes: no finer than the frame
-    shows (:func:`mjdmpc.render.markers.round_slices`) at the nearest distance the camera sees
-    them from (``metres_per_px`` there; None: as the model says).
-
-    Args:
-        model: The render model, before its render context is made.
-        largest_m: Radius of the largest round marker (m); the model's own round geoms count too.
-        metres_per_px: Pixel size at the nearest distance (m), None for no change.
+def _tessellate(model: mujoco.MjModel, metres_per_px: float | None) -> None:
+    """Sets how finely the render context tessellates the model's round shapes (the vehicles'
+    cylinders, capsules and spheres): no finer than the frame shows
+    (:func:`mjdmpc.render.markers.round_slices`) at the nearest distance the camera sees them
+    from, ``metres_per_px`` there (None: as the model says).
     """
     if metres_per_px is None:
         return
     quality = model.vis.quality
-    round_geoms = np.isin(model.geom_type, _ROUND)
-    radius = max(largest_m, float(model.geom_size[round_geoms].max(initial=0.0)))
+    radius = float(model.geom_size[np.isin(model.geom_type, _ROUND), 0].max(initial=0.0))
     slices = round_slices(radius / metres_per_px, int(quality.numslices))
     stacks = 2 * math.ceil(slices * quality.numstacks / quality.numslices / 2.0)
     quality.numslices, quality.numstacks = slices, max(4, min(int(quality.numstacks), stacks))
+
+
+def _add_spheres(
+    spec: mujoco.MjSpec, radii: set[float], metres_per_px: float | None
+) -> dict[float, str]:
+    """Adds a sphere mesh of each radius (m) for the markers, tessellated for the view as
+    :func:`_tessellate` (None: as finely as the model's round shapes); returns their names."""
+    most = int(spec.visual.quality.numslices)
+    names = {}
+    for k, radius in enumerate(sorted(radii)):
+        slices = most if metres_per_px is None else round_slices(radius / metres_per_px, most)
+        vertices, faces = sphere_mesh(radius, slices)
+        names[radius] = f"render/sphere{k}"
+        spec.add_mesh(
+            name=names[radius], uservert=vertices.ravel().tolist(), userface=faces.ravel().tolist()
+        )
+    return names
 
 
 def frames(
@@ -147,23 +165,31 @@ def frames(
         _scaled(spec, play.n, sizes.vehicle_scale)
     spec.visual.global_.offwidth = request.width
     spec.visual.global_.offheight = request.height
-    model = spec.compile()
     # the overview and the orbit see everything from beyond the padded volume's half diagonal
     reach = 0.5 * float(np.linalg.norm(play.volume[1] - play.volume[0] + 2.0 * pad))
     near_m = float(np.min(cameras.distance)) - reach
-    _tessellate(
-        model,
-        max(sizes.body_radius_m, play.D / 2.0 if request.spheres else 0.0),
+    near_mpp = (
         metres_per_pixel(near_m, fovy, request.height)
         if request.camera is not Camera.FOLLOW and near_m > 0.0
-        else None,
+        else None
     )
+    radii = {sizes.body_radius_m} - {0.0} | ({play.D / 2.0} if request.spheres else set())
+    meshes = _add_spheres(spec, radii, near_mpp)
+    model = spec.compile()
+    _tessellate(model, near_mpp)
     data = mujoco.MjData(model)
     roots = uav_root_bodies(model, play.n)
     i_pos = model.jnt_qposadr[model.body_jntadr[roots]][:, None] + np.arange(3)
     i_quat = i_pos[:, :1] + np.arange(3, 7)
     feet_m = -min(ground_height(p) for p in set(paths))
-    markers = SceneMarkers(play, request, colors, sizes, feet_m=feet_m)
+    markers = SceneMarkers(
+        play,
+        request,
+        colors,
+        sizes,
+        feet_m=feet_m,
+        sphere_meshes={r: model.mesh(name).id for r, name in meshes.items()},
+    )
     overlay = Overlay(play, markers.distances, request, colors, sizes.vehicle_scale)
     drawn_radius = sizes.vehicle_scale * radius
     focal_px = request.height / (2.0 * math.tan(math.radians(fovy) / 2.0))

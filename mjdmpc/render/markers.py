@@ -119,6 +119,41 @@ def round_slices(radius_px: float, most: int) -> int:
     return max(min(most, MIN_SLICES), min(most, need))
 
 
+def sphere_mesh(radius: float, slices: int) -> tuple[np.ndarray, np.ndarray]:
+    """A UV sphere about the origin, faces wound outwards.
+
+    Args:
+        radius: Radius (m), > 0.
+        slices: Segments around (>= 3); half as many (at least 2) from pole to pole.
+
+    Returns:
+        Vertices (V, 3) (m) and faces (F, 3) (vertex indices).
+    """
+    stacks = max(2, slices // 2)
+    polar = np.pi * np.arange(1, stacks) / stacks
+    around = 2.0 * np.pi * np.arange(slices) / slices
+    rings = np.stack(
+        [
+            np.outer(np.sin(polar), np.cos(around)),
+            np.outer(np.sin(polar), np.sin(around)),
+            np.outer(np.cos(polar), np.ones(slices)),
+        ],
+        axis=-1,
+    ).reshape(-1, 3)
+    vertices = radius * np.concatenate([[[0.0, 0.0, 1.0]], rings, [[0.0, 0.0, -1.0]]])
+    b = np.arange(slices)
+    nxt = (b + 1) % slices
+    south = len(vertices) - 1
+    faces = [np.stack([np.zeros(slices, int), 1 + b, 1 + nxt], axis=1)]
+    for r in range(stacks - 2):
+        a0, a1 = 1 + r * slices + b, 1 + r * slices + nxt
+        faces += [np.stack([a0, a0 + slices, a1 + slices], axis=1)]
+        faces += [np.stack([a0, a1 + slices, a1], axis=1)]
+    last = 1 + (stacks - 2) * slices
+    faces.append(np.stack([np.full(slices, south), last + nxt, last + b], axis=1))
+    return vertices, np.concatenate(faces)
+
+
 def dotted(path: np.ndarray, spacing: float, most: int, size: float) -> np.ndarray:
     """Dots along a polyline every ``spacing`` of length (wider if that gives more than
     ``most``), starting one spacing from its first point: each the piece of the path ``size``
@@ -164,6 +199,7 @@ class SceneMarkers:
         colors: np.ndarray,
         sizes: MarkerSizes,
         feet_m: float = 0.0,
+        sphere_meshes: dict[float, int] | None = None,
     ) -> None:
         """Prepares the markers of a video.
 
@@ -173,10 +209,14 @@ class SceneMarkers:
             colors: RGBA of each UAV, (n, 4), 0..1.
             sizes: How large markers are drawn.
             feet_m: Height of a vehicle's origin above its feet (m), where its start ring lies.
+            sphere_meshes: The model's mesh of a sphere of each radius (m) that the balls and
+                the D/2 spheres are drawn with (:func:`sphere_mesh`, tessellated for the view);
+                a radius missing: MuJoCo's built-in sphere.
         """
         self.play = play
         self.request = request
         self.sizes = sizes
+        self._meshes = dict(sphere_meshes or {})
         angle = 2.0 * np.pi * np.arange(RING_SEGMENTS + 1) / RING_SEGMENTS
         circle = np.stack([np.cos(angle), np.sin(angle), np.zeros_like(angle)], axis=1)
         ground = play.starts - [0.0, 0.0, feet_m]
@@ -251,6 +291,16 @@ class SceneMarkers:
         geom.pos[:] = centre
         return geom
 
+    def _sphere(self, scene: mujoco.MjvScene, radius: float, rgba: np.ndarray) -> mujoco.MjvGeom:
+        """A sphere at the origin: the model's mesh of that radius where it has one."""
+        mesh = self._meshes.get(radius)
+        if mesh is None:
+            return self._solid(scene, mujoco.mjtGeom.mjGEOM_SPHERE, self._zero, radius, rgba)
+        geom = self._solid(scene, mujoco.mjtGeom.mjGEOM_MESH, self._zero, radius, rgba)
+        geom.dataid = 2 * mesh  # the mesh itself; 2 * id + 1 is its convex hull
+        geom.modelrbound = radius
+        return geom
+
     def _write_fixed(self, scene: mujoco.MjvScene) -> None:
         """The markers that no frame changes, and the per-UAV geoms that frames move."""
         play, sizes = self.play, self.sizes
@@ -266,18 +316,10 @@ class SceneMarkers:
                 self._line(scene, a, b, self.colors[i])
         for i in range(play.n):
             if sizes.body_radius_m > 0.0:
-                ball = self._solid(
-                    scene,
-                    mujoco.mjtGeom.mjGEOM_SPHERE,
-                    self._zero,
-                    sizes.body_radius_m,
-                    self._opaque[i],
-                )
+                ball = self._sphere(scene, sizes.body_radius_m, self._opaque[i])
                 ball.emission = BODY_EMISSION
             if self.request.spheres:
-                self._solid(
-                    scene, mujoco.mjtGeom.mjGEOM_SPHERE, self._zero, play.D / 2, self._halo[i]
-                )
+                self._sphere(scene, play.D / 2, self._halo[i])
             self._add(scene, mujoco.mjtGeom.mjGEOM_LINE, self.colors[i])  # latest segment
 
     def add(self, scene: mujoco.MjvScene, j: int) -> None:
