@@ -1,0 +1,74 @@
+"""Where the distributed step's time goes: wall time of each part over a run's first steps.
+
+    python benchmarks/distributed_profile.py [--steps 60] [SCENARIO]   (default swap-200)
+
+Flies the scenario's first ``--steps`` control steps (safe preset, kinematic plant) with a
+timer around each part of the compiled path (the agents' batched solves, the team's views of
+its pairs, the IPOPT finishes and the building of their problems, the neighbour search, the
+predictions) and prints each part's total, its share of the steps' time and its calls; then the
+run's median step and peak resident memory (getrusage maxrss).
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import resource
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from controllers.mpc import distributed, neighbours  # noqa: E402
+from controllers.solvers import gauss_newton_native  # noqa: E402
+from mjdmpc import runner, scenario  # noqa: E402
+
+PARTS = (
+    (distributed.DistributedMPC, "step", "step (all of it)"),
+    (gauss_newton_native.NativeGaussNewton, "solve", "agents' batched solves (C)"),
+    (distributed.DistributedMPC, "_team_views", "team views of the pairs"),
+    (distributed.DistributedMPC, "_finish", "IPOPT finishes"),
+    (distributed.ProblemCache, "get", "  of which building problems"),
+    (neighbours, "neighbours_within", "neighbour search"),
+    (gauss_newton_native.NativeGaussNewton, "predict", "predictions (C)"),
+)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("scenario", nargs="?", default="swap-200")
+    ap.add_argument("--steps", type=int, default=60)
+    args = ap.parse_args()
+    total: dict[str, float] = collections.defaultdict(float)
+    calls: dict[str, int] = collections.defaultdict(int)
+
+    def timed(f, label):
+        def g(*a, **k):
+            t0 = time.perf_counter()
+            try:
+                return f(*a, **k)
+            finally:
+                total[label] += time.perf_counter() - t0
+                calls[label] += 1
+
+        return g
+
+    for owner, name, label in PARTS:
+        setattr(owner, name, timed(getattr(owner, name), label))
+    req = runner.RunRequest(scenario.load(args.scenario), runner.ControllerKind.DISTRIBUTED)
+    params, _ = req.parameters()
+    req = runner.RunRequest(req.scenario, req.controller, t_max=args.steps * params.T_c)
+    summary = runner.execute(req, progress=False).summary()
+    steps = total["step (all of it)"]
+    print(f"{args.scenario}, first {summary['steps']} steps: {steps:.1f} s in the steps")
+    for _, _, label in PARTS:
+        share = total[label] / steps if steps else 0.0
+        print(f"  {label:30} {total[label]:8.2f} s  {share:6.1%}  {calls[label]:6d} calls")
+    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
+    median = summary["step_time_s"]["median"] * 1e3
+    print(f"median step {median:.1f} ms; peak resident memory {rss:.0f} MiB")
+
+
+if __name__ == "__main__":
+    main()
