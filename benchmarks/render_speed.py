@@ -38,6 +38,7 @@ import time
 from pathlib import Path
 
 import mujoco
+import numpy as np
 
 REPO = Path(__file__).resolve().parents[1]
 
@@ -68,11 +69,26 @@ def child(args: argparse.Namespace) -> None:
     arrays, summary = load_run_file(args.child)
     gl.check_gl()
     spent, first = [0.0], []
+    shown: list[np.ndarray] = []  # the first and the latest frame (each frame a new array)
+    write = frames.VideoWriter.write
+
+    def keep(self, frame: np.ndarray) -> None:
+        shown[:] = [shown[0] if shown else frame, frame]
+        write(self, frame)
+
+    if args.dump:
+        frames.VideoWriter.write = keep
     mujoco.mjr_render = _timed(mujoco.mjr_render, spent, first)
     mujoco.mjr_readPixels = _timed(mujoco.mjr_readPixels, spent, [0.0])
     with tempfile.TemporaryDirectory() as folder:
+        extra = {} if args.antialias else {"antialias": False}
         request = VideoRequest(
-            Path(folder) / f"bench.{args.format}", width, height, args.fps, camera=args.camera
+            Path(folder) / f"bench.{args.format}",
+            width,
+            height,
+            args.fps,
+            camera=args.camera,
+            **extra,
         )
         children = resource.getrusage(resource.RUSAGE_CHILDREN)
         start, cpu = time.perf_counter(), time.process_time()
@@ -82,6 +98,9 @@ def child(args: argparse.Namespace) -> None:
         encoder = after.ru_utime + after.ru_stime - children.ru_utime - children.ru_stime
         size_kib = path.stat().st_size / 1024
     count = len(playback(arrays, summary, request).t)
+    if args.dump:
+        np.save(f"{args.dump}-first.npy", shown[0])
+        np.save(f"{args.dump}-last.npy", shown[-1])
     figures = {
         "frames": count,
         "wall_s": wall,
@@ -120,15 +139,38 @@ def _tree_of(revision: str, folder: Path) -> Path:
     return tree
 
 
-def _render(tree: Path, npz: Path, size: str, fps: float, args: argparse.Namespace) -> dict:
+def _render(
+    tree: Path,
+    antialias: bool,
+    npz: Path,
+    size: str,
+    fps: float,
+    args: argparse.Namespace,
+    dump: Path | None = None,
+) -> dict:
     command = [sys.executable, str(Path(__file__).resolve()), "--child", str(npz)]
+    command += ["--dump", str(dump)] if dump else []
     command += ["--size", size, "--fps", str(fps), "--format", args.format]
-    command += ["--camera", args.camera]
+    command += ["--camera", args.camera] + ([] if antialias else ["--no-antialias"])
     env = dict(os.environ, PYTHONPATH=str(tree))
     done = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
         raise RuntimeError(f"rendering with {tree} failed:\n{done.stderr}")
     return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def _differences(reference: Path, other: Path) -> str:
+    """How the first and last frames differ from the reference version's."""
+    parts = []
+    for which in ("first", "last"):
+        a = np.load(f"{reference}-{which}.npy").astype(int)
+        b = np.load(f"{other}-{which}.npy").astype(int)
+        worst = np.abs(a - b).max(axis=2)
+        parts.append(
+            f"{which} frame: mean abs. difference {np.abs(a - b).mean():.2f} of 255, "
+            f"{100 * (worst > 16).mean():.2f} % of pixels off by more than 16"
+        )
+    return "; ".join(parts)
 
 
 def _row(label: str, runs: list[dict]) -> str:
@@ -166,7 +208,14 @@ def main() -> None:
         "--against", metavar="REV", help="also time this git revision, alternating with the tree"
     )
     parser.add_argument("--rounds", type=int, default=3, help="renderings of each (default: 3)")
+    parser.add_argument(
+        "--no-antialias",
+        dest="antialias",
+        action="store_false",
+        help="also time the working tree with --no-antialias",
+    )
     parser.add_argument("--child", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--dump", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child is not None:
         child(args)
@@ -181,9 +230,11 @@ def main() -> None:
             parser.error(f"--cases: unknown case {case!r}")
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
-        trees = {"working tree": REPO}
+        trees = {"working tree": (REPO, True)}
         if args.against:
-            trees = {args.against: _tree_of(args.against, folder), **trees}
+            trees = {args.against: (_tree_of(args.against, folder), True), **trees}
+        if not args.antialias:
+            trees["working tree, --no-antialias"] = (REPO, False)
         runs = {}
         for case in cases:
             key = "paper-5" if case == "paper-5" else "swap-50"
@@ -207,14 +258,20 @@ def main() -> None:
                 npz, size, fps = runs["swap-50"], f"{w}x{h}", args.fleet_fps
                 label = f"swap-50 {size} @ {fps:g} fps"
             timed: dict[str, list[dict]] = {name: [] for name in trees}
-            for _ in range(args.rounds):
-                for name, tree in trees.items():
-                    timed[name].append(_render(tree, npz, size, fps, args))
+            dumps = {name: folder / f"frames-{k}" for k, name in enumerate(trees)}
+            for r in range(args.rounds):
+                for name, (tree, antialias) in trees.items():
+                    dump = dumps[name] if r == 0 else None
+                    timed[name].append(_render(tree, antialias, npz, size, fps, args, dump))
             for name in trees:
                 print(_row(f"{label} | {name}", timed[name]), flush=True)
             if args.against:
-                old, new = (statistics.median(r["wall_s"] for r in timed[n]) for n in trees)
-                print(f"| {label} | speed-up | {old / new:.2f}x | | | | | | | |", flush=True)
+                old, *new = (statistics.median(r["wall_s"] for r in timed[n]) for n in trees)
+                ups = ", ".join(f"{old / t:.2f}x" for t in new)
+                print(f"| {label} | wall time speed-up | {ups} | | | | | | | |", flush=True)
+                reference, *others = dumps.values()
+                for name, dump in zip(list(trees)[1:], others, strict=True):
+                    print(f"| {label} | {name}: {_differences(reference, dump)} |", flush=True)
 
 
 if __name__ == "__main__":

@@ -165,6 +165,8 @@ def frames(
         _scaled(spec, play.n, sizes.vehicle_scale)
     spec.visual.global_.offwidth = request.width
     spec.visual.global_.offheight = request.height
+    if not request.antialias:
+        spec.visual.quality.offsamples = 0
     # the overview and the orbit see everything from beyond the padded volume's half diagonal
     reach = 0.5 * float(np.linalg.norm(play.volume[1] - play.volume[0] + 2.0 * pad))
     near_m = float(np.min(cameras.distance)) - reach
@@ -290,13 +292,14 @@ _FLAGS = {
     "speed": "--speed",
     "camera": "--camera",
     "follow": "--follow",
+    "antialias": "--antialias",
 }
 """The option of :func:`add_video_arguments` that sets each field of :class:`VideoRequest`."""
 
 
 def add_video_arguments(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
     """Adds ``--video OUT --size WxH --fps --speed --camera --follow --spheres/--no-spheres
-    --predictions`` to ``parser``."""
+    --predictions --antialias/--no-antialias`` to ``parser``."""
     parser.add_argument(
         "--video",
         type=Path,
@@ -345,6 +348,13 @@ def add_video_arguments(parser: argparse.ArgumentParser, *, required: bool = Fal
         action="store_true",
         help="draw each agent's shared predicted positions as a dotted path ahead of it",
     )
+    parser.add_argument(
+        "--antialias",
+        action=argparse.BooleanOptionalAction,
+        default=True,
+        help="smooth edges by multisampling; off, software GL renders about twice as fast, "
+        "with stepped edges (default: on)",
+    )
 
 
 def video_request_from_args(
@@ -373,6 +383,7 @@ def video_request_from_args(
             args.follow,
             args.spheres,
             args.predictions,
+            args.antialias,
         )
         check_video_request(request, n_uavs)
     except VideoRequestError as e:

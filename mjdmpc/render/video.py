@@ -86,6 +86,9 @@ class VideoRequest:
     """Draw each UAV's D/2 sphere (faint; red when a pair is closer than D)."""
     predictions: bool = False
     """Draw each agent's shared predicted positions as a dotted path ahead of it."""
+    antialias: bool = True
+    """Smooth edges by multisampling (the model's ``offsamples``); off, software GL draws a
+    frame in about half the time, with stepped edges on lines and outlines."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "path", Path(self.path))
@@ -127,7 +130,7 @@ class VideoRequest:
             raise VideoRequestError(f"follow: expected a UAV number (1..n), got {self.follow!r}")
         if self.follow < 1:
             raise VideoRequestError(f"follow: expected a UAV number from 1, got {self.follow}")
-        for name in ("spheres", "predictions"):
+        for name in ("spheres", "predictions", "antialias"):
             value = getattr(self, name)
             if not isinstance(value, bool):
                 raise VideoRequestError(f"{name}: expected True or False, got {value!r}")
