@@ -180,9 +180,9 @@ def test_the_compiled_pair_rows_are_the_formulations_planes_bit_for_bit(right_ha
     own, other = shared[mine, : p.N_D], shared[theirs, : p.N_D]
     planes = formulation.pair_planes(own, other, change < 0, p)
     expected = np.concatenate([other + shift[mine][:, None, :], planes], axis=-1)
-    assert np.array_equal(rows, expected)
     np.testing.assert_array_equal(keep, _can_matter(expected, own, reach[mine], p))
     assert keep.any() and not keep.all()
+    assert np.array_equal(rows, expected[keep])
 
 
 def test_the_compiled_grid_search_equals_the_numpy_one():

@@ -446,7 +446,7 @@ class DistributedMPC:
         cand = np.flatnonzero(close)
         at = mine[cand]
         rows, keep = neighbours.pair_rows(shared, at, theirs[cand], change[cand], shift, reach, p)
-        return gauss_newton_native.PackedRows(rows[keep], np.bincount(at[keep], minlength=n)), yaw
+        return gauss_newton_native.PackedRows(rows, np.bincount(at[keep], minlength=n)), yaw
 
     def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:
         """IPOPT finishes a compiled solve that did not converge, from its last iterate. In a

@@ -166,7 +166,7 @@ def screen_library() -> ctypes.CDLL:
     lib.mjd_pair_rows.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, dp, lp, lp, dp, dp]
     lib.mjd_pair_rows.argtypes += [cp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
     lib.mjd_pair_rows.argtypes += [dp, ub]
-    lib.mjd_pair_rows.restype = None
+    lib.mjd_pair_rows.restype = ctypes.c_long
     lib.mjd_neighbours.argtypes = [ctypes.c_long, dp, ctypes.c_double, ctypes.c_double, lp, lp]
     lib.mjd_neighbours.argtypes += [ctypes.c_long]
     lib.mjd_neighbours.restype = ctypes.c_long
@@ -239,7 +239,8 @@ def pair_rows(
         reach: (n,) each agent's ``move_box_reach`` [m].
 
     Returns:
-        (M, N_D, 7) rows and (M,) bool: can matter.
+        (K, N_D, 7) the rows of the K pairs that can matter, in pair order, and (M,) bool:
+        which those are.
     """
     nd = params.N_D
     shared = np.ascontiguousarray(shared, dtype=float)
@@ -250,8 +251,8 @@ def pair_rows(
     shift = np.ascontiguousarray(shift, dtype=float)
     reach = np.ascontiguousarray(reach, dtype=float)
     m = len(at)
-    rows, keep = np.empty((m, nd, 7)), np.empty(m, dtype=np.uint8)
-    screen_library().mjd_pair_rows(
+    rows, keep = np.empty((m, nd, 7)), np.empty(m, dtype=np.uint8)  # only kept rows touched
+    kept = screen_library().mjd_pair_rows(
         m,
         shared.shape[1],
         nd,
@@ -268,4 +269,4 @@ def pair_rows(
         native.pointer(rows),
         native.pointer(keep, ctypes.c_ubyte),
     )
-    return rows, keep.view(bool)
+    return rows[:kept], keep.view(bool)

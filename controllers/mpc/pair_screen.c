@@ -38,12 +38,15 @@ void mjd_screen_pairs(long m, int horizon, int n_d, const double *x, const long 
      bias = right_hand / 2 (left_j - left_i) where the pair closes in (0 otherwise),
      b = n'(X_i,k + X_j,k) / 2 + D_s / 2,
    and keep[p]: whether some move within reach[i] of i's path can enter the plane or the
-   collision term at some step (distributed.py, _can_matter). */
-void mjd_pair_rows(long m, int horizon, int n_d, const double *x, const long *at,
+   collision term at some step (distributed.py, _can_matter). The kept pairs' rows are written
+   one after the other from rows[0] (pair order kept); returns how many were kept, so memory
+   is touched only for them. */
+long mjd_pair_rows(long m, int horizon, int n_d, const double *x, const long *at,
                    const long *theirs, const double *shift, const double *left,
                    const signed char *closes, double right_hand, double half_d_s, double d_eff,
                    const double *reach, double *rows, unsigned char *keep) {
   const double half_rh = 0.5 * right_hand;
+  long kept = 0;
   for (long p = 0; p < m; p++) {
     const long i = at[p], j = theirs[p];
     const double *a = x + 3 * (size_t)horizon * i, *b = x + 3 * (size_t)horizon * j;
@@ -55,7 +58,7 @@ void mjd_pair_rows(long m, int horizon, int n_d, const double *x, const long *at
     int matters = 0;
     for (int k = 0; k < n_d; k++) {
       const double *xi = a + 3 * k, *xj = b + 3 * k;
-      double *row = rows + 7 * ((size_t)n_d * p + k);
+      double *row = rows + 7 * ((size_t)n_d * kept + k); /* overwritten unless kept */
       double rel[3], n[3];
       for (int c = 0; c < 3; c++) {
         rel[c] = xi[c] - xj[c];
@@ -76,7 +79,9 @@ void mjd_pair_rows(long m, int horizon, int n_d, const double *x, const long *at
       if (c_plane < reach[i] || dist < d_eff + reach[i]) matters = 1;
     }
     keep[p] = matters;
+    kept += matters;
   }
+  return kept;
 }
 
 /* The neighbours of n points within radius (neighbours.neighbours_within): a uniform grid of

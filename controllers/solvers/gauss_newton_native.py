@@ -314,14 +314,14 @@ class NativeGaussNewton:
                     f"PackedRows.counts must be ({n},) summing to its {len(packed)} rows, "
                     f"got shape {counts.shape} summing to {counts.sum()}"
                 )
-            rows = [packed, np.zeros((1, nd, ROW))]
+            others = packed if len(packed) else np.zeros((1, nd, ROW))  # not copied
         else:
             rows = [_rows(o, nd, self.half_planes) for o in neighbours]
             counts = np.array([len(r) for r in rows], dtype=np.intc)
-            rows.append(np.zeros((1, nd, ROW)))
+            others = np.concatenate(rows + [np.zeros((1, nd, ROW))])  # one row at least
         offsets = np.zeros(n + 1, dtype=np.intc)
         np.cumsum(counts, out=offsets[1:])
-        others = np.ascontiguousarray(np.concatenate(rows), dtype=float)
+        others = np.ascontiguousarray(others, dtype=float)
         x = np.empty((n, 6))
         success, iterations = np.empty(n, dtype=np.intc), np.empty(n, dtype=np.intc)
         cost, violation, time_s = np.empty(n), np.empty(n), np.empty(n)
