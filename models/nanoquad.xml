@@ -7,6 +7,9 @@
   m = 0.030 kg, diagonal inertia (1.4e-5, 1.4e-5, 2.2e-5) kg m^2 about the origin.
   Thrust 0 to 0.6 N along body z (thrust-to-weight 2.04, hover 0.294 N); roll and pitch moments
   within +-1.5e-3 N m (angular acceleration 107 rad/s^2), yaw within +-3e-4 N m (13.6 rad/s^2).
+  Contacts: one massless collision cylinder "hull", radius 0.069 m (rotor hubs at 0.046 m plus
+  the 23 mm discs), from z = -0.015 m (the board stands 15 mm above the ground) to the top
+  of the discs.
   Visual meshes are the quadrotor's (python -m mjdmpc.sim.meshes), scaled to a 92 mm frame.
 -->
 <mujoco model="nanoquad">
@@ -14,7 +17,7 @@
 
   <default>
     <default class="collision">
-      <geom group="3" contype="1" conaffinity="1" rgba="0.5 0.5 0.5 1"/>
+      <geom group="3" contype="1" conaffinity="1" density="0" rgba="0.5 0.5 0.5 0.3"/>
     </default>
     <default class="visual">
       <geom group="2" contype="0" conaffinity="0" density="0"/>
@@ -35,11 +38,7 @@
     <body name="base">
       <freejoint name="root"/>
       <inertial pos="0 0 0" mass="0.03" diaginertia="1.4e-5 1.4e-5 2.2e-5"/>
-      <geom name="board" class="collision" type="box" size="0.015 0.015 0.004"/>
-      <geom name="foot_fr" class="collision" type="sphere" pos="0.0195 -0.0195 -0.012" size="0.003"/>
-      <geom name="foot_fl" class="collision" type="sphere" pos="0.0195 0.0195 -0.012" size="0.003"/>
-      <geom name="foot_rl" class="collision" type="sphere" pos="-0.0195 0.0195 -0.012" size="0.003"/>
-      <geom name="foot_rr" class="collision" type="sphere" pos="-0.0195 -0.0195 -0.012" size="0.003"/>
+      <geom name="hull" class="collision" type="cylinder" pos="0 0 -0.001" size="0.069 0.014"/>
       <geom name="shell" class="visual" type="mesh" mesh="body" material="livery"/>
       <geom name="arm_fr_visual" class="visual" type="mesh" mesh="arm" material="carbon" pos="0.01625 -0.01625 0" euler="0 0 -45"/>
       <geom name="rotor_fr_visual" class="visual" type="mesh" mesh="rotor" material="rotor" pos="0.0325 -0.0325 0.012"/>

@@ -1,5 +1,6 @@
 """MujocoPlant: Euler angles, the velocity-command mapping, flights, contacts, divergence."""
 
+import dataclasses
 import json
 
 import mujoco
@@ -7,14 +8,18 @@ import numpy as np
 import pytest
 
 from controllers import kinematics
+from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
+from mjdmpc.sim import physics_step
 from mjdmpc.sim.mujoco_plant import (
     Disturbances,
     MujocoPlant,
+    MujocoVehicles,
     SafetyBounds,
     SimulationUnstableError,
     quat_to_euler_zyx,
 )
 from mjdmpc.sim.plant import PlantStep
+from mjdmpc.sim.scene import build_scene
 
 T_C = 0.2
 
@@ -135,8 +140,7 @@ def test_mass_mismatch_and_motor_lag_edit_the_simulated_model_only():
     root = plant.model.body("uav0/base").id
     assert plant.model.body_subtreemass[root] == pytest.approx(1.25 * plant.vehicle.m)
     assert plant.vehicle.m == pytest.approx(1.2)
-    assert np.all(plant.model.actuator_dyntype == mujoco.mjtDyn.mjDYN_FILTEREXACT)
-    np.testing.assert_allclose(plant.model.actuator_dynprm[:, 0], 0.03)
+    np.testing.assert_allclose(plant.vehicles.groups[0].actuation.taus, 0.03)
     for _ in range(100):
         step = plant.step(np.zeros((1, 6)))
     K_i_z = plant.controller.gains.K_i_z
@@ -177,10 +181,16 @@ def test_uav_uav_contact_is_counted_and_ground_contact_is_not():
 def test_resting_on_the_ground_counts_no_uav_contact(two_uavs):
     two_uavs.reset()
     u = np.zeros((2, 6))
-    u[:, kinematics.W] = -0.5  # pressed onto the ground: the feet carry load
+    u[:, kinematics.W] = -0.5  # pressed onto the ground: the hulls carry load
     for _ in range(5):
         two_uavs.step(u)
-    assert two_uavs.data.ncon >= 8
+    model, data = two_uavs.model, two_uavs.data
+    ground = model.geom("ground").id
+    pairs = data.contact.geom[: data.ncon]
+    on_ground = pairs[(pairs == ground).any(axis=1)].max(axis=1)
+    owners = [model.body(model.geom_bodyid[g]).name.split("/")[0] for g in on_ground]
+    # a cylinder standing on a plane: MuJoCo gives three or four support points
+    assert owners.count("uav0") >= 3 and owners.count("uav1") >= 3
     assert not two_uavs.summary()["uav_collision"]
 
 
@@ -202,7 +212,8 @@ def test_nan_state_raises_with_mujocos_warning(tmp_path, monkeypatch):
     plant = MujocoPlant(np.array([[0.0, 0.0, 3.0], [4.0, 0.0, 3.0]]), np.zeros(2), T_C)
     plant.step(np.zeros((2, 6)))
     plant.data.qvel[plant.model.jnt_dofadr[1]] = np.nan
-    with pytest.raises(SimulationUnstableError, match=r"mjWARN_BADQVEL at t = 0.2\d* s .*uav1"):
+    # the first physics step carries the NaN into the pose, which MuJoCo checks first
+    with pytest.raises(SimulationUnstableError, match=r"mjWARN_BADQPOS at t = 0.2\d* s .*uav1"):
         plant.step(np.zeros((2, 6)))
 
 
@@ -264,4 +275,61 @@ def test_a_mixed_fleet_flies_each_vehicle_as_it_flies_alone():
     summary = mixed.summary()
     assert summary["vehicle"] == ["quadrotor", "hexarotor"]
     assert summary["vehicle_gains"]["hexarotor"]["c_d"] == pytest.approx(0.25 * 2.0 / 1.2)
-    assert len(mixed.vehicles.groups) == 2 and mixed.model.nu == 4 + 6
+    assert [g.vehicle.n_act for g in mixed.vehicles.groups] == [4, 6]
+
+
+@pytest.mark.parametrize(("vehicle", "motor_tau"), [("quadrotor", 0.03), ("nanoquad", 0.0)])
+def test_actuator_wrenches_fly_as_mujocos_own_site_actuators(vehicle, motor_tau):
+    """The plant's scene has no actuators; the wrench it applies per physics step gives the
+    trajectory MuJoCo's site actuators (and their filterexact lag) give, to rounding."""
+    starts, yaws = np.array([[0.0, 0.0, 3.0], [3.0, 0.0, 3.0]]), np.array([0.3, -1.0])
+    rates = LoopRates(dt=0.0025, f_inner=100.0, T_c=0.01)
+    dist = Disturbances(c_d=0.0, motor_tau=motor_tau)
+    fleet = MujocoVehicles(starts, yaws, rates, model_path=vehicle, disturbances=dist)
+    spec = build_scene(fleet.entries[0].path, starts, yaws, timestep=rates.dt)
+    for actuator in spec.actuators if motor_tau else ():
+        actuator.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
+        actuator.dynprm[0] = motor_tau
+    reference = spec.compile()
+    data = mujoco.MjData(reference)
+    mujoco.mj_forward(reference, data)
+    v, group = fleet.vehicle, fleet.groups[0]
+    rng = np.random.default_rng(3)
+    for _ in range(60):
+        ctrl = v.ctrl_min + (v.ctrl_max - v.ctrl_min) * rng.uniform(0.35, 0.65, (2, v.n_act))
+        group.actuation.set_ctrl(ctrl)
+        fleet._fly(fleet.rotations)  # the loops bypassed: both fly the same controls
+        fleet._R, fleet._twist = fleet._measure()
+        data.ctrl[:] = ctrl.ravel()
+        mujoco.mj_step(reference, data, rates.n_physics)
+    assert fleet.model.nu == 0 and np.abs(data.qvel).max() > 0.5  # it moved
+    np.testing.assert_allclose(fleet.data.qpos, data.qpos, atol=1e-10)
+    np.testing.assert_allclose(fleet.data.qvel, data.qvel, atol=1e-9)
+
+
+def test_physics_step_is_chosen_from_the_fastest_loop_and_lag():
+    """h = T / ceil(T / h_max) with h_max = 2 * 0.025 rad / omega_fast (and half the contact
+    time constant): the quadrotor's 20 1/s rate loop gives 2.5 ms, a 30 ms motor lag 10/7 ms,
+    a cascade slowed to s = 0.25 (its vertical velocity gain, 5 1/s, the fastest) 10 ms."""
+    quad = VelocityLoopGains()
+    slow = dataclasses.replace(
+        quad, K_omega_xy=5.0, K_omega_z=5.0, K_R=2.0, K_yaw=0.5, K_v_xy=0.875
+    )
+    assert physics_step.fastest_rate([quad]) == 20.0
+    assert physics_step.from_dynamics(20.0, 0.01) == pytest.approx(0.0025)
+    assert physics_step.from_dynamics(physics_step.fastest_rate([quad], [0.03]), 0.01) == (
+        pytest.approx(0.01 / 7)
+    )
+    assert physics_step.fastest_rate([slow]) == 5.0  # K_v_z
+    assert physics_step.from_dynamics(5.0, 0.01) == pytest.approx(0.01)
+    assert physics_step.from_dynamics(1.0, 0.01, tau_contact=0.01) == pytest.approx(0.005)
+    for omega in (3.0, 7.0, 20.0, 33.3, 80.0):
+        h = physics_step.from_dynamics(omega, 0.01)
+        assert omega * h / 2.0 <= physics_step.PHASE_ERROR_MAX + 1e-12
+        assert round(0.01 / h) * h == pytest.approx(0.01)
+    plant = MujocoPlant(np.zeros((1, 3)), np.zeros(1), T_C)
+    assert plant.rates.dt == pytest.approx(0.0025) and plant.rates.n_physics == 4
+    lagged = MujocoPlant(
+        np.zeros((1, 3)), np.zeros(1), T_C, disturbances=Disturbances(motor_tau=0.03)
+    )
+    assert lagged.rates.dt == pytest.approx(0.01 / 7) and lagged.rates.n_physics == 7

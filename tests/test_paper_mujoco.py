@@ -16,6 +16,26 @@ from mjdmpc.runner import ControllerKind, RunRequest
 
 CASES = [(n, c) for n in (2, 3, 4, 5) for c in ("centralized", "distributed")]
 
+REFERENCE = {
+    (2, "centralized"): (12.51, 2.134),
+    (2, "distributed"): (13.30, 2.168),
+    (3, "centralized"): (13.50, 2.104),
+    (3, "distributed"): (14.38, 2.152),
+    (4, "centralized"): (13.33, 2.095),
+    (4, "distributed"): (14.13, 2.357),
+    (5, "centralized"): (13.63, 2.168),
+    (5, "distributed"): (16.63, 2.351),
+}
+"""Flight time (s) and smallest separation (m) of each case on the plant as it was before one
+collision cylinder per vehicle, the actuators' wrench applied by the plant and the physics step
+chosen from the loops (four feet, MuJoCo's site actuators, a fixed 2.5 ms)."""
+FLIGHT_SPREAD_S = 2.2
+"""The largest spread of one case's flight time on that plant when only the physics step
+(2.5 or 1.25 ms) or the starts (moved by 1 mm, three seeds) changed: paper-5 centralized,
+13.30 to 15.50 s (docs/mujoco.md)."""
+SEPARATION_SPREAD_M = 0.135
+"""The same for the smallest separation: paper-5 centralized, 2.033 to 2.168 m."""
+
 
 @functools.cache
 def summary(n: int, controller: str, plant: str) -> dict:
@@ -62,3 +82,6 @@ def test_every_uav_arrives_on_mujoco_without_contact(n, controller):
     assert s["min_separation_m"] >= 2.0
     assert s["bound_violations"] == 0
     assert s["plant_summary"]["tilt_max_deg"] < 35.0
+    flight, separation = REFERENCE[(n, controller)]
+    assert abs(s["flight_time_s"] - flight) <= FLIGHT_SPREAD_S
+    assert abs(s["min_separation_m"] - separation) <= SEPARATION_SPREAD_M

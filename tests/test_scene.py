@@ -29,6 +29,58 @@ def test_ground_is_where_the_feet_rest_with_the_origin_at_zero():
     assert ground_height() < -0.05
 
 
+@pytest.mark.parametrize("name", ["quadrotor", "hexarotor", "nanoquad"])
+def test_one_collision_cylinder_encloses_each_built_in_vehicle(name):
+    """The hull is the vehicle's only colliding geom, carries no mass, and holds every other geom
+    (their bounding boxes, level at the origin): a contact of two vehicles is reported no later
+    than their parts would touch."""
+    model = mujoco.MjModel.from_xml_path(str(MODEL_PATH.parent / f"{name}.xml"))
+    data = mujoco.MjData(model)
+    mujoco.mj_kinematics(model, data)
+    colliding = np.flatnonzero((model.geom_contype != 0) | (model.geom_conaffinity != 0))
+    hull = model.geom("hull")
+    assert colliding.tolist() == [hull.id]
+    assert hull.type[0] == mujoco.mjtGeom.mjGEOM_CYLINDER
+    radius, half = hull.size[0], hull.size[1]
+    for g in range(model.ngeom):
+        if g == hull.id:
+            continue
+        R, centre = data.geom_xmat[g].reshape(3, 3), data.geom_xpos[g]
+        if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_MESH:  # its vertices, exactly
+            mesh = model.geom_dataid[g]
+            start, count = model.mesh_vertadr[mesh], model.mesh_vertnum[mesh]
+            points = centre + model.mesh_vert[start : start + count] @ R.T
+            reach = np.hypot(points[:, 0], points[:, 1]).max()
+            low, high = points[:, 2].min(), points[:, 2].max()
+        else:  # its bounding box, a disc's exact reach for the level cylinders
+            centre = centre + R @ model.geom_aabb[g, :3]
+            extent = np.abs(R) @ model.geom_aabb[g, 3:]
+            if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_CYLINDER and abs(R[2, 2]) > 0.999:
+                reach = np.hypot(*centre[:2]) + model.geom_size[g, 0]
+            else:
+                corners = centre[:2] + extent[:2] * np.array([[1, 1], [1, -1], [-1, 1], [-1, -1]])
+                reach = np.hypot(corners[:, 0], corners[:, 1]).max()
+            low, high = centre[2] - extent[2], centre[2] + extent[2]
+        assert reach <= radius + 1e-3, model.geom(g).name
+        assert hull.pos[2] - half - 1e-9 <= low and high <= hull.pos[2] + half + 1e-3
+    assert ground_height(MODEL_PATH.parent / f"{name}.xml") == pytest.approx(hull.pos[2] - half)
+
+
+def test_the_physics_scene_keeps_mass_inertia_and_contacts_without_visuals_or_actuators():
+    yaws = np.array([0.2, -0.4])
+    full = compile_scene(MODEL_PATH, PAPER_STARTS[:2], yaws)
+    lean = compile_scene(MODEL_PATH, PAPER_STARTS[:2], yaws, physics_only=True)
+    roots_full, roots_lean = uav_root_bodies(full, 2), uav_root_bodies(lean, 2)
+    np.testing.assert_allclose(lean.body_mass[roots_lean], full.body_mass[roots_full])
+    np.testing.assert_allclose(lean.body_inertia[roots_lean], full.body_inertia[roots_full])
+    np.testing.assert_allclose(lean.body_ipos[roots_lean], full.body_ipos[roots_full], atol=1e-12)
+    np.testing.assert_allclose(lean.qpos0, full.qpos0)
+    assert lean.nu == 0 and full.nu == 8
+    vehicle_geoms = [lean.geom(g).name for g in range(lean.ngeom) if lean.geom_bodyid[g] != 0]
+    assert vehicle_geoms == ["uav0/hull", "uav1/hull"]
+    assert lean.geom("ground").pos[2] == pytest.approx(ground_height())
+
+
 @pytest.mark.parametrize("n", [2, 5])
 def test_scene_has_prefixed_vehicles_with_distinct_colours(n):
     yaws = np.linspace(0.0, 1.0, n)
@@ -66,7 +118,7 @@ def test_vehicles_stand_on_the_ground_without_exploding():
     assert np.max(np.abs(data.qvel)) < 1e-2
     ground = model.geom("ground").id
     touching = data.contact.geom[: data.ncon]
-    assert data.ncon >= 5 * 4  # every foot
+    assert data.ncon >= 5 * 3  # each hull stands on three or four points
     assert np.all((touching == ground).any(axis=1))  # only ground contacts, no UAV-UAV ones
 
 

@@ -187,6 +187,8 @@ def test_a_timestep_override_is_reported(folder, caplog):
     caplog.clear()
     with caplog.at_level("WARNING"):
         plant = MujocoPlant(np.zeros((1, 3)), np.zeros(1), 0.2, model_path=odd)
+    # its rate loop, K_omega = 16 1/s (s_rp = 0.80), allows 2 * 0.025 / 16 = 3.1 ms: 2.5 ms
+    assert plant.vehicles.controller.gains.K_omega_xy == pytest.approx(16.0, rel=0.01)
     assert plant.rates.dt == 0.0025
     assert "timestep 0.003 s overridden by 0.0025 s" in caplog.text
 
@@ -213,7 +215,7 @@ def test_weak_authority_is_refused_with_numbers_and_derived_limits_fly_it(folder
     [
         (
             QUAD_X2_PUBLISHED_YAW,
-            r"vehicle 'uav0/x2': its actuators \(uav0/thrust1, .*thrust4\) cannot produce "
+            r"x-broken.xml: vehicle 'x2': its actuators \(thrust1, .*thrust4\) cannot produce "
             r"roll torque, yaw torque",
         ),
         (NANO_PUBLISHED, r"vehicle 'x-cf2-published' cannot follow the MPC's limits"),

@@ -31,23 +31,21 @@ import numpy as np
 from controllers import kinematics
 from controllers.parameters import VehicleLimits
 from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
-from mjdmpc.sim import vehicle_limits, vehicles
+from mjdmpc.sim import physics_step, vehicle_limits, vehicles
+from mjdmpc.sim.actuation import fleet_lags
 from mjdmpc.sim.mujoco_vehicles import (
-    DEFAULT_DT,
     Disturbances,
     FleetOutput,
     MujocoVehicles,
     SafetyBounds,
     SimulationUnstableError,
-    resolve_timestep,
 )
 from mjdmpc.sim.plant import PlantStep
-from mjdmpc.sim.scene import MODEL_PATH
+from mjdmpc.sim.scene import MODEL_PATH, compile_vehicle
 
 logger = logging.getLogger(__name__)
 
 __all__ = [
-    "DEFAULT_DT",
     "Disturbances",
     "FleetOutput",
     "MujocoPlant",
@@ -79,6 +77,25 @@ def quat_to_euler_zyx(quat: np.ndarray) -> np.ndarray:
         np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)),
     )
     return np.stack([phi, np.arcsin(sin_theta), psi], axis=-1)
+
+
+def _fastest_rate(
+    entries: Sequence[vehicles.VehicleEntry],
+    f_inner: float,
+    gains: VelocityLoopGains | None,
+    disturbances: Disturbances | None,
+) -> float:
+    """The fastest dynamics of the fleet's loops and actuators (1/s, see
+    :func:`mjdmpc.sim.physics_step.fastest_rate`)."""
+    T = 1.0 / f_inner
+    rates = LoopRates(dt=T, f_inner=f_inner, T_c=T)
+    chosen, models = [], []
+    for entry in dict.fromkeys(entries):
+        vehicle, tuning = vehicles.tuning_of(entry, rates)
+        chosen.append(gains or tuning.gains)
+        models.append((compile_vehicle(entry.path)[0], vehicle))
+    motor_tau = 0.0 if disturbances is None else disturbances.motor_tau
+    return physics_step.fastest_rate(chosen, fleet_lags(models, motor_tau))
 
 
 class MujocoPlant:
@@ -116,7 +133,8 @@ class MujocoPlant:
             gains: Velocity-loop gains for every vehicle; None: each vehicle's own (explicit or
                 derived from its model).
             dt: Physics time step (s); None: the model's own where it divides the loop period,
-                else 2.5 ms (an override is logged).
+                else the step chosen from the loops' gains and the actuators' lags
+                (:mod:`mjdmpc.sim.physics_step`; an override is logged).
             f_inner: Velocity-loop rate (Hz).
             disturbances: Wind, gusts, drag, mass mismatch, motor lag.
             bounds: Divergence bounds.
@@ -131,8 +149,10 @@ class MujocoPlant:
             UnflyableModelError: the model cannot fly.
             VehicleLimitsError: ``limits`` ask more than a vehicle can follow.
         """
-        paths = [e.path for e in vehicles.fleet(model_path, len(starts))]
-        dt = resolve_timestep(paths, f_inner, dt)
+        entries = vehicles.fleet(model_path, len(starts))
+        paths = [e.path for e in entries]
+        omega_fast = _fastest_rate(entries, f_inner, gains, disturbances)
+        dt = physics_step.resolve(paths, f_inner, dt, omega_fast)
         self.rates = LoopRates(dt=dt, f_inner=f_inner, T_c=T_c)
         self.T_c = self.rates.T_c
         self.vehicles = MujocoVehicles(

@@ -27,16 +27,14 @@ from controllers.vehicle.velocity_loops import (
     VelocityLoopGains,
 )
 from mjdmpc.sim import vehicle_limits, vehicles
+from mjdmpc.sim.actuation import FleetActuation, world_force
 from mjdmpc.sim.scene import (
     MODEL_PATH,
     build_scene,
-    stated_timestep,
+    compile_vehicle,
     uav_prefix,
     uav_root_bodies,
 )
-
-DEFAULT_DT = 0.0025
-"""Physics step when neither the caller nor the vehicle model states one (s)."""
 
 M_REF = vehicles.M_REF
 """Mass of the reference quadrotor, for which ``Disturbances.c_d`` is stated (kg)."""
@@ -132,36 +130,8 @@ class VehicleGroup:
     """The loops of these k vehicles."""
     c_d: float
     """Still-air drag coefficient of each of them (N s/m)."""
-
-
-def resolve_timestep(paths: Sequence[Path], f_inner: float, dt: float | None) -> float:
-    """The physics step: ``dt`` if given, else the first model's when it divides the loop
-    period, else :data:`DEFAULT_DT`; a model's own step that is not used is logged once, with
-    the reason."""
-    stated = stated_timestep(paths[0])
-    T_inner = 1.0 / f_inner
-    if dt is None:
-        if stated is not None:
-            ratio = T_inner / stated
-            if ratio >= 1.0 - 1e-9 and abs(ratio - round(ratio)) <= 1e-9 * ratio:
-                return stated
-            logger.warning(
-                "%s: timestep %g s overridden by %g s: the %g Hz velocity loops need a whole "
-                "number of physics steps per period",
-                paths[0].name,
-                stated,
-                DEFAULT_DT,
-                f_inner,
-            )
-        return DEFAULT_DT
-    if stated is not None and stated != dt:
-        logger.warning(
-            "%s: timestep %g s overridden by the requested physics step %g s",
-            paths[0].name,
-            stated,
-            dt,
-        )
-    return dt
+    actuation: FleetActuation
+    """Their actuators, applied as wrenches on the root bodies."""
 
 
 class MujocoVehicles:
@@ -220,35 +190,28 @@ class MujocoVehicles:
         self.n = len(starts)
         entries = vehicles.fleet(model_path, self.n)
         paths = [e.path for e in entries]
-        spec = build_scene(paths, starts, yaws, colors, timestep=rates.dt)
-
-        nominal = spec.compile()
-        roots = uav_root_bodies(nominal, self.n)
-        models = []
-        for path, root in zip(paths, roots, strict=True):
-            try:
-                models.append(VehicleModel.from_mujoco(nominal, nominal.body(root).name))
-            except UnflyableModelError as e:
-                raise UnflyableModelError(f"{path.name}: {e}") from None
+        spec = build_scene(paths, starts, yaws, colors, timestep=rates.dt, physics_only=True)
+        g = -float(spec.option.gravity[2])
         self._apply_disturbances(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
-        self.groups = self._make_groups(entries, models, gains)
+        self.groups = self._make_groups(entries, g, gains)
         self.vehicle = self.groups[0].vehicle
         self.controller = self.groups[0].controller
         self.entries = tuple(entries)
 
         m = self.model
+        roots = uav_root_bodies(m, self.n)
         joints = m.body_jntadr[roots]
         qadr, vadr = m.jnt_qposadr[joints], m.jnt_dofadr[joints]
         self._roots = roots
         self._i_pos = qadr[:, None] + np.arange(3)
         self._i_quat = qadr[:, None] + np.arange(3, 7)
         self._i_twist = vadr[:, None] + np.arange(6)
-        self._i_ctrl = [np.array([models[i].actuator_ids for i in g.uavs]) for g in self.groups]
         self._c_d = np.zeros((self.n, 1))
-        for g in self.groups:
-            self._c_d[g.uavs] = g.c_d
+        for group in self.groups:
+            self._c_d[group.uavs] = group.c_d
+        self._lagged = any(group.actuation.lagged for group in self.groups)
         uav_of_root = np.full(m.nbody, -1)
         uav_of_root[roots] = np.arange(self.n)
         self._geom_uav = uav_of_root[m.body_rootid[m.geom_bodyid]]
@@ -257,25 +220,28 @@ class MujocoVehicles:
     def _make_groups(
         self,
         entries: Sequence[vehicles.VehicleEntry],
-        models: Sequence[VehicleModel],
+        g: float,
         gains: VelocityLoopGains | None,
     ) -> tuple[VehicleGroup, ...]:
+        """One group per vehicle model; its nominal model is read from the model alone, with
+        the scene's gravity (a mixed fleet flies in the first model's options)."""
         groups = []
         for path in dict.fromkeys(e.path for e in entries):
             uavs = np.array([i for i, e in enumerate(entries) if e.path == path])
-            vehicle = models[uavs[0]]
-            for i in uavs[1:]:
-                other = models[i]
-                same = all(
-                    np.allclose(getattr(other, f), getattr(vehicle, f))
-                    for f in ("m", "J", "r_com", "B", "ctrl_min", "ctrl_max")
-                )
-                if not same:
-                    raise ValueError(f"the loops assume identical vehicles; {other.name} differs")
+            alone, body = compile_vehicle(path)
+            try:
+                vehicle = VehicleModel.from_mujoco(alone, alone.body(body).name)
+                if vehicle.g != g:
+                    vehicle = dataclasses.replace(vehicle, g=g)
+            except UnflyableModelError as e:
+                raise UnflyableModelError(f"{path.name}: {e}") from None
             entry = entries[uavs[0]]
             tuning = derive_gains(vehicle, self.rates)
             chosen = gains or entry.gains or tuning.gains
             c_d = self.disturbances.c_d * vehicle.m / M_REF
+            actuation = FleetActuation(
+                alone, vehicle, len(uavs), self.rates.dt, self.disturbances.motor_tau
+            )
             groups.append(
                 VehicleGroup(
                     entry=entry,
@@ -284,6 +250,7 @@ class MujocoVehicles:
                     tuning=tuning,
                     controller=VelocityLoopController(vehicle, len(uavs), chosen, self.rates),
                     c_d=c_d,
+                    actuation=actuation,
                 )
             )
         return tuple(groups)
@@ -302,7 +269,8 @@ class MujocoVehicles:
         ]
 
     def _apply_disturbances(self, spec: mujoco.MjSpec) -> None:
-        """Edit the simulated spec (never the nominal model): inertial scale, actuator lag."""
+        """Edit the simulated spec (never the nominal model): inertial scale. (The motor lag
+        acts in :class:`mjdmpc.sim.actuation.FleetActuation`.)"""
         dist = self.disturbances
         if dist.mass_scale != 1.0:
             for body in spec.bodies:
@@ -310,10 +278,6 @@ class MujocoVehicles:
                     spec.adopt_inertial(body)
                     body.mass *= dist.mass_scale
                     body.inertia = body.inertia * dist.mass_scale
-        if dist.motor_tau > 0.0:
-            for actuator in spec.actuators:
-                actuator.dyntype = mujoco.mjtDyn.mjDYN_FILTEREXACT
-                actuator.dynprm[0] = dist.motor_tau
 
     def reset(self) -> None:
         """Vehicles at rest at their start poses, loops and counters cleared, t = 0."""
@@ -322,6 +286,7 @@ class MujocoVehicles:
         self._R, self._twist = self._measure()
         for g in self.groups:
             g.controller.reset(self._R[g.uavs])
+            g.actuation.reset()
         self.t = 0.0
         dist = self.disturbances
         self._wind = np.asarray(dist.wind, dtype=float)
@@ -368,21 +333,20 @@ class MujocoVehicles:
         T, v = self.rates.T_inner, twist[:, :3]
         if len(self.groups) == 1:
             one = self.controller.update(R, v, twist[:, 3:], v_cmd, psi_dot_cmd)
-            d.ctrl[self._i_ctrl[0]] = one.ctrl
+            self.groups[0].actuation.set_ctrl(one.ctrl)
             out = FleetOutput(one.a_cmd, one.accel_limited, one.allocation.saturated)
         else:
             out = FleetOutput(np.empty((self.n, 3)), np.empty(self.n, bool), np.empty(self.n, bool))
-            for g, i_ctrl in zip(self.groups, self._i_ctrl, strict=True):
+            for g in self.groups:
                 k = g.uavs
                 part = g.controller.update(R[k], v[k], twist[k, 3:], v_cmd[k], psi_dot_cmd[k])
-                d.ctrl[i_ctrl] = part.ctrl
+                g.actuation.set_ctrl(part.ctrl)
                 out.a_cmd[k] = part.a_cmd
                 out.accel_limited[k] = part.accel_limited
                 out.saturated[k] = part.allocation.saturated
         if self.disturbances.c_d > 0.0:
             d.xfrc_applied[self._roots, :3] = self._c_d * (self._air(T) - v)
-        mujoco.mj_step(self.model, d, self.rates.n_physics)
-        mujoco.mj_kinematics(self.model, d)
+        self._fly(R)
         self.t += T
         self._saturation_time += T * out.saturated
         self._R, self._twist = self._measure()
@@ -390,6 +354,31 @@ class MujocoVehicles:
         if d.ncon:
             self._record_contacts()
         return out
+
+    def _fly(self, R: np.ndarray) -> None:
+        """Step the physics over one loop period under the held controls.
+
+        Each physics step is ``mj_step2`` after the actuators' wrench is set on the free joints
+        with that step's attitude (:mod:`mjdmpc.sim.actuation`); ``mj_step1`` after it computes
+        the positions, contacts and velocities of the new state (the next step's first half and
+        this period's measurement), so ``data``'s kinematics are current between periods.
+        """
+        m, d, roots = self.model, self.data, self._roots
+        i_force, i_torque = self._i_twist[:, :3], self._i_twist[:, 3:]
+        single = self.groups[0].actuation if len(self.groups) == 1 else None
+        body = np.empty((self.n, 6))
+        for j in range(self.rates.n_physics):
+            if j > 0:
+                R = d.xmat[roots].reshape(-1, 3, 3)
+            if single is not None:
+                body = single.body_wrench()
+            else:
+                for g in self.groups:
+                    body[g.uavs] = g.actuation.body_wrench()
+            d.qfrc_applied[i_force] = world_force(R, body[:, :3])
+            d.qfrc_applied[i_torque] = body[:, 3:]
+            mujoco.mj_step2(m, d)
+            mujoco.mj_step1(m, d)
 
     def _measure(self) -> tuple[np.ndarray, np.ndarray]:
         """Body-to-world rotations (n, 3, 3) and [world linear velocity, body angular velocity]
@@ -446,15 +435,16 @@ class MujocoVehicles:
                 )
 
     def _warning_subject(self, kind: int, info: int) -> str:
-        """Which vehicle a MuJoCo warning's ``lastinfo`` (a dof index for bad qpos/qvel/qacc)
-        points at."""
-        dof_warnings = (
-            mujoco.mjtWarning.mjWARN_BADQPOS,
-            mujoco.mjtWarning.mjWARN_BADQVEL,
-            mujoco.mjtWarning.mjWARN_BADQACC,
-        )
-        if kind in {int(w) for w in dof_warnings} and 0 <= info < self.model.nv:
-            uav = self._uav_of_body(self.model.dof_bodyid[info])
+        """Which vehicle a MuJoCo warning's ``lastinfo`` points at: a qpos index for bad qpos,
+        a dof index for bad qvel and qacc."""
+        m = self.model
+        if kind == int(mujoco.mjtWarning.mjWARN_BADQPOS) and 0 <= info < m.nq:
+            joint = int(np.searchsorted(m.jnt_qposadr, info, side="right")) - 1
+            uav = self._uav_of_body(m.jnt_bodyid[joint])
+            return f"qpos {info}, uav{uav}" if uav >= 0 else f"qpos {info}"
+        dof_warnings = (mujoco.mjtWarning.mjWARN_BADQVEL, mujoco.mjtWarning.mjWARN_BADQACC)
+        if kind in {int(w) for w in dof_warnings} and 0 <= info < m.nv:
+            uav = self._uav_of_body(m.dof_bodyid[info])
             return f"dof {info}, uav{uav}" if uav >= 0 else f"dof {info}"
         return f"info {info}"
 

@@ -246,6 +246,7 @@ def build_scene(
     colors: np.ndarray | None = None,
     *,
     timestep: float | None = 0.0025,
+    physics_only: bool = False,
 ) -> mujoco.MjSpec:
     """Scene spec with one vehicle per start pose.
 
@@ -256,6 +257,9 @@ def build_scene(
         yaws: Start yaw angles about world z, (n,) (rad).
         colors: RGBA per vehicle, (n, 4); defaults to :func:`mjdmpc.palette.colors`.
         timestep: Physics time step (s); None keeps the first model's.
+        physics_only: Leave out what the simulation does not use (:func:`physics_template`):
+            each vehicle keeps its bodies, joints, inertia and colliding geoms, and none of
+            its visual geoms, materials or actuators. For a plant, never for drawing.
 
     Returns:
         The uncompiled scene; vehicle ``i``'s names carry the prefix ``uav{i}/``. Its options
@@ -279,7 +283,8 @@ def build_scene(
     if timestep is not None and not (math.isfinite(timestep) and timestep > 0.0):
         raise ValueError(f"timestep must be positive, got {timestep}")
 
-    templates = {p: load_vehicle_spec(p) for p in dict.fromkeys(paths)}
+    load = physics_template if physics_only else load_vehicle_spec
+    templates = {p: load(p) for p in dict.fromkeys(paths)}
     spec = mujoco.MjSpec()
     spec.modelname = "mjdmpc_scene"
     first = templates[paths[0]]
@@ -296,7 +301,33 @@ def build_scene(
         for name in OPTION_FIELDS:  # the scene's options win without a conflict warning
             setattr(template.option, name, getattr(spec.option, name))
         spec.attach(template, prefix=uav_prefix(i), frame=frame)
-        _tint(spec, uav_prefix(i), colors[i])
+        if not physics_only:
+            _tint(spec, uav_prefix(i), colors[i])
+    return spec
+
+
+def physics_template(model_path: Path | str) -> mujoco.MjSpec:
+    """The vehicle as the physics sees it: :func:`load_vehicle_spec` less its visual elements
+    and its actuators.
+
+    Geoms that collide with nothing and are referenced by nothing go, with the materials,
+    textures and unused meshes (MuJoCo's ``discard_visual``; a body whose inertia came from
+    such geoms keeps it as an explicit inertial, so mass and inertia are unchanged). The
+    actuators go too: :mod:`mjdmpc.sim.actuation` applies their wrench (a site actuator costs
+    each physics step a Jacobian over all of the scene's degrees of freedom). Each of those
+    geoms costs the physics a pose per step: at 100 quadrotors the visual and mass geoms
+    alone took seven times the time of the rest of the step.
+
+    Raises:
+        VehicleFileError: as :func:`load_vehicle_spec`.
+    """
+    spec = load_vehicle_spec(model_path)
+    try:
+        spec.discard_visual()
+    except ValueError as e:
+        raise VehicleFileError(f"vehicle model {str(model_path)!r}: {_one_line(e)}") from None
+    for actuator in list(spec.actuators):
+        spec.delete(actuator)
     return spec
 
 
@@ -321,9 +352,13 @@ def compile_scene(
     colors: np.ndarray | None = None,
     *,
     timestep: float | None = 0.0025,
+    physics_only: bool = False,
 ) -> mujoco.MjModel:
     """Compiled :func:`build_scene`."""
-    return build_scene(model_path, starts, yaws, colors, timestep=timestep).compile()
+    spec = build_scene(
+        model_path, starts, yaws, colors, timestep=timestep, physics_only=physics_only
+    )
+    return spec.compile()
 
 
 def uav_root_bodies(model: mujoco.MjModel, n: int) -> np.ndarray:

@@ -14,7 +14,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 from controllers.parameters import VehicleLimits
-from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.model import UnflyableModelError, VehicleModel
 from controllers.vehicle.tuning import Tuning, derive_gains
 from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
 from mjdmpc.sim import vehicle_limits
@@ -98,10 +98,14 @@ def tuning_of(entry: VehicleEntry, rates: LoopRates | None = None) -> tuple[Vehi
     place of the derived ones where it has them.
 
     Raises:
-        VehicleFileError, UnflyableModelError: a model that cannot be read or cannot fly.
+        VehicleFileError, UnflyableModelError: a model that cannot be read or cannot fly (the
+            message starts with the file's name).
     """
     model, body = compile_vehicle(entry.path)
-    vehicle = VehicleModel.from_mujoco(model, model.body(body).name)
+    try:
+        vehicle = VehicleModel.from_mujoco(model, model.body(body).name)
+    except UnflyableModelError as e:
+        raise UnflyableModelError(f"{entry.path.name}: {e}") from None
     tuning = derive_gains(vehicle, rates)
     if entry.gains is not None:
         tuning = dataclasses.replace(tuning, gains=entry.gains)
