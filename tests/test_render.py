@@ -14,6 +14,7 @@ from PIL import Image, ImageSequence
 from controllers.kinematics import rotation_entries
 from mjdmpc import palette, runner, scenario
 from mjdmpc.palette import QUALITATIVE as PALETTE
+from mjdmpc.render import camera as camera_module
 from mjdmpc.render import frames, gl, markers, overlay, replay, video
 from mjdmpc.render.camera import project
 from mjdmpc.render.replay import RunFileError
@@ -155,6 +156,134 @@ def test_trails_are_decimated_to_the_budget():
     arrays, summary = straight_run(n=3, m=200)
     play = replay.playback(arrays, summary, VideoRequest("v.gif", 480, 360), trail_knots=60)
     assert sum(len(tr.t) for tr in play.trails) <= 60
+
+
+def polyline_distance(points, polyline):
+    """Distance of each point from a polyline, (m,): the least over its segments, brute force."""
+    a, b = polyline[:-1], polyline[1:]
+    ab = b - a
+    s = np.einsum("psk,sk->ps", points[:, None] - a, ab) / np.maximum((ab * ab).sum(axis=1), 1e-300)
+    closest = a + np.clip(s, 0.0, 1.0)[..., None] * ab
+    return np.linalg.norm(points[:, None] - closest, axis=2).min(axis=1)
+
+
+def test_a_straight_path_is_one_segment_per_window_and_a_corner_costs_one_knot():
+    t = np.linspace(0.0, 1.0, 301)
+    line = np.stack([40.0 * t, 0 * t, 0 * t], axis=1)
+    windows = math.ceil(300 / replay.TRAIL_WINDOW)
+    assert len(replay.simplify_path(t, line, 0.01).t) == 1 + windows
+    corner = np.stack([np.minimum(t, 0.5), np.maximum(t - 0.5, 0.0), 0 * t], axis=1)
+    trail = replay.simplify_path(t, corner, 0.01)
+    assert len(trail.t) == 2 + windows
+    assert polyline_distance(corner, trail.positions).max() <= 0.01
+
+
+def test_a_simplified_trail_stays_within_tolerance_at_every_sample():
+    """At each sample m, the drawn trail (knots up to m, then sample m) passes within the
+    tolerance of every sample so far (a seeded random walk; brute-force distances)."""
+    rng = np.random.default_rng(7)
+    t = np.arange(400) * 0.05
+    path = np.cumsum(rng.normal(size=(400, 3)) * [0.05, 0.05, 0.02] + [0.2, 0.0, 0.0], axis=0)
+    tol = 0.15
+    trail = replay.simplify_path(t, path, tol)
+    assert 4 < len(trail.t) < 100
+    for m in range(1, len(t)):
+        knots = trail.positions[trail.t <= t[m]]
+        drawn = np.concatenate([knots, path[m][None]])
+        assert polyline_distance(path[: m + 1], drawn).max() <= tol + 1e-9, m
+
+
+def test_a_straight_flight_is_drawn_as_one_segment():
+    arrays, summary = straight_run(n=3, m=200)
+    play = replay.playback(arrays, summary, VideoRequest("v.gif", 480, 360))
+    spaced = replay.playback(arrays, summary, VideoRequest("v.gif", 480, 360), trail_knots=60)
+    assert [len(trail.t) for trail in play.trails] == [2, 2, 2]  # straight lines: one segment
+    assert [len(trail.t) for trail in spaced.trails] == [2, 2, 2]
+
+
+@pytest.mark.parametrize("radius_px", [0.1, 1.0, 4.0, 17.5, 60.0, 1000.0])
+def test_round_shapes_have_the_fewest_slices_within_the_outline_tolerance(radius_px):
+    n = markers.round_slices(radius_px, 28)
+    error = lambda k: radius_px * (1.0 - math.cos(math.pi / k))  # noqa: E731
+    assert markers.MIN_SLICES <= n <= 28
+    assert n == 28 or n == markers.MIN_SLICES or error(n) <= markers.OUTLINE_TOLERANCE_PX
+    if markers.MIN_SLICES < n < 28:
+        assert error(n - 1) > markers.OUTLINE_TOLERANCE_PX
+
+
+def test_a_sphere_mesh_is_closed_round_and_wound_outwards():
+    vertices, faces = markers.sphere_mesh(2.5, 10)
+    np.testing.assert_allclose(np.linalg.norm(vertices, axis=1), 2.5)
+    edges = {tuple(sorted(e)) for f in faces for e in ((f[0], f[1]), (f[1], f[2]), (f[0], f[2]))}
+    assert len(vertices) - len(edges) + len(faces) == 2  # Euler: a closed surface of genus 0
+    p = vertices[faces]
+    normal = np.cross(p[:, 1] - p[:, 0], p[:, 2] - p[:, 0])
+    assert np.all(np.einsum("fk,fk->f", normal, p.mean(axis=1)) > 0)
+
+
+GEOM_FIELDS = ("type", "dataid", "size", "pos", "mat", "rgba", "emission", "category")
+
+
+def scene_geoms(scene):
+    return [[np.array(getattr(scene.geoms[g], f)) for f in GEOM_FIELDS] for g in range(scene.ngeom)]
+
+
+def test_markers_kept_between_frames_equal_markers_written_afresh():
+    """The scene that keeps its fixed markers and trail segments between frames (in order, then
+    back and forth) holds the same geoms as a fresh scene given frame j alone; with close-pair
+    lines and predictions that overwrite later segments."""
+    arrays, summary = straight_run(n=3, m=40)
+    request = VideoRequest("v.gif", 320, 240, fps=5.0, predictions=True)
+    play = replay.playback(arrays, summary, request)
+    sizes = markers.MarkerSizes.for_view(0.05, 0.3, 240)
+    colors = palette.colors(3)
+    model = mujoco.MjModel.from_xml_string("<mujoco/>")
+    data, option, camera = mujoco.MjData(model), mujoco.MjvOption(), mujoco.MjvCamera()
+
+    def fill(scene, kept, j):
+        mujoco.mjv_updateScene(model, data, option, None, camera, mujoco.mjtCatBit.mjCAT_ALL, scene)
+        kept.add(scene, j)
+        return scene_geoms(scene)
+
+    kept = markers.SceneMarkers(play, request, colors, sizes, feet_m=0.1)
+    scene = mujoco.MjvScene(model, maxgeom=kept.budget)
+    order = [*range(len(play.t)), 3, 8, 5, 10, 0]
+    assert any(d < play.D for d in kept.distances[5])  # frame 5 (t = 1 s) draws a close pair
+    for j in order:
+        got = fill(scene, kept, j)
+        fresh = markers.SceneMarkers(play, request, colors, sizes, feet_m=0.1)
+        expected = fill(mujoco.MjvScene(model, maxgeom=fresh.budget), fresh, j)
+        assert len(got) == len(expected), j
+        for a, b in zip(got, expected, strict=True):
+            for field, x, y in zip(GEOM_FIELDS, a, b, strict=True):
+                np.testing.assert_array_equal(x, y, err_msg=f"frame {j}, {field}")
+
+
+def test_leaving_out_the_hidden_sky_changes_no_pixel(monkeypatch):
+    arrays, summary = straight_run(n=2)
+    request = VideoRequest("v.gif", W, H, fps=1.0)
+    play = replay.playback(arrays, summary, request)
+    path = frames.camera_path(play, request, 45.0, 1.0)
+    assert not camera_module.sees_sky(path, 45.0, -1.0, 1e3)  # the overview looks down
+    follow = frames.camera_path(play, VideoRequest("v.gif", W, H, camera="follow"), 45.0, 1.0)
+    assert camera_module.sees_sky(follow, 45.0, -1.0, 1e3)  # its frame's top is above the horizon
+    assert camera_module.sees_sky(path, 45.0, None, 1e3)  # no ground
+    assert camera_module.sees_sky(path, 45.0, -1.0, 10.0)  # the ground ends before it meets it
+    plain = all_frames(arrays, summary, fps=1.0)
+    monkeypatch.setattr(frames, "sees_sky", lambda *args: True)
+    with_sky = all_frames(arrays, summary, fps=1.0)
+    assert len(plain) == len(with_sky) == 3
+    assert all(np.array_equal(a, b) for a, b in zip(plain, with_sky, strict=True))
+
+
+def test_frames_without_antialiasing_differ_only_at_edges():
+    arrays, summary = straight_run(n=2)
+    smooth = all_frames(arrays, summary, fps=1.0)[-1].astype(int)
+    stepped = all_frames(arrays, summary, fps=1.0, antialias=False)[-1].astype(int)
+    changed = np.abs(smooth - stepped).max(axis=2) > 16
+    assert 0 < changed.mean() < 0.1
+    for i in range(2):
+        assert near(stepped, PALETTE[i]) >= 10
 
 
 # --- what frames show -------------------------------------------------------------------------
@@ -429,6 +558,9 @@ def test_video_options_are_checked_before_a_run(tmp_path):
     args = parser.parse_args(["--video", "v.mp4", "--follow", "2", "--no-spheres", "--predictions"])
     request = frames.video_request_from_args(args, 2)
     assert (request.follow, request.spheres, request.predictions) == (2, False, True)
+    assert request.antialias
+    args = parser.parse_args(["--video", "v.mp4", "--no-antialias"])
+    assert not frames.video_request_from_args(args, 2).antialias
 
 
 # --- what frames show: vehicles, numbers, legend, predictions ---------------------------------
