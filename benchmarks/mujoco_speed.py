@@ -1,11 +1,12 @@
 """Real-time factor of the closed loop on MuJoCo, and where the time goes (prints figures).
 
-Flies a paper case (default: paper-5, distributed MPC, safe preset) on the MuJoCo plant without
-rendering and splits the wall time into the MPC (controller steps), the physics (``mj_step``)
-and the rest of the plant (velocity loops, allocation, measurements, checks).
+Flies a paper case (default: paper-5, distributed MPC, safe preset) or any scenario
+(``--scenario swap-100``) on the MuJoCo plant without rendering and splits the wall time into
+the MPC (controller steps), the physics (``mj_step1``/``mj_step2``) and the rest of the plant
+(velocity loops, allocation, measurements, checks).
 
-    python benchmarks/mujoco_speed.py [--n 5] [--controller distributed] [--preset safe]
-        [--vehicle NAME_OR_PATH] [--classes]
+    python benchmarks/mujoco_speed.py [--n 5 | --scenario NAME] [--t-max 40]
+        [--controller distributed] [--preset safe] [--vehicle NAME_OR_PATH] [--classes]
 
 ``--classes`` flies the case once per built-in vehicle (and once as a mixed fleet of them, in
 turn) and prints the real-time factor of each, so that a heavier model's cost shows: the whole
@@ -28,6 +29,8 @@ from mjdmpc.sim import vehicles
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--n", type=int, default=5)
+    ap.add_argument("--scenario", default=None, help="a scenario name or file (default paper-N)")
+    ap.add_argument("--t-max", type=float, default=40.0, help="simulated seconds at most")
     ap.add_argument("--controller", default="distributed")
     ap.add_argument("--preset", default="safe")
     ap.add_argument("--vehicle", default=None, help="a built-in name or an MJCF (default: quad)")
@@ -38,14 +41,17 @@ def main() -> None:
         return
 
     physics = [0.0]
-    mj_step = mujoco.mj_step
+    steps = (mujoco.mj_step1, mujoco.mj_step2)
 
-    def timed_step(*a):
-        t0 = time.perf_counter()
-        mj_step(*a)
-        physics[0] += time.perf_counter() - t0
+    def timed(step):
+        def run(*a):
+            t0 = time.perf_counter()
+            step(*a)
+            physics[0] += time.perf_counter() - t0
 
-    mujoco.mj_step = timed_step
+        return run
+
+    mujoco.mj_step1, mujoco.mj_step2 = (timed(s) for s in steps)
     closed_loop = [0.0]
     run_closed_loop = runner.loop.run_closed_loop
 
@@ -56,25 +62,26 @@ def main() -> None:
         return out
 
     runner.loop.run_closed_loop = timed_loop
+    case = scenario.load(args.scenario) if args.scenario else scenario.paper_scenario(args.n)
     req = RunRequest(
-        scenario.paper_scenario(args.n),
+        case,
         ControllerKind(args.controller),
         args.preset,
         "mujoco",
-        t_max=40.0,
+        t_max=args.t_max,
         vehicle=args.vehicle,
     )
     t0 = time.perf_counter()
     run = runner.execute(req, progress=False)
     wall = time.perf_counter() - t0
-    mujoco.mj_step = mj_step
+    mujoco.mj_step1, mujoco.mj_step2 = steps
     runner.loop.run_closed_loop = run_closed_loop
     s = run.summary()
     mpc = float(np.sum(run.recorder.arrays()["step_time_s"]))
     plant = s["plant_summary"]["wall_time_s"]
     sim = s["duration_s"]
     print(
-        f"paper-{args.n} {args.controller} ({args.preset}) on MuJoCo: physics dt "
+        f"{case.name} {args.controller} ({args.preset}) on MuJoCo: physics dt "
         f"{s['plant_summary']['physics_dt_s'] * 1e3:g} ms, loops "
         f"{s['plant_summary']['inner_loop_hz']:g} Hz, MPC every {run.params.T_c} s"
     )
@@ -89,9 +96,10 @@ def main() -> None:
         f"metrics {(wall - mpc - plant) / wall:.0%}"
     )
     st = s["step_time_s"]
+    flight = "-" if s["flight_time_s"] is None else f"{s['flight_time_s']:.2f} s"
     print(
         f"MPC step: median {st['median'] * 1e3:.1f} ms, mean {st['mean'] * 1e3:.1f} ms, max "
-        f"{st['max'] * 1e3:.0f} ms; reached {s['reached']}, flight {s['flight_time_s']:.2f} s, "
+        f"{st['max'] * 1e3:.0f} ms; reached {s['reached']}, flight {flight}, "
         f"min separation {s['min_separation_m']:.3f} m"
     )
 
@@ -99,12 +107,15 @@ def main() -> None:
 def classes(args: argparse.Namespace) -> None:
     """Print one row per vehicle class: real-time factors of the run, plant and physics."""
     physics = [0.0]
-    mj_step = mujoco.mj_step
+    steps = (mujoco.mj_step1, mujoco.mj_step2)
 
-    def timed_step(*a):
-        t0 = time.perf_counter()
-        mj_step(*a)
-        physics[0] += time.perf_counter() - t0
+    def timed(step):
+        def run(*a):
+            t0 = time.perf_counter()
+            step(*a)
+            physics[0] += time.perf_counter() - t0
+
+        return run
 
     names = list(vehicles.BUILTIN)
     fleets = {name: name for name in names}
@@ -114,7 +125,7 @@ def classes(args: argparse.Namespace) -> None:
         f"{'vehicle':10} {'act.':>4} {'dt [ms]':>7} {'sim [s]':>7} {'wall [s]':>8} "
         f"{'run':>6} {'plant':>6} {'physics':>7}  flight, separation"
     )
-    mujoco.mj_step = timed_step
+    mujoco.mj_step1, mujoco.mj_step2 = (timed(s) for s in steps)
     try:
         for label, fleet in fleets.items():
             physics[0] = 0.0
@@ -142,7 +153,7 @@ def classes(args: argparse.Namespace) -> None:
                 + (f" ({s['error']})" if s["error"] else "")
             )
     finally:
-        mujoco.mj_step = mj_step
+        mujoco.mj_step1, mujoco.mj_step2 = steps
 
 
 if __name__ == "__main__":
