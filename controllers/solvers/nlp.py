@@ -60,7 +60,11 @@ class SolveOutcome:
 
 
 class NlpSolver:
-    """``ca.nlpsol`` around a problem {x, p, f, g}, built once.
+    """``ca.nlpsol`` around a problem {x, p, f, g}, built once, on its first solve.
+
+    Most of these solvers stand behind a compiled one and are never called in a run, and
+    building one takes 0.1-0.5 s (the centralized MPC holds four), so the build waits for the
+    first :meth:`solve` (and its time is counted there); :meth:`build` builds at once.
 
     Args:
         name: solver name for messages.
@@ -83,7 +87,14 @@ class NlpSolver:
         self.name = name
         self.nx = x.numel()
         self.ng = 0 if g is None else g.numel()
-        self._solver = ca.nlpsol(name, "ipopt", nlp, dict(IPOPT_OPTIONS, **(options or {})))
+        self._nlp, self._options = nlp, dict(IPOPT_OPTIONS, **(options or {}))
+        self._solver: ca.Function | None = None
+
+    def build(self) -> ca.Function:
+        """The CasADi solver, built on the first call."""
+        if self._solver is None:
+            self._solver = ca.nlpsol(self.name, "ipopt", self._nlp, self._options)
+        return self._solver
 
     def solve(
         self,
@@ -99,9 +110,10 @@ class NlpSolver:
         if self.ng:
             args["lbg"], args["ubg"] = lbg, ubg
         t0 = time.perf_counter()
-        sol = self._solver(**args)
+        solver = self.build()
+        sol = solver(**args)
         elapsed = time.perf_counter() - t0
-        stats = self._solver.stats()
+        stats = solver.stats()
         return SolveOutcome(
             x=np.asarray(sol["x"], dtype=float).ravel(),
             success=bool(stats["success"]),
