@@ -33,3 +33,35 @@ def realtime():
     gc.freeze()
     yield
     gc.unfreeze()
+
+
+# Under pytest-xdist (``-n auto --dist loadgroup``, pyproject.toml) the tests are spread over
+# workers, except that a group's tests run on one worker, one after another:
+_GROUPS = {
+    # the real PX4 SITL's fixed ports (14540 + i, 14580 + i)
+    "test_px4_sitl.py": "px4",
+    "test_sitl_mavsdk.py": "px4",
+}
+# modules whose tests share flights or models cached per process (functools.cache, module
+# fixtures): on one worker each, so that the shared work is done once
+for _module in (
+    "test_allocation.py",
+    "test_mujoco_plant.py",
+    "test_paper.py",
+    "test_paper_mujoco.py",
+    "test_render.py",
+    "test_safety.py",
+    "test_vehicle_model.py",
+    "test_vehicles.py",
+):
+    _GROUPS[_module] = _module.removesuffix(".py")
+
+
+def pytest_collection_modifyitems(items):
+    """Marks the groups, and hands them out first: a long group started last would leave the
+    other workers idle at the end."""
+    for item in items:
+        group = _GROUPS.get(item.path.name)
+        if group is not None:
+            item.add_marker(pytest.mark.xdist_group(group))
+    items.sort(key=lambda item: item.path.name not in _GROUPS)  # stable: order kept within
