@@ -73,16 +73,20 @@ def _free_udp_port() -> int:
         return s.getsockname()[1]
 
 
-def _sitl(path: Path, *options: str) -> tuple[subprocess.Popen, int]:
-    proc = subprocess.Popen(
+def _sitl(path: Path, *options: str) -> subprocess.Popen:
+    return subprocess.Popen(
         [sys.executable, "-m", "mjdmpc.mavlink.sitl_cli", str(path)]
         + ["--listen", "udpin:127.0.0.1:0", "--duration", "40", *options],
         stdout=subprocess.PIPE,
         text=True,
     )
+
+
+def _port(proc: subprocess.Popen) -> int:
+    """The port the SITL listens on, once it says it is ready."""
     ready = proc.stdout.readline()
     assert "system ids 1..2" in ready, ready
-    return proc, int(ready.rsplit(":", 1)[1])
+    return int(ready.rsplit(":", 1)[1])
 
 
 def _stop(proc: subprocess.Popen) -> dict:
@@ -128,9 +132,9 @@ def test_a_flight_routed_through_mavproxy_finishes_like_the_direct_one(tmp_path,
     master, out = _free_udp_port(), _free_udp_port()
     procs = []
     try:
-        direct, direct_port = _sitl(tmp_path / "pass.toml")
+        direct = _sitl(tmp_path / "pass.toml")  # the three start side by side
         procs.append(direct)
-        routed, _ = _sitl(tmp_path / "pass.toml", "--send-to", f"127.0.0.1:{master}")
+        routed = _sitl(tmp_path / "pass.toml", "--send-to", f"127.0.0.1:{master}")
         procs.append(routed)
         router = subprocess.Popen(
             [mavproxy, f"--master=udpin:127.0.0.1:{master}", f"--out=udpout:127.0.0.1:{out}"]
@@ -142,6 +146,8 @@ def test_a_flight_routed_through_mavproxy_finishes_like_the_direct_one(tmp_path,
             text=True,
         )
         procs.append(router)
+        direct_port = _port(direct)
+        _port(routed)
         flights = {"direct": {}, "routed": {}}
         threads = [
             threading.Thread(target=_fly, args=(scn, url, flights[name]))
@@ -177,6 +183,15 @@ def test_a_flight_routed_through_mavproxy_finishes_like_the_direct_one(tmp_path,
     assert "255" in vehicles["routed"]["link"]["received"], router_log
     assert "255" not in vehicles["direct"]["link"]["received"]
     direct, routed = flights["direct"], flights["routed"]
-    timing = {name: (f["rtt_ms"], f["late"]) for name, f in flights.items()}  # (overruns, stale)
+    # The comparison holds flights that kept real time, as test_plant_mavlink asks of them:
+    # no late control step, at most two intervals without a fresh position, and a SITL that
+    # fell behind at most three times. A machine too busy for that spreads flights by seconds,
+    # direct or routed alike (docs/mavlink.md); the figures are then reported, not compared.
+    timing = {
+        name: {"late_steps": f["late"][0], "stale": f["late"][1], "sitl": v["overruns"]}
+        for (name, f), v in zip(flights.items(), vehicles.values(), strict=True)
+    }
+    if any(t["late_steps"] or t["stale"] > 2 or t["sitl"] > 3 for t in timing.values()):
+        pytest.xfail(f"the machine did not keep the flights in real time: {timing}")
     assert abs(routed["near_s"] - direct["near_s"]) <= NEAR_TOLERANCE_S, timing
     assert abs(routed["separation_m"] - direct["separation_m"]) <= SEPARATION_TOLERANCE_M, timing
