@@ -732,11 +732,14 @@ def test_a_hundred_vehicles_start_and_publish_at_their_rates():
         try:
             ready = sitl.stdout.readline()
             parser, received = mavlink2.MAVLink(None), []
-            while sitl.poll() is None:
+            give_up = time.monotonic() + 30.0
+            while time.monotonic() < give_up:  # until it has exited and its last datagrams are in
+                exited = sitl.poll() is not None
                 try:
                     received.extend(parser.parse_buffer(sock.recv(65536)) or [])
                 except TimeoutError:
-                    continue
+                    if exited:
+                        break
             out, _ = sitl.communicate(timeout=10)
         finally:
             sitl.kill()
