@@ -9,7 +9,7 @@ from controllers.mpc import formulation, neighbours
 from controllers.mpc.distributed import SLOT_CAP, DistributedMPC, PredictionMessage
 from controllers.parameters import MPCParameters, VehicleLimits
 from mjdmpc import presets
-from tests.test_gauss_newton import box_problem_params
+from tests.test_gauss_newton import box_problem_params, random_case
 
 
 def test_grid_search_equals_all_pairs():
@@ -200,3 +200,27 @@ def test_the_compiled_grid_search_equals_the_numpy_one():
         for a, b in zip(compiled, reference, strict=True):
             np.testing.assert_array_equal(a, b)
     assert len(neighbours.neighbours_within(lattice, 2.5)[171]) == 6  # the centre's 6 at 2.5 m
+
+
+def test_a_team_holds_its_most_recent_problems_and_builds_a_given_up_one_the_same(monkeypatch):
+    """At most PROBLEMS_KEPT slot counts are held (the least recently used given up); a
+    problem built again solves the same request bit for bit, and the hand-overs of the given
+    up ones still count."""
+    from controllers.mpc import distributed
+    from controllers.solvers.nlp import Solver
+
+    monkeypatch.setattr(distributed, "PROBLEMS_KEPT", 2)
+    p, lim = presets.get("paper").mpc, presets.get("paper").limits
+    cache = distributed.ProblemCache(p, lim, 100, solver=Solver.IPOPT)
+    rng = np.random.default_rng(3)
+    x0, goal, u_prev, others = random_case(rng, p, 10)
+    first = cache.get(10)
+    a = first.refine(x0, goal, u_prev, others, u_prev)
+    cache.get(20)
+    cache.get(30)
+    assert list(cache._built) == [24, 32] and cache.builds == 3
+    again = cache.get(10)
+    assert again is not first and list(cache._built) == [32, 16] and cache.builds == 4
+    b = again.refine(x0, goal, u_prev, others, u_prev)
+    assert np.array_equal(a.moves, b.moves)
+    assert cache.reference_solves == 2

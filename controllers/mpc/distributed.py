@@ -23,6 +23,7 @@ every look-ahead step wherever both constraints hold (docs/safety.md).
 
 from __future__ import annotations
 
+import collections
 import time
 from dataclasses import dataclass
 
@@ -54,6 +55,8 @@ SLOT_CAP = 16
 give it only as many slots as neighbours within the pruning radius (at least SLOT_CAP, rounded
 up to a multiple of SLOT_STEP, so that few problems are built)."""
 SLOT_STEP = 8
+PROBLEMS_KEPT = 12
+"""Agent problems (slot counts) a team holds at once (:class:`ProblemCache`)."""
 RELAXED_M = 1e-4
 """A solve whose half-plane constraints are violated by more than this [m] counts as relaxed
 (its slack was used: no input met them)."""
@@ -61,7 +64,10 @@ RELAXED_M = 1e-4
 
 class ProblemCache:
     """The agent problems of one team, built once per slot count and shared by its agents
-    (each still solves only its own instance)."""
+    (each still solves only its own instance). At most PROBLEMS_KEPT are held, the least
+    recently used given up first: each holds an IPOPT solver of 20 to 50 MiB, and a crowd of
+    1000 UAVs asks for dozens of slot counts. A problem given up is built again when it is
+    next asked for, the same problem (its solves are the same bit for bit)."""
 
     def __init__(
         self,
@@ -73,7 +79,10 @@ class ProblemCache:
     ):
         self.params, self.limits, self.n_agents = params, limits, n_agents
         self._options, self._solver = solver_options, solver
-        self._built: dict[int, AgentProblem] = {}
+        self._built: collections.OrderedDict[int, AgentProblem] = collections.OrderedDict()
+        self._given_up_solves = 0
+        self.builds = 0
+        """Problems built so far (the first build of a slot count and any rebuilds)."""
 
     def get(self, n_neighbours: int) -> AgentProblem:
         """A problem with at least ``n_neighbours`` slots."""
@@ -81,16 +90,22 @@ class ProblemCache:
             slots = self.n_agents - 1
         else:
             slots = max(SLOT_CAP, SLOT_STEP * -(-n_neighbours // SLOT_STEP))
-        if slots not in self._built:
+        if slots in self._built:
+            self._built.move_to_end(slots)
+        else:
             self._built[slots] = AgentProblem(
                 self.params, self.limits, slots, self._options, self._solver
             )
+            self.builds += 1
+            while len(self._built) > PROBLEMS_KEPT:
+                _, oldest = self._built.popitem(last=False)
+                self._given_up_solves += oldest.reference_solves
         return self._built[slots]
 
     @property
     def reference_solves(self) -> int:
         """IPOPT hand-overs of all the problems built."""
-        return sum(p.reference_solves for p in self._built.values())
+        return self._given_up_solves + sum(p.reference_solves for p in self._built.values())
 
 
 @dataclass(frozen=True)
