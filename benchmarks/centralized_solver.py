@@ -6,7 +6,11 @@ step of each, their ratio, the outcomes (flight time, minimum separation), which
 within one control step and 1 cm (the speed issue's criterion), and how many solves the
 compiled solver handed to IPOPT.
 
+--no-paper leaves the paper cases out; --t-max cuts each flight short (the medians then cover
+its first seconds; a flight cut short is "not reached").
+
     python benchmarks/centralized_solver.py [--preset safe] [--swap 10 20] [--t-max 40]
+        [--no-paper]
 """
 
 from __future__ import annotations
@@ -39,19 +43,20 @@ def main() -> None:
     ap.add_argument("--preset", default="safe", choices=sorted(presets.PRESETS))
     ap.add_argument("--swap", type=int, nargs="*", default=[], help="swap-N sizes to add")
     ap.add_argument("--t-max", type=float, default=40.0, help="simulated seconds per run")
+    ap.add_argument("--no-paper", action="store_true", help="only the --swap cases")
     args = ap.parse_args()
     T_c = presets.get(args.preset).params_for("centralized").T_c
-    names = [f"paper-{n}" for n in range(2, 6)] + [f"swap-{n}" for n in args.swap]
+    paper = [] if args.no_paper else [f"paper-{n}" for n in range(2, 6)]
+    names = paper + [f"swap-{n}" for n in args.swap]
     print(f"centralized MPC, {args.preset} preset: median step [ms] IPOPT -> compiled, outcome")
     for name in names:
         ref = _fly(name, args.preset, Solver.IPOPT, args.t_max)
         fast = _fly(name, args.preset, Solver.NATIVE, args.t_max)
         t_ref, t_fast = ref["step_time_s"]["median"], fast["step_time_s"]["median"]
-        same = (
-            ref["flight_time_s"] is not None
-            and fast["flight_time_s"] is not None
-            and abs(ref["flight_time_s"] - fast["flight_time_s"]) <= T_c + 1e-9
-            and abs(ref["min_separation_m"] - fast["min_separation_m"]) <= 0.01
+        flights = ref["flight_time_s"], fast["flight_time_s"]
+        same = abs(ref["min_separation_m"] - fast["min_separation_m"]) <= 0.01 and (
+            flights == (None, None)  # both cut short by --t-max
+            or (None not in flights and abs(flights[0] - flights[1]) <= T_c + 1e-9)
         )
         print(
             f"  {name:9s} {1e3 * t_ref:8.2f} -> {1e3 * t_fast:7.2f} ({t_ref / t_fast:4.1f}x)  "
