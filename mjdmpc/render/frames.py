@@ -101,16 +101,20 @@ _ROUND = (
 )
 
 
-def _tessellate(model: mujoco.MjModel, metres_per_px: float | None) -> None:
+def _tessellate(
+    model: mujoco.MjModel, option: mujoco.MjvOption, metres_per_px: float | None
+) -> None:
     """Sets how finely the render context tessellates the model's round shapes (the vehicles'
-    cylinders, capsules and spheres): no finer than the frame shows
-    (:func:`mjdmpc.render.markers.round_slices`) at the nearest distance the camera sees them
-    from, ``metres_per_px`` there (None: as the model says).
+    cylinders, capsules and spheres in the groups ``option`` draws): no finer than the frame
+    shows (:func:`mjdmpc.render.markers.round_slices`) at the nearest distance the camera sees
+    them from, ``metres_per_px`` there (None: as the model says).
     """
     if metres_per_px is None:
         return
     quality = model.vis.quality
-    radius = float(model.geom_size[np.isin(model.geom_type, _ROUND), 0].max(initial=0.0))
+    drawn = np.asarray(option.geomgroup, dtype=bool)[np.clip(model.geom_group, 0, 5)]
+    drawn &= (model.geom_group < 6) & np.isin(model.geom_type, _ROUND)
+    radius = float(model.geom_size[drawn, 0].max(initial=0.0))
     slices = round_slices(radius / metres_per_px, int(quality.numslices))
     stacks = 2 * math.ceil(slices * quality.numstacks / quality.numslices / 2.0)
     quality.numslices, quality.numstacks = slices, max(4, min(int(quality.numstacks), stacks))
@@ -178,7 +182,10 @@ def frames(
     radii = {sizes.body_radius_m} - {0.0} | ({play.D / 2.0} if request.spheres else set())
     meshes = _add_spheres(spec, radii, near_mpp)
     model = spec.compile()
-    _tessellate(model, near_mpp)
+    option, camera = mujoco.MjvOption(), mujoco.MjvCamera()
+    # the rotor sites are 5 mm spheres inside the motor hubs: unseen, but each costs a draw
+    option.sitegroup[:] = 0
+    _tessellate(model, option, near_mpp)
     data = mujoco.MjData(model)
     roots = uav_root_bodies(model, play.n)
     i_pos = model.jnt_qposadr[model.body_jntadr[roots]][:, None] + np.arange(3)
@@ -195,9 +202,6 @@ def frames(
     overlay = Overlay(play, markers.distances, request, colors, sizes.vehicle_scale)
     drawn_radius = sizes.vehicle_scale * radius
     focal_px = request.height / (2.0 * math.tan(math.radians(fovy) / 2.0))
-    option, camera = mujoco.MjvOption(), mujoco.MjvCamera()
-    # the rotor sites are 5 mm spheres inside the motor hubs: unseen, but each costs a draw
-    option.sitegroup[:] = 0
     with OffscreenRenderer(model, request.width, request.height) as renderer:
         scene = mujoco.MjvScene(model, maxgeom=model.ngeom + markers.budget)
         # a shadow pass draws unlit lines twice (doubling their colour); software GL pays for it
