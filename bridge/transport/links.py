@@ -135,7 +135,7 @@ class LinkSigning:
 
     @classmethod
     def from_key_file(cls, path: str | os.PathLike[str], **kwargs: object) -> LinkSigning:
-        """The signing of a key file: 64 hex digits (whitespace ignored) or 32 raw bytes.
+        """The signing of a key file: 64 hex digits (whitespace around them ignored) or 32 bytes.
 
         Raises:
             ValueError: The file cannot be read or holds neither form (the message names it).
