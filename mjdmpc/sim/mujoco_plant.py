@@ -144,9 +144,10 @@ class MujocoPlant:
                 None checks nothing.
 
         Raises:
-            ValueError: rates that do not divide, bad shapes, or vehicles that differ.
+            ValueError: rates that do not divide, bad shapes, or a start below the ground.
             VehicleFileError: a model file that cannot be read or holds no single free body.
             UnflyableModelError: the model cannot fly.
+            UnsupportedActuatorError: actuators the plant cannot apply as MuJoCo would.
             VehicleLimitsError: ``limits`` ask more than a vehicle can follow.
         """
         entries = vehicles.fleet(model_path, len(starts))

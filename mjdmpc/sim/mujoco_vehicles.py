@@ -134,15 +134,34 @@ class VehicleGroup:
     """Their actuators, applied as wrenches on the root bodies."""
 
 
+def _fleet_views(
+    data: mujoco.MjData, i_twist: np.ndarray, roots: np.ndarray
+) -> tuple[np.ndarray | None, np.ndarray | None]:
+    """Views of ``qfrc_applied`` as (n, 6) and of ``xmat`` as (n, 3, 3) where the vehicles'
+    degrees of freedom and root bodies are consecutive (one free body per vehicle, nothing
+    between them), else None: slices where fancy indexing would copy."""
+    n = len(roots)
+    dofs = i_twist.ravel()
+    qfrc = None
+    if np.array_equal(dofs, np.arange(dofs[0], dofs[0] + 6 * n)):
+        qfrc = data.qfrc_applied[dofs[0] : dofs[0] + 6 * n].reshape(n, 6)
+    xmat = None
+    if np.array_equal(roots, np.arange(roots[0], roots[0] + n)):
+        xmat = data.xmat[roots[0] : roots[0] + n].reshape(n, 3, 3)
+    return qfrc, xmat
+
+
 class MujocoVehicles:
     """n multirotors in one MuJoCo scene, flown by velocity loops toward world-frame targets.
 
     The core shared by :class:`MujocoPlant` and the SITL endpoint (``mavlink.sitl``): it owns the
     scene, the nominal vehicle models, the velocity loops and the simulated air. One
     :meth:`step` is one inner-loop period ``rates.T_inner``: run the loops on the last
-    measurement, apply controls and air forces, ``mj_step`` the physics ``rates.n_physics``
-    times, measure, check for divergence and contacts. A mixed fleet has one group of loops per
-    vehicle model.
+    measurement, hold their controls and the air forces, step the physics ``rates.n_physics``
+    times (each step applying the actuators' wrench, :mod:`mjdmpc.sim.actuation`), measure,
+    check for divergence and contacts. The scene is built for the physics alone (no visual
+    geoms, no MuJoCo actuators: ``build_scene(physics_only=True)``). A mixed fleet has one group
+    of loops per vehicle model.
 
     Args:
         starts: Start positions of the vehicle origins, world ENU, (n, 3) (m).
@@ -157,9 +176,10 @@ class MujocoVehicles:
         colors: RGBA per vehicle, (n, 4).
 
     Raises:
-        ValueError: bad shapes, or vehicles of one model that differ.
+        ValueError: bad shapes, or a start below the ground.
         VehicleFileError: a model file that cannot be read or holds no single free body.
         UnflyableModelError: a model that cannot fly.
+        UnsupportedActuatorError: actuators the plant cannot apply as MuJoCo would.
     """
 
     def __init__(
@@ -212,6 +232,7 @@ class MujocoVehicles:
         for group in self.groups:
             self._c_d[group.uavs] = group.c_d
         self._lagged = any(group.actuation.lagged for group in self.groups)
+        self._qfrc, self._xmat = _fleet_views(self.data, self._i_twist, roots)
         uav_of_root = np.full(m.nbody, -1)
         uav_of_root[roots] = np.arange(self.n)
         self._geom_uav = uav_of_root[m.body_rootid[m.geom_bodyid]]
@@ -363,27 +384,36 @@ class MujocoVehicles:
         the positions, contacts and velocities of the new state (the next step's first half and
         this period's measurement), so ``data``'s kinematics are current between periods.
         """
-        m, d, roots = self.model, self.data, self._roots
-        i_force, i_torque = self._i_twist[:, :3], self._i_twist[:, 3:]
+        m, d = self.model, self.data
         single = self.groups[0].actuation if len(self.groups) == 1 else None
         body = np.empty((self.n, 6))
         for j in range(self.rates.n_physics):
             if j > 0:
-                R = d.xmat[roots].reshape(-1, 3, 3)
+                R = self._rotations()
             if single is not None:
                 body = single.body_wrench()
             else:
                 for g in self.groups:
                     body[g.uavs] = g.actuation.body_wrench()
-            d.qfrc_applied[i_force] = world_force(R, body[:, :3])
-            d.qfrc_applied[i_torque] = body[:, 3:]
+            if self._qfrc is not None:
+                self._qfrc[:, :3] = world_force(R, body[:, :3])
+                self._qfrc[:, 3:] = body[:, 3:]
+            else:
+                d.qfrc_applied[self._i_twist[:, :3]] = world_force(R, body[:, :3])
+                d.qfrc_applied[self._i_twist[:, 3:]] = body[:, 3:]
             mujoco.mj_step2(m, d)
             mujoco.mj_step1(m, d)
+
+    def _rotations(self) -> np.ndarray:
+        """Body-to-world rotations of the vehicles from ``data``, (n, 3, 3); a copy."""
+        if self._xmat is not None:
+            return self._xmat.copy()
+        return self.data.xmat[self._roots].reshape(-1, 3, 3)
 
     def _measure(self) -> tuple[np.ndarray, np.ndarray]:
         """Body-to-world rotations (n, 3, 3) and [world linear velocity, body angular velocity]
         (n, 6) of the vehicles (m/s, rad/s)."""
-        return self.data.xmat[self._roots].reshape(-1, 3, 3), self.data.qvel[self._i_twist]
+        return self._rotations(), self.data.qvel[self._i_twist]
 
     def _air(self, T: float) -> np.ndarray:
         """Air velocity at each vehicle, world frame, (n, 3) (m/s); advances the gusts by T."""
