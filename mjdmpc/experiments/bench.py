@@ -201,7 +201,7 @@ def _case(execute, req, settings: BenchSettings, family: str, n: int, progress: 
         except RunDied as e:
             if not load:
                 raise
-            log(f"{e} (beside {load} busy processes); no loaded row for it")
+            log(f"{e} (beside {load} busy loops); no loaded row for it")
             continue
         rows.append(_row(summary, n, family, req.controller.value, rss, load))
         log(_line(rows[-1]))
@@ -258,7 +258,8 @@ def _us(x: float | None) -> str:
 
 def _line(r: dict) -> str:
     st = r["step_time_s"]
-    beside = f" beside {r['load']} busy processes" if r.get("load") else ""
+    load = r.get("load", 0)
+    beside = f" beside {load} busy process{'es' if load > 1 else ''}" if load else ""
     return (
         f"{r['family']}-{r['n']} {r['controller']}{beside}: step min/median/mean/max/std "
         f"{'/'.join(_ms(st[k]) for k in ('min', 'median', 'mean', 'max', 'std'))} ms over "
