@@ -4,7 +4,8 @@
 group of velocity loops per vehicle model (a mixed fleet has several) and the simulated air; the
 MPC's plant (:class:`mjdmpc.sim.mujoco_plant.MujocoPlant`) and the SITL endpoint
 (``mjdmpc.mavlink.sitl``) fly it. Also what the simulated world does that the loops do not model
-(:class:`Disturbances`) and when the simulation counts as diverged (:class:`SafetyBounds`).
+(:class:`mjdmpc.sim.disturbances.Disturbances`) and when the simulation counts as diverged
+(:class:`SafetyBounds`).
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ from controllers.vehicle.velocity_loops import (
 )
 from mjdmpc.sim import vehicle_limits, vehicles
 from mjdmpc.sim.actuation import FleetActuation, world_force
+from mjdmpc.sim.disturbances import Disturbances
 from mjdmpc.sim.scene import (
     MODEL_PATH,
     build_scene,
@@ -39,46 +41,20 @@ from mjdmpc.sim.scene import (
 M_REF = vehicles.M_REF
 """Mass of the reference quadrotor, for which ``Disturbances.c_d`` is stated (kg)."""
 
+__all__ = [
+    "Disturbances",
+    "FleetOutput",
+    "MujocoVehicles",
+    "SafetyBounds",
+    "SimulationUnstableError",
+    "VehicleGroup",
+]
+
 logger = logging.getLogger(__name__)
 
 
 class SimulationUnstableError(RuntimeError):
     """The simulation diverged: NaN, a runaway vehicle, or a MuJoCo warning."""
-
-
-@dataclass(frozen=True)
-class Disturbances:
-    """What the simulated world does that the velocity loops do not model."""
-
-    wind: tuple[float, float, float] = (0.0, 0.0, 0.0)
-    """Constant wind velocity, world ENU (m/s)."""
-    gust_std: float = 0.0
-    """Stationary standard deviation of each gust component, per vehicle and axis (m/s)."""
-    gust_tau: float = 2.0
-    """Correlation time of the gusts (first-order Gauss-Markov process) (s)."""
-    c_d: float = 0.25
-    """Linear drag coefficient on the air-relative velocity, F = c_d (m / M_REF) (w - v), of the
-    1.2 kg reference quadrotor (other vehicles' scale with their mass, so the drag's time constant
-    stays the same), applied at the centre of mass in still air too; 0 gives a vacuum
-    (N s/m)."""
-    mass_scale: float = 1.0
-    """Simulated mass and inertia over the MJCF's (the loops keep the MJCF's values)."""
-    motor_tau: float = 0.0
-    """Time constant of a first-order lag on every actuator control; 0 for none (s)."""
-
-    def __post_init__(self) -> None:
-        if len(self.wind) != 3 or not all(math.isfinite(w) for w in self.wind):
-            raise ValueError(f"wind must be three finite components, got {self.wind}")
-        for name in ("gust_std", "c_d", "motor_tau"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value >= 0.0):
-                raise ValueError(f"{name} must be finite and non-negative, got {value}")
-        for name in ("gust_tau", "mass_scale"):
-            value = getattr(self, name)
-            if not (math.isfinite(value) and value > 0.0):
-                raise ValueError(f"{name} must be positive, got {value}")
-        if self.c_d == 0.0 and (any(self.wind) or self.gust_std > 0.0):
-            raise ValueError(f"wind {self.wind} and gusts {self.gust_std} need c_d > 0, got 0")
 
 
 @dataclass(frozen=True)
