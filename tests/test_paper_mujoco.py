@@ -67,6 +67,18 @@ def test_paper_5_on_mujoco_arrives_level_and_stays_level():
     assert s["final_tilt_max_rad"] <= 0.05
 
 
+def test_swap_10_on_mujoco_keeps_its_outcome():
+    """A generated fleet that starts in the air: the same flight as on the plant before one hull
+    per vehicle, the plant's actuation and the chosen step (10.34 s, 2.193 m), within the
+    spreads measured there."""
+    req = RunRequest(families.generate("swap-10"), ControllerKind.DISTRIBUTED, "safe", "mujoco")
+    s = runner.execute(req, progress=False).summary()
+    assert s["reached"] and s["plant_summary"]["uav_collision"] is False
+    assert s["min_separation_m"] >= 2.0
+    assert abs(s["flight_time_s"] - 10.34) <= FLIGHT_SPREAD_S
+    assert abs(s["min_separation_m"] - 2.193) <= SEPARATION_SPREAD_M
+
+
 @pytest.mark.parametrize("n,controller", CASES)
 def test_every_uav_arrives_on_mujoco_without_contact(n, controller):
     s = summary(n, controller, "mujoco")
