@@ -10,6 +10,7 @@ import pytest
 from controllers import kinematics
 from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
 from mjdmpc.sim import physics_step
+from mjdmpc.sim.actuation import UnsupportedActuatorError
 from mjdmpc.sim.mujoco_plant import (
     Disturbances,
     MujocoPlant,
@@ -19,7 +20,7 @@ from mjdmpc.sim.mujoco_plant import (
     quat_to_euler_zyx,
 )
 from mjdmpc.sim.plant import PlantStep
-from mjdmpc.sim.scene import build_scene
+from mjdmpc.sim.scene import MODEL_PATH, build_scene
 
 T_C = 0.2
 
@@ -333,3 +334,32 @@ def test_physics_step_is_chosen_from_the_fastest_loop_and_lag():
         np.zeros((1, 3)), np.zeros(1), T_C, disturbances=Disturbances(motor_tau=0.03)
     )
     assert lagged.rates.dt == pytest.approx(0.01 / 7) and lagged.rates.n_physics == 7
+
+
+@pytest.mark.parametrize(
+    ("edit", "message"),
+    [
+        (
+            ('<general name="thrust_fr"', '<general name="thrust_fr" dyntype="integrator"'),
+            r"actuator 'thrust_fr' of 'base' has dynamics mjDYN_INTEGRATOR",
+        ),
+        (
+            (
+                '<site name="rotor_fr" pos=" 0.12 -0.12 0.035" size="0.005"/>',
+                '<body name="hub_fr" pos="0.12 -0.12 0.035"><joint name="spin" axis="0 0 1"/>'
+                '<geom size="0.01" mass="0.001"/><site name="rotor_fr" size="0.005"/></body>',
+            ),
+            r"actuator 'thrust_fr' of 'base': its site is on body 'hub_fr', which a joint moves",
+        ),
+    ],
+    ids=["integrator", "jointed-site"],
+)
+def test_actuators_the_plant_cannot_apply_as_mujoco_would_are_refused(tmp_path, edit, message):
+    text = MODEL_PATH.read_text().replace(
+        'meshdir="meshes"', f'meshdir="{MODEL_PATH.parent}/meshes"'
+    )
+    assert edit[0] in text
+    path = tmp_path / "edited.xml"
+    path.write_text(text.replace(edit[0], edit[1]))
+    with pytest.raises(UnsupportedActuatorError, match=message):
+        MujocoPlant(np.array([[0.0, 0.0, 1.0]]), np.zeros(1), T_C, model_path=path)
