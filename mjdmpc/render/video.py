@@ -37,7 +37,11 @@ MP4_CRF = 20
 """H.264 constant rate factor (0 lossless .. 51 worst)."""
 
 MP4_PRESET = "veryfast"
-"""libx264 speed preset: the flat-shaded frames compress well without the slower searches."""
+"""libx264 speed preset: the flat-shaded frames compress well without the slower searches.
+Against it, at CRF 20 for 150 frames of 640x480 (paper-5; swap-50), ``superfast`` and
+``ultrafast`` take 0.4 and 1.0 to 1.3 ms less of the encoder's 3.7 to 4.0 ms per frame and make
+the files 2.6 to 2.9 and 3.5 to 3.7 times larger; ffmpeg encodes in its own process, beside
+the drawing."""
 
 MP4_QUEUE = 2
 """Frames waiting for the encoder at most (each held until ffmpeg has read it)."""
