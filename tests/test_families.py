@@ -66,3 +66,17 @@ def test_random_is_reproducible_from_its_seed_and_keeps_spacing(n):
 def test_bad_family_names(name, message):
     with pytest.raises(ScenarioError, match=message):
         scenario.load(name)
+
+
+def test_min_distance_is_the_loop_over_every_pair_to_the_last_bit():
+    import itertools
+
+    rng = np.random.default_rng(11)
+    for n in (2, 3, 7, 40):
+        points = rng.uniform(-50, 50, (n, 3))
+        loop = min(
+            float(np.linalg.norm(points[i] - points[j]))
+            for i, j in itertools.combinations(range(n), 2)
+        )
+        assert families.min_distance(points) == loop
+    assert families.min_distance(np.zeros((1, 3))) == np.inf
