@@ -333,7 +333,9 @@ def cmd_bench(args: argparse.Namespace) -> int:
         (c, tuple(n for n in ns if args.max_n is None or n <= args.max_n))
         for c, ns in bench.SWAP_SIZES.items()
     )
-    settings = bench.BenchSettings(args.preset, args.wall_limit, args.t_max, sizes)
+    settings = bench.BenchSettings(
+        args.preset, args.wall_limit, args.t_max, sizes, isolate=not args.in_process, load=args.load
+    )
     rows = bench.run(settings, progress=not args.quiet)
     print()
     print(bench.format_report(rows))
@@ -346,6 +348,8 @@ def cmd_bench(args: argparse.Namespace) -> int:
                     "preset": settings.preset,
                     "wall_limit_s": settings.wall_limit_s,
                     "t_max": settings.t_max,
+                    "load": settings.load,
+                    "isolate": settings.isolate,
                 },
                 "rows": rows,
             },
@@ -510,7 +514,8 @@ def build_parser() -> argparse.ArgumentParser:
         type=positive_float,
         default=60.0,
         metavar="S",
-        help="wall time allowed to one run [s] (default: 60)",
+        help="wall time allowed to one run [s] (default: 60; swap-N above 100 UAVs gets N/100 "
+        "times it)",
     )
     ben.add_argument(
         "--t-max",
@@ -520,6 +525,20 @@ def build_parser() -> argparse.ArgumentParser:
         help="simulated time limit of one run [s] (default: 40)",
     )
     ben.add_argument("--max-n", type=positive_int, metavar="N", help="skip swap sizes above N")
+    ben.add_argument(
+        "--load",
+        type=positive_int,
+        default=0,
+        metavar="K",
+        help="also run every case beside K CPU-bound processes (always stopped at the end) and "
+        "print each loaded row's median step over its quiet run's (default: quiet runs only)",
+    )
+    ben.add_argument(
+        "--in-process",
+        action="store_true",
+        help="run every case in this process instead of a fresh process each (faster to start; "
+        "the peak RSS column is then this process's peak so far)",
+    )
     _add_output_arguments(ben, "runs/bench", "write {'settings':..., 'rows': [...]} here")
     ben.set_defaults(func=cmd_bench)
 

@@ -147,11 +147,17 @@ def test_bench_prints_table_II_form_and_swap_sizes(tmp_path, capsys):
         "--json",
         str(js),
         "--quiet",
+        "--in-process",
+        "--load",
+        "1",
     ]
     assert main(argv) == 0
     text = capsys.readouterr().out
     assert "Table II form" in text and "n =    2 distributed" in text
-    rows = json.loads(js.read_text())["rows"]
+    assert "beside 1 busy process" in text
+    saved = json.loads(js.read_text())
+    assert saved["settings"]["load"] == 1 and saved["settings"]["isolate"] is False
+    rows = saved["rows"]
     assert {(r["family"], r["n"]) for r in rows} == {("paper", n) for n in (2, 3, 4, 5)} | {
         ("swap", 2)
     }

@@ -66,7 +66,7 @@ def parse_only_reason(argv: list[str]) -> str | None:
     if command == "paper":
         return "flies the sixteen paper runs of both presets: minutes"
     if command == "bench":
-        return "flies swap-N up to 500 UAVs: about ten minutes"
+        return "flies swap-N up to 1000 UAVs: tens of minutes (tests/test_cli.py runs a small one)"
     if command == "campaign":
         return "flies dozens of runs: minutes (tests/test_campaign.py flies small campaigns)"
     if "--agents" in flags:
