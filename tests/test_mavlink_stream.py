@@ -117,8 +117,9 @@ def test_realtime_run_streams_every_command_at_rate(tmp_path, realtime):
         stats = observer.stats()
     arrays = run.recorder.arrays()
     steps = len(arrays["inputs"])
-    # paced: the setpoints span the run's 2 s (10 steps of T_c); the wall time adds the setup
-    assert steps == 10 and wall >= 2.0
+    # paced: the 10th step's command goes out 9 intervals of T_c after the first, so the run
+    # takes at least 1.8 s of wall time (the set-up adds to it)
+    assert steps == 10 and wall >= 9 * 0.2
     sent = rx.of("SET_POSITION_TARGET_LOCAL_NED", 1)
     assert sent[-1][0] - sent[0][0] == pytest.approx(2.0, abs=0.15)
     for i, system_id in enumerate((1, 2)):
