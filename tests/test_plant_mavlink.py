@@ -110,8 +110,10 @@ def test_it_presents_the_state_mujoco_plant_would():
                 step = plant.step(u)
                 expected = reference.step(u)
     np.testing.assert_allclose(step.state[:, 3:5], expected.state[:, 3:5], rtol=1e-12)
-    # Wall-clock timing and the 20 Hz stream shift the flight by a few tens of milliseconds.
-    np.testing.assert_allclose(step.state[:, :3], expected.state[:, :3], atol=0.15)
+    # Wall-clock timing and the 20 Hz stream shift the flight by a few tens of milliseconds,
+    # and on a busy machine a command can land one control interval late: at W = 1 m/s that is
+    # T_C of climb (0.2 m, seen beside another test worker); more would be a wrong state.
+    np.testing.assert_allclose(step.state[:, :3], expected.state[:, :3], atol=T_C * 1.0 + 0.05)
     np.testing.assert_allclose(step.state[:, 5], expected.state[:, 5], atol=0.02)
     assert step.fine_positions.shape == (20, 2, 3)
     np.testing.assert_array_equal(step.fine_positions[-1], step.state[:, :3])
