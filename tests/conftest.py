@@ -36,15 +36,27 @@ def realtime():
 
 
 # Under pytest-xdist (``-n auto --dist loadgroup``, pyproject.toml) the tests are spread over
-# workers, except that a group's tests run on one worker, one after another:
-_GROUPS = {
-    # the real PX4 SITL's fixed ports (14540 + i, 14580 + i)
-    "test_px4_sitl.py": "px4",
-    "test_sitl_mavsdk.py": "px4",
-}
+# workers, except that a group's tests run on one worker, one after another.
+#
+# The tests that keep real time over MAVLink (the real PX4 on its fixed ports 14540 + i and
+# 14580 + i, MAVSDK, MAVProxy, mjdmpc sitl) form one group, handed out first: they never run
+# beside each other, only beside one computing worker (the condition they are written for:
+# one other CPU-bound process). The tests that start pools of processes (agents, campaigns)
+# form another, handed out last, once the real-time group is likely done.
+_REALTIME = (
+    "test_px4_sitl.py",
+    "test_sitl_mavsdk.py",
+    "test_mavproxy.py",
+    "test_sitl.py",
+    "test_plant_mavlink.py",
+    "test_mavlink_stream.py",
+    "test_bridge_links.py",
+    "test_bridge_handshake.py",
+)
+_PROCESSES = ("test_agents.py", "test_campaign.py")
 # modules whose tests share flights or models cached per process (functools.cache, module
 # fixtures): on one worker each, so that the shared work is done once
-for _module in (
+_SHARED = (
     "test_allocation.py",
     "test_mujoco_plant.py",
     "test_paper.py",
@@ -53,15 +65,29 @@ for _module in (
     "test_safety.py",
     "test_vehicle_model.py",
     "test_vehicles.py",
-):
-    _GROUPS[_module] = _module.removesuffix(".py")
+)
+_GROUPS = {
+    **{m: "realtime" for m in _REALTIME},
+    **{m: m.removesuffix(".py") for m in _SHARED},
+    **{m: "processes" for m in _PROCESSES},
+}
+
+
+def _hand_out_order(item) -> int:
+    name = item.path.name
+    if name in _REALTIME:
+        return 0
+    if name in _SHARED:
+        return 1
+    return 3 if name in _PROCESSES else 2
 
 
 def pytest_collection_modifyitems(items):
-    """Marks the groups, and hands them out first: a long group started last would leave the
-    other workers idle at the end."""
+    """Marks the groups and orders the hand-out: the real-time group first, then the long
+    shared-flight groups (a long group started last would leave the other worker idle), the
+    single tests, and the process pools last."""
     for item in items:
         group = _GROUPS.get(item.path.name)
         if group is not None:
             item.add_marker(pytest.mark.xdist_group(group))
-    items.sort(key=lambda item: item.path.name not in _GROUPS)  # stable: order kept within
+    items.sort(key=_hand_out_order)  # stable: the order within each part is kept
