@@ -16,6 +16,7 @@ run, the plant alone (physics, loops, allocation, checks) and the physics alone.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import time
 
 import mujoco
@@ -40,18 +41,6 @@ def main() -> None:
         classes(args)
         return
 
-    physics = [0.0]
-    steps = (mujoco.mj_step1, mujoco.mj_step2)
-
-    def timed(step):
-        def run(*a):
-            t0 = time.perf_counter()
-            step(*a)
-            physics[0] += time.perf_counter() - t0
-
-        return run
-
-    mujoco.mj_step1, mujoco.mj_step2 = (timed(s) for s in steps)
     closed_loop = [0.0]
     run_closed_loop = runner.loop.run_closed_loop
 
@@ -71,10 +60,10 @@ def main() -> None:
         t_max=args.t_max,
         vehicle=args.vehicle,
     )
-    t0 = time.perf_counter()
-    run = runner.execute(req, progress=False)
-    wall = time.perf_counter() - t0
-    mujoco.mj_step1, mujoco.mj_step2 = steps
+    with physics_timer() as physics:
+        t0 = time.perf_counter()
+        run = runner.execute(req, progress=False)
+        wall = time.perf_counter() - t0
     runner.loop.run_closed_loop = run_closed_loop
     s = run.summary()
     mpc = float(np.sum(run.recorder.arrays()["step_time_s"]))
@@ -104,8 +93,10 @@ def main() -> None:
     )
 
 
-def classes(args: argparse.Namespace) -> None:
-    """Print one row per vehicle class: real-time factors of the run, plant and physics."""
+@contextlib.contextmanager
+def physics_timer():
+    """Times MuJoCo's ``mj_step1``/``mj_step2`` while the block runs; yields a one-element list
+    holding the seconds spent in them (reset it to start again)."""
     physics = [0.0]
     steps = (mujoco.mj_step1, mujoco.mj_step2)
 
@@ -117,6 +108,15 @@ def classes(args: argparse.Namespace) -> None:
 
         return run
 
+    mujoco.mj_step1, mujoco.mj_step2 = (timed(s) for s in steps)
+    try:
+        yield physics
+    finally:
+        mujoco.mj_step1, mujoco.mj_step2 = steps
+
+
+def classes(args: argparse.Namespace) -> None:
+    """Print one row per vehicle class: real-time factors of the run, plant and physics."""
     names = list(vehicles.BUILTIN)
     fleets = {name: name for name in names}
     fleets["mixed"] = tuple(names[i % len(names)] for i in range(args.n))
@@ -125,8 +125,7 @@ def classes(args: argparse.Namespace) -> None:
         f"{'vehicle':10} {'act.':>4} {'dt [ms]':>7} {'sim [s]':>7} {'wall [s]':>8} "
         f"{'run':>6} {'plant':>6} {'physics':>7}  flight, separation"
     )
-    mujoco.mj_step1, mujoco.mj_step2 = (timed(s) for s in steps)
-    try:
+    with physics_timer() as physics:
         for label, fleet in fleets.items():
             physics[0] = 0.0
             req = RunRequest(
@@ -152,8 +151,6 @@ def classes(args: argparse.Namespace) -> None:
                 f"{sim / physics[0]:6.0f}x  {flight}, {sep}"
                 + (f" ({s['error']})" if s["error"] else "")
             )
-    finally:
-        mujoco.mj_step1, mujoco.mj_step2 = steps
 
 
 if __name__ == "__main__":
