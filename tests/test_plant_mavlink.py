@@ -215,6 +215,16 @@ def test_an_autopilot_that_leaves_offboard_ends_the_run_with_the_reason():
             )
 
 
+def _fly(url, scn, params, limits, settings, t_max):
+    """The distributed MPC flies scn over --plant mavlink: at url, through the handshake and
+    the end action; returns (recorder, outcome, error, the plant's summary)."""
+    controller = DistributedMPC(scn.goals, params, limits)
+    with MavlinkPlant(url, scn.n, params.T_c, settings, starts=scn.starts) as plant:
+        rec, outcome, error = loop.run_closed_loop(controller, plant, scn.goals, t_max=t_max)
+        plant.finish()
+        return rec, outcome, error, plant.summary()
+
+
 def test_paper_2_against_the_px4_stand_in_through_the_handshake(realtime):
     """`mjdmpc sitl` in its PX4 mode boots disarmed and only flies after the handshake."""
     t_start = time.perf_counter()
@@ -230,12 +240,8 @@ def test_paper_2_against_the_px4_stand_in_through_the_handshake(realtime):
     try:
         port = int(sitl.stdout.readline().rsplit(":", 1)[1])
         settings = MavlinkPlantSettings(takeover=TakeoverSettings(at_end=EndAction.HOLD))
-        controller = DistributedMPC(scn.goals, params, limits)
         url = f"udpout:127.0.0.1:{port}"
-        with MavlinkPlant(url, scn.n, params.T_c, settings, starts=scn.starts) as plant:
-            rec, outcome, error = loop.run_closed_loop(controller, plant, scn.goals, t_max=25.0)
-            plant.finish()
-            summary = plant.summary()
+        rec, outcome, error, summary = _fly(url, scn, params, limits, settings, t_max=25.0)
         sitl.terminate()
         out, _ = sitl.communicate(timeout=10)
     finally:
@@ -324,11 +330,7 @@ def test_a_signed_sitl_flies_for_a_signed_client_and_drops_what_is_not(tmp_path,
         signing = LinkSigning.from_key_file(tmp_path / "key.hex", link_id=1)
         takeover = dataclasses.replace(FAST, at_end=EndAction.HOLD)
         settings = MavlinkPlantSettings(takeover=takeover, signing=signing)
-        controller = DistributedMPC(scn.goals, params, limits)
-        with MavlinkPlant(url, scn.n, params.T_c, settings, starts=scn.starts) as plant:
-            rec, outcome, error = loop.run_closed_loop(controller, plant, scn.goals, t_max=10.0)
-            plant.finish()
-            summary = plant.summary()
+        rec, outcome, error, summary = _fly(url, scn, params, limits, settings, t_max=10.0)
         sitl.terminate()
         out, _ = sitl.communicate(timeout=10)
     finally:
