@@ -195,3 +195,19 @@ def test_the_distributed_mpc_flies_as_before_its_speed_ups(
     assert summary["flight_time_s"] == pytest.approx(flight_s, abs=1e-9)
     assert summary["min_separation_m"] == pytest.approx(separation_m, abs=1e-9)
     assert summary["relaxed_steps"] == relaxed
+
+
+def test_an_ipopt_solver_is_built_at_its_first_solve_and_solves_as_one_built_at_once():
+    import casadi as ca
+
+    from controllers.solvers.nlp import NlpSolver
+
+    x, p = ca.SX.sym("x", 2), ca.SX.sym("p")
+    f, g = (x[0] - p) ** 2 + (x[1] + 1.0) ** 2, x[0] + x[1]
+    lazy, eager = NlpSolver("lazy", x, p, f, g), NlpSolver("eager", x, p, f, g)
+    eager.build()
+    assert lazy._solver is None and eager._solver is not None
+    args = (np.zeros(2), np.array([3.0]), -np.full(2, 10.0), np.full(2, 10.0), [0.0], [1.0])
+    a, b = lazy.solve(*args), eager.solve(*args)
+    assert lazy._solver is not None and a.success and b.success
+    np.testing.assert_array_equal(a.x, b.x)
