@@ -210,6 +210,36 @@ def test_realtime_clock_with_real_loss_and_delay_flies_paper_2():
     assert msg["late"] > 0  # 40-60 ms against 36 ms rounds
 
 
+def test_realtime_agents_silent_for_3_s_are_braked_by_their_failsafes_and_keep_d():
+    """Both agents stopped (SIGSTOP) for 3 s as they close in: their vehicles keep the last
+    input for input_hold_s, then brake to a hover and beacon; the agents resume on the plant's
+    clock from the inputs their vehicles applied. Holding the last input for as long as the
+    agents were silent flew the two UAVs through each other (1e-13 m)."""
+    name = "paper-2"
+    launcher = ProcessAgents(team(name, 2, clock=Clock.REALTIME))
+    stalled = []
+
+    def stall():
+        while launcher.controller is None or launcher.controller._k < 12:
+            time.sleep(0.01)
+        pids = [p.pid for p in launcher.controller.processes.procs.values()]
+        for pid in pids:
+            os.kill(pid, signal.SIGSTOP)
+        time.sleep(3.0)
+        for pid in pids:
+            os.kill(pid, signal.SIGCONT)
+        stalled.extend(pids)
+
+    threading.Thread(target=stall, daemon=True).start()
+    s = fly(name, launcher).summary()
+    assert len(stalled) == 2 and ended(launcher)
+    m = launcher.controller.summary()
+    hold = round(m["input_hold_s"] / T_C)
+    assert m["late_inputs"] >= 2 * 13  # 15 silent steps each, the first ones may make it
+    assert m["failsafe_steps"] >= 2 * (13 - hold)
+    assert s["reached"] and s["min_separation_m"] >= s["D_m"]
+
+
 # -- errors: clear, no orphans, the partial run kept ------------------------------------------
 
 

@@ -124,6 +124,14 @@ def _add_team_arguments(g: argparse._ArgumentGroup) -> None:
         help="one Jacobi round [ms] (default: T_c / P_max, less 20 ms of margin in realtime)",
     )
     g.add_argument(
+        "--input-hold-ms",
+        type=non_negative_float,
+        default=200.0,
+        metavar="MS",
+        help="realtime: a UAV whose agent's input is late keeps its last one this long, then "
+        "its failsafe brakes it to a hover until inputs come in time (default: 200)",
+    )
+    g.add_argument(
         "--v-stale",
         type=_positive,
         metavar="M/S",
@@ -178,6 +186,7 @@ def _team_settings(args: argparse.Namespace, drop: DropAgent | None) -> TeamSett
         startup_timeout_s=args.startup_timeout,
         step_timeout_s=args.step_timeout,
         plant_timeout_s=args.plant_timeout,
+        input_hold_s=args.input_hold_ms * 1e-3,
     )
 
 

@@ -47,11 +47,14 @@ class AgentSolver:
         self._bounds: tuple[np.ndarray, np.ndarray] | None = None
         self.solve_times: list[float] = []
 
-    def begin(self, state: np.ndarray) -> np.ndarray:
-        """Starts a step from the agent's (6,) measured state; its iteration-0 (H, 3)
-        positions."""
+    def begin(self, state: np.ndarray, u_prev: np.ndarray | None = None) -> np.ndarray:
+        """Starts a step from the agent's (6,) measured state and the (6,) input its vehicle
+        applied last (None: its own last input; they differ when the vehicle's failsafe acted
+        on a late input); its iteration-0 (H, 3) positions."""
         a = self.agent
         state = np.asarray(state, dtype=float)
+        if u_prev is not None:
+            a.u_prev = np.asarray(u_prev, dtype=float).copy()
         self.solve_times = []
         if self.native is None:
             return self._keep(a.begin_step(state))

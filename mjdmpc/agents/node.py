@@ -109,7 +109,7 @@ class AgentNode:
             log.warning("agent %d: bad prediction on %s: %s", self.index, sample.key_expr, e)
 
     def _on_state(self, sample) -> None:
-        self._states.put(codec.decode(sample.payload.to_bytes()))
+        self._states.put((time.monotonic(), codec.decode(sample.payload.to_bytes())))
 
     def _on_hello(self, sample) -> None:
         j = transport.agent_of(str(sample.key_expr))
@@ -143,30 +143,46 @@ class AgentNode:
 
     def _serve(self) -> None:
         timeout = self.settings.plant_timeout_s
+        realtime = self.settings.clock is Clock.REALTIME
         first = True
+        phase = np.inf  # realtime: the plant's step 0 on this agent's clock, its earliest estimate
         while not self._stop.is_set():
             wait = self.settings.startup_timeout_s + timeout if first else timeout
             try:
-                msg = self._states.get(timeout=wait)
+                item = self._states.get(timeout=wait)
             except queue.Empty:
                 raise PlantSilent(
                     f"agent {self.index}: no state from the plant on "
                     f"{self.keys.states_of(self.index)} within {wait:g} s (is `mjdmpc run "
                     f"... --agents external --run {self.settings.run}` running?)"
                 ) from None
-            if msg is None:
+            while realtime and item is not None and not self._states.empty():
+                item = self._states.get_nowait()  # behind: a past step's input is no use
+            if item is None:
                 return
+            arrived, msg = item
             first = False
-            self._step(int(msg["step"]), np.asarray(msg["state"], dtype=float))
+            k = int(msg["step"])
+            phase = min(phase, arrived - k * self.params.T_c)
+            u_prev = msg.get("u_prev")
+            self._step(
+                k,
+                np.asarray(msg["state"], dtype=float),
+                None if u_prev is None else np.asarray(u_prev, dtype=float),
+                phase + k * self.params.T_c if realtime else time.monotonic(),
+            )
 
     def _publish(self, pred: Prediction) -> None:
         self._session.put(self.keys.pred(self.index, pred.step, pred.round), pred.to_bytes())
 
-    def _step(self, k: int, state: np.ndarray) -> None:
-        """One control step: iteration 0, the Jacobi rounds, the input."""
-        t_begin = time.monotonic()
+    def _step(self, k: int, state: np.ndarray, u_prev: np.ndarray | None, t_begin: float) -> None:
+        """One control step from the (6,) state and the (6,) input the vehicle applied last
+        (None: the agent's own last input), begun at the monotonic ``t_begin`` (realtime: when
+        the plant began the step, which a late state does not move): iteration 0, the Jacobi
+        rounds, the input (none in realtime when no round could be solved in time: the
+        vehicle's failsafe then acts, not an unsolved plan)."""
         p, s = self.params, self.solver
-        positions = s.begin(state)
+        positions = s.begin(state, u_prev)
         k_own = p.K_i
         self._publish(Prediction(self.index, k, 0, positions, k_own, False))
         sent = 1
@@ -211,6 +227,9 @@ class AgentNode:
             r += 1
         self._publish(Prediction(self.index, k, r - 1, positions, k_own, True))
         u = s.commit()
+        if rounds == 0 and self.settings.clock is Clock.REALTIME:
+            log.debug("agent %d: step %d came too late for a round; no input", self.index, k)
+            u = None
         a = s.agent
         counts = self.mailbox.take_counts()
         body = {

@@ -3,11 +3,13 @@
 :class:`ProcessAgents` is what ``RunRequest.agents`` takes: its ``build`` starts the agents
 (or waits for agents started on their own), checks that every one of them runs the same
 scenario, parameters, clock and faults, and returns an :class:`AgentTeamController`. Each
-step that controller publishes every UAV's state to its own agent and collects their inputs:
-in lockstep it waits for all of them, in realtime it paces the run at T_c of wall-clock time
-and a UAV whose input is late keeps its last one. A dropped agent's process is killed at its
-time; its vehicle then brakes within the rate bound and hovers (``formulation.safe_fallback``,
-as a failsafe would) and its autopilot beacons the held position in the agent's place.
+step that controller publishes every UAV's state (and the input it applied) to its own agent
+and collects their inputs: in lockstep it waits for all of them, in realtime it paces the run
+at T_c of wall-clock time and a UAV whose input is late keeps its last one for
+``input_hold_s``, then brakes within the rate bound to a hover (``formulation.safe_fallback``,
+an offboard-loss failsafe) and its autopilot beacons the held positions until the agent's
+inputs come in time again. A dropped agent's process is killed at its time; its vehicle then
+brakes and beacons in the same way for the rest of the run.
 """
 
 from __future__ import annotations
@@ -138,6 +140,10 @@ class AgentTeamController:
         self.dropped_at: dict[int, float] = {}
         self.reference_solves = None
         self._u_prev = np.zeros((n, 6))
+        self._late = np.zeros(n, dtype=int)
+        """Per UAV, the consecutive steps its input was late (realtime)."""
+        self.failsafe_steps = np.zeros(n, dtype=int)
+        """Per UAV, the steps its failsafe braked it while its agent was late."""
         self._predictions = np.zeros((n, params.horizon, 3))
         self._k = 0
         self._t0_wall: float | None = None
@@ -146,6 +152,7 @@ class AgentTeamController:
         self._hellos: dict[int, dict] = {}
         self._closed = False
         self.processes: AgentProcesses | None = None
+        self.hold_steps = settings.hold_steps(params)
         drop = settings.faults.drop_agent
         if drop is not None and drop.index >= n:
             raise ValueError(
@@ -250,12 +257,13 @@ class AgentTeamController:
         log.warning("t = %.2f s: agent %d dropped; its UAV brakes and hovers", t, drop.index)
 
     def _beacon(self, j: int, k: int, state: np.ndarray) -> None:
-        """Dead agent j's vehicle: the failsafe's input, and its held positions broadcast."""
+        """Agent j's vehicle without an input (dropped, or late past ``input_hold_s``): the
+        failsafe's input, and its held positions broadcast in the agent's place."""
         p = self.params
         u = formulation.safe_fallback(self._u_prev[j], p, self.limits)
         self._u_prev[j] = u
         moves = np.tile(u, (1, p.N_c, 1))
-        positions = formulation.predict_positions(state[j][None], moves, p)[0]
+        positions = formulation.predict_positions(np.asarray(state[j])[None], moves, p)[0]
         self._predictions[j] = positions
         pred = Prediction(j, k, 0, positions, 0.0, True, beacon=True)
         self._session.put(self.keys.pred(j, k, 0), pred.to_bytes())
@@ -276,17 +284,18 @@ class AgentTeamController:
                 time.sleep(delay)
         self._drop_due(t)
         alive = [i for i in range(self.n) if i not in self.dead]
+        applied = self._u_prev.copy()
         for j in sorted(self.dead):
             self._beacon(j, k, state)
         for i in alive:
-            body = {"step": k, "t": t, "state": state[i]}
+            body = {"step": k, "t": t, "state": state[i], "u_prev": applied[i]}
             self._session.put(self.keys.state(i, k), codec.encode(body))
         if realtime:
             got = self._collect(k, alive, self._t0_wall + (k + 1) * p.T_c, wait_all=False)
         else:
             got = self._collect(k, alive, time.monotonic() + self.settings.step_timeout_s)
         self._k += 1
-        return self._record(k, t, alive, got, time.perf_counter() - t_start)
+        return self._record(k, t, alive, got, state, time.perf_counter() - t_start)
 
     def _collect(self, k: int, alive: list[int], deadline: float, wait_all: bool = True):
         """The inputs of step ``k`` that came by the monotonic ``deadline`` (lockstep: all of
@@ -320,7 +329,7 @@ class AgentTeamController:
         counts["sent"] = body["sent"] * links
         self.records.amend(step, i, counts)
 
-    def _record(self, k, t, alive, got, wall_s) -> ControllerStep:
+    def _record(self, k, t, alive, got, state, wall_s) -> ControllerStep:
         n = self.n
         row = {name: np.zeros(n) for name in COUNTED}
         row["max_age_s"] = np.zeros(n)
@@ -332,13 +341,25 @@ class AgentTeamController:
         for i in alive:
             row["alive"][i] = 1.0
             body = got.get(i)
-            if body is None:  # realtime: late; the UAV keeps its last input
-                continue
-            self._u_prev[i] = np.asarray(body["u"], dtype=float)
-            self._predictions[i] = np.asarray(body["positions"], dtype=float)
-            for name in COUNTED:
-                row[name][i] = body[name]
-            row["sent"][i] = body["sent"] * links
+            if body is not None:
+                for name in COUNTED:
+                    row[name][i] = body[name]
+                row["sent"][i] = body["sent"] * links
+            if body is None or body["u"] is None:
+                # realtime: late (or too late to solve); the UAV keeps its last input, then
+                # its failsafe brakes it and beacons in the agent's place
+                self._late[i] += 1
+                if self._late[i] > self.hold_steps:
+                    self._beacon(i, k, state)
+                    self.failsafe_steps[i] += 1
+                    fallback[i] = True
+                    row["sent"][i] += links
+                if body is None:
+                    continue
+            else:
+                self._late[i] = 0
+                self._u_prev[i] = np.asarray(body["u"], dtype=float)
+                self._predictions[i] = np.asarray(body["positions"], dtype=float)
             row["max_age_s"][i] = body["max_age_s"]
             row["iterations"][i] = body["iterations"]
             compute.append(body["compute_time_s"])
@@ -346,11 +367,12 @@ class AgentTeamController:
                 medians.append(body["solve_time_median_s"])
             failures += body["failures"]
             relaxed += int(body["relaxed"])
-            fallback[i] = body["fell_back"]
+            fallback[i] = fallback[i] or body["fell_back"]
         for j in self.dead:
             fallback[j] = True
             row["sent"][j] = len(alive)  # its beacon, to every live agent
-        self.records.add(t, row, len(alive) - len(got))
+        late = sum(1 for i in alive if got.get(i) is None or got[i]["u"] is None)
+        self.records.add(t, row, late)
         return ControllerStep(
             u=self._u_prev.copy(),
             predictions=self._predictions.copy(),
@@ -389,6 +411,8 @@ class AgentTeamController:
             "messages": self.records.messages(),
             "late_rounds": int(a["late_rounds"].sum()) if "late_rounds" in a else 0,
             "late_inputs": int(a["late_inputs"].sum()),
+            "input_hold_s": self.settings.input_hold_s,
+            "failsafe_steps": int(self.failsafe_steps.sum()),
             "dropped": {str(i): t for i, t in self.dropped_at.items()},
             "log_dir": None if self.processes is None else str(self.processes.log_dir),
         }

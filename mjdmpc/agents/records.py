@@ -14,9 +14,10 @@ COUNTED = ("sent", "delivered", "lost", "late", "stale_used", "late_rounds")
 class MessageRecord:
     """The message counts of a run, one row per control step.
 
-    ``rows[name]`` holds one (n,) row per step for each of COUNTED and ``max_age_s`` (the
-    oldest message an agent used in the step [s]), ``iterations`` and ``alive``; ``late_inputs``
-    one count per step (realtime: inputs that missed the step; the UAV kept its last input).
+        ``rows[name]`` holds one (n,) row per step for each of COUNTED and ``max_age_s`` (the
+        oldest message an agent used in the step [s]), ``iterations`` and ``alive``; ``late_inputs``
+        one count per step (realtime: inputs that missed the step, or came without a solve; the UAV
+    kept its last input, then its failsafe braked it).
     """
 
     n: int

@@ -63,6 +63,11 @@ class TeamSettings:
         step_timeout_s: lockstep: the longest wait for one step's inputs (plant) or one
             round's messages (agent) [s].
         plant_timeout_s: the longest an agent waits for its next state before it gives up [s].
+        input_hold_s: realtime: how long a UAV whose agent's inputs are late keeps its last
+            input [s]; after that its autopilot brakes it within the rate bound to a hover and
+            beacons its held positions, as for a dropped agent, until inputs come in time again
+            (an autopilot's offboard-loss failsafe, PX4's COM_OF_LOSS_T). 0: brake at the
+            first late input.
     """
 
     scenario: str
@@ -80,6 +85,7 @@ class TeamSettings:
     startup_timeout_s: float = 120.0
     step_timeout_s: float = 60.0
     plant_timeout_s: float = 60.0
+    input_hold_s: float = 0.2
 
     def __post_init__(self) -> None:
         transport.Keys(self.run)  # checks the name
@@ -93,6 +99,9 @@ class TeamSettings:
             v = getattr(self, name)
             if not v > 0:
                 raise ValueError(f"{name}: expected > 0, got {v!r}")
+        hold = self.input_hold_s
+        if not (math.isfinite(hold) and hold >= 0):
+            raise ValueError(f"input_hold_s: expected a finite value >= 0, got {hold!r}")
 
     @property
     def keys(self) -> transport.Keys:
@@ -112,6 +121,10 @@ class TeamSettings:
         if self.clock is Clock.REALTIME:
             return (params.T_c - INPUT_MARGIN_S) / params.P_max
         return params.T_c / params.P_max
+
+    def hold_steps(self, params: MPCParameters) -> int:
+        """Late steps a UAV keeps its last input before its failsafe brakes it."""
+        return int(math.floor(self.input_hold_s / params.T_c + 1e-9))
 
     def stale_speed(self, limits: VehicleLimits) -> float:
         """[m/s] the widening speed of a stale neighbour's separation."""
