@@ -69,6 +69,10 @@ def test_a_wall_flying_side_by_side_keeps_its_spacing(controller):
     s, _ = flown("wall-5", controller)
     assert s["reached"]
     assert s["min_separation_m"] >= families.SPACING - 0.5
+    # 4 m apart against D_eff = 2.3 m: the hard problem is feasible at every step, so nothing
+    # is relaxed (the exact-Hessian solves that crept out of iterations were handed to the
+    # elastic problem on 14 steps before a quasi-Newton solve of the hard problem came first)
+    assert s["relaxed_steps"] == 0
 
 
 def test_formation_is_where_a_neighbour_holds_its_distance_and_none_closes_in():

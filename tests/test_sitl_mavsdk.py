@@ -363,11 +363,19 @@ class RawClient:
         raise AssertionError(f"no HEARTBEAT from system {self.target} within 1.5 s")
 
     def command(self, command, *params):
+        """Sends a COMMAND_LONG, resent each second without an answer (confirmation counted
+        up, as MAVSDK and MAVProxy resend), for up to 6 s; its answer."""
         params = list(params) + [0.0] * (7 - len(params))
         start = len(self.received)
-        self.send(mavlink2.MAVLink_command_long_message(self.target, 1, command, 0, *params))
-        end = time.monotonic() + 5.0
+        end = time.monotonic() + 6.0
+        confirmation, resend = 0, 0.0
         while time.monotonic() < end:
+            if time.monotonic() >= resend and confirmation < 6:
+                msg = mavlink2.MAVLink_command_long_message(
+                    self.target, 1, command, confirmation, *params
+                )
+                self.send(msg)
+                confirmation, resend = confirmation + 1, time.monotonic() + 1.0
             self.pump(0.05)
             acks = [
                 m

@@ -289,9 +289,18 @@ class CentralizedMPC:
         return dataclasses.replace(out, time_s=out.time_s + spent)
 
     def _solve(self, guess, pv, lbx, ubx, hessian="exact", pairs=None):
-        """The hard problem, then its elastic version if that fails: (outcome, relaxed 0/1)."""
+        """The hard problem, then its elastic version if that fails: (outcome, relaxed 0/1).
+
+        Where the exact Hessian's solves run out of iterations, the hard problem is solved
+        once more with IPOPT's limited-memory Hessian (positive definite) before any
+        constraint is relaxed: an exact-Hessian interior point can creep for hundreds of
+        iterations along negative curvature (a wall flying abreast, no constraint near active)
+        where the quasi-Newton one converges in ~20."""
         soft = self._solvers[hessian][1]
         out = self._solve_hard(guess, pv, lbx, ubx, hessian, pairs)
+        if not out.success and hessian == "exact":
+            retry = self._solvers["bfgs"][0].solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+            out = dataclasses.replace(retry, time_s=out.time_s + retry.time_s)
         if out.success or not self._n_slack:
             return out, 0
         z = np.zeros(self._n_slack)
