@@ -144,6 +144,7 @@ def cmd_run(args: argparse.Namespace) -> int:
         agents=agents_cli.settings_from_args(args),
         vehicle=args.vehicle,
         limits_from_vehicle=args.limits == "from-vehicle",
+        d_margin=args.d_margin,
     )
     for warning in req.preflight():  # and the overrides, before any work
         log.warning("%s", warning)
@@ -455,6 +456,14 @@ def build_parser() -> argparse.ArgumentParser:
         metavar="S",
         help="keep flying S seconds after every UAV is within r_goal before the run counts as "
         "settled (default: 2)",
+    )
+    run.add_argument(
+        "--d-margin",
+        type=non_negative_float,
+        metavar="M",
+        help="the margin [m] the MPC adds to D, in place of the preset's (safe: 0.3); vehicles "
+        "that lag the plan need more: the summary's prediction_error_m says how much "
+        "(docs/mavlink.md: 0.6 for PX4)",
     )
     _add_output_arguments(run, "runs", "also write the JSON summary here")
     _add_plant_arguments(run, "MuJoCo plant disturbances (with --plant mujoco)")

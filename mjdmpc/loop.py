@@ -99,6 +99,10 @@ class Run:
             "min_separation_pair": list(sep.pair),
             "min_separation_time_s": _num(sep.time_s),
             "D_m": self.params.D,
+            "D_margin_m": self.params.D_margin,
+            "prediction_error_m": metrics.error_stats(
+                metrics.prediction_errors(a["predictions"], a["states"])
+            ),
             "final_tilt_max_rad": _num(np.max(metrics.tilt(a["states"][-1]))),
             "final_rate_max_rad_s": _final_rate(a["inputs"]),
             "bound_violations": metrics.bound_violations(a["inputs"], self.params, self.limits),

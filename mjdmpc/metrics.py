@@ -124,6 +124,31 @@ def bound_violations(inputs: np.ndarray, params: MPCParameters, limits: VehicleL
     return int(over.sum() + jump.sum())
 
 
+def prediction_errors(predictions: np.ndarray, states: np.ndarray) -> np.ndarray:
+    """(K, n) how far [m] each UAV ended each step from where the controller predicted it
+    would: ``|| predictions[k, i, 0] - states[k + 1, i, :3] ||``.
+
+    Zero on the kinematic plant (the model is the plant); on a vehicle it is the tracking
+    error of one control step. Where a step's plan keeps D_eff = D + D_margin between two
+    UAVs whose errors are e_i and e_j, they are at least D_eff - e_i - e_j apart at its end:
+    a D_margin of at least e_i + e_j keeps D on the vehicles (docs/runs.md)."""
+    k = min(len(predictions), len(states) - 1)
+    if k <= 0 or predictions.ndim != 4 or predictions.shape[2] == 0:
+        return np.zeros((0, states.shape[1] if states.ndim == 3 else 0))
+    return np.linalg.norm(predictions[:k, :, 0] - states[1 : k + 1, :, :3], axis=-1)
+
+
+def error_stats(errors: np.ndarray) -> dict[str, float | None]:
+    """median / 95th percentile / max of errors [m] (None each without any)."""
+    if errors.size == 0:
+        return {k: None for k in ("median", "p95", "max")}
+    return {
+        "median": float(np.median(errors)),
+        "p95": float(np.percentile(errors, 95)),
+        "max": float(np.max(errors)),
+    }
+
+
 def time_stats(times: np.ndarray) -> dict[str, float | None]:
     """min / mean / median / max / std of per-step times [s] (Table II's form, plus median)."""
     if len(times) == 0:

@@ -75,6 +75,10 @@ class RunRequest:
     limits_from_vehicle: bool = False
     """Lower the preset's vehicle limits to what the vehicles can follow (``--limits
     from-vehicle``); otherwise the MuJoCo plant refuses limits they cannot follow."""
+    d_margin: float | None = None
+    """The margin D_margin [m] the controllers add to D, in place of the preset's and the
+    scenario's (``--d-margin``; None: theirs). Vehicles that track the plan less tightly than
+    the model need more: the summary's ``prediction_error_m`` says how much (docs/runs.md)."""
 
     def fleet(self) -> list:
         """The vehicle entry of each UAV (:func:`mjdmpc.sim.vehicles.fleet`)."""
@@ -86,6 +90,11 @@ class RunRequest:
     def parameters(self) -> tuple[MPCParameters, VehicleLimits]:
         p = presets.get(self.preset)
         params, limits = self.scenario.apply(p.params_for(self.controller.value), p.limits)
+        if self.d_margin is not None:
+            try:
+                params = dataclasses.replace(params, D_margin=self.d_margin)
+            except ValueError as e:
+                raise ValueError(f"--d-margin {self.d_margin:g}: {e}") from None
         if self.limits_from_vehicle:
             from mjdmpc.sim import vehicles
 
@@ -95,7 +104,8 @@ class RunRequest:
     @property
     def stem(self) -> str:
         """The run's file-name stem: ``<scenario>-<controller>-<preset>-<plant>``, then
-        ``-<solver>`` unless the solver is ``auto`` and ``-disturbed-<hash>`` (of the
+        ``-<solver>`` unless the solver is ``auto``, ``-margin-<m>`` for ``--d-margin`` and
+        ``-disturbed-<hash>`` (of the
         disturbances and the seed) for a disturbed run, so different requests never share
         files."""
         plant = self.plant.split(":", 1)[0]
@@ -107,6 +117,8 @@ class RunRequest:
             stem += "-" + "+".join(names)
         if self.limits_from_vehicle:
             stem += "-vehicle-limits"
+        if self.d_margin is not None:
+            stem += f"-margin-{self.d_margin:g}"
         if self.disturbances is not None:
             key = repr((dataclasses.astuple(self.disturbances), self.seed)).encode()
             stem += f"-disturbed-{hashlib.sha1(key).hexdigest()[:6]}"

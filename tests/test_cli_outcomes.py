@@ -167,11 +167,24 @@ def test_file_names_carry_the_solver_and_the_disturbances():
     reseeded = runner.RunRequest(
         scn, plant="mujoco", disturbances=Disturbances(gust_std=0.5), seed=1
     )
-    stems = [r.stem for r in (base, ipopt, windy, gusty, reseeded)]
+    margin = runner.RunRequest(scn, d_margin=0.6)
+    stems = [r.stem for r in (base, ipopt, windy, gusty, reseeded, margin)]
     assert stems[0] == "paper-2-distributed-safe-kinematic"
     assert stems[1] == "paper-2-distributed-safe-kinematic-ipopt"
     assert stems[2].startswith("paper-2-distributed-safe-mujoco-disturbed-")
+    assert stems[5] == "paper-2-distributed-safe-kinematic-margin-0.6"
     assert len(set(stems)) == len(stems)
+
+
+def test_d_margin_replaces_the_presets_and_a_margin_below_the_right_hand_offset_is_refused(
+    tmp_path, capsys
+):
+    params, _ = runner.RunRequest(paper_scenario(2), d_margin=0.6).parameters()
+    assert params.D_margin == 0.6 and params.D_eff == pytest.approx(2.6)
+    assert main(["run", "paper-2", "--d-margin", "0.1", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "--d-margin 0.1" in err and "right_hand" in err
+    assert not list(tmp_path.iterdir())
 
 
 @pytest.mark.parametrize(

@@ -104,3 +104,27 @@ def test_tilt_is_the_angle_of_the_body_z_axis_from_the_vertical():
     body_z = np.array([kinematics.rotation_matrix(*s[3:6])[:, 2] for s in states])
     np.testing.assert_allclose(metrics.tilt(states), np.arccos(body_z[:, 2]), atol=1e-12)
     assert metrics.tilt(np.array([0, 0, 0, 0.3, 0, 2.0]))[()] == pytest.approx(0.3)
+
+
+def test_prediction_error_is_the_distance_from_the_first_predicted_point_to_the_next_state():
+    rng = np.random.default_rng(5)
+    states = rng.normal(size=(4, 2, 6))  # K + 1 = 4 states of 2 UAVs
+    predictions = np.repeat(states[1:, :, None, :3], 3, axis=2)  # (K, n, H, 3), exact
+    offset = np.array([0.3, -0.4, 0.0])  # 0.5 m
+    predictions[1, 0, 0] += offset
+    e = metrics.prediction_errors(predictions, states)
+    expected = np.zeros((3, 2))
+    expected[1, 0] = 0.5
+    np.testing.assert_allclose(e, expected, atol=1e-15)
+    assert metrics.error_stats(e)["max"] == pytest.approx(0.5)
+    assert metrics.error_stats(np.zeros(0))["median"] is None
+    assert metrics.prediction_errors(np.zeros((0, 2, 0, 3)), states[:1]).shape == (0, 2)
+
+
+def test_the_kinematic_plant_flies_exactly_what_the_controller_predicts():
+    from mjdmpc import runner, scenario
+
+    s = runner.execute(runner.RunRequest(scenario.load("paper-2"), t_max=3.0), progress=False)
+    summary = s.summary()
+    assert summary["prediction_error_m"]["max"] < 1e-9
+    assert summary["D_margin_m"] == s.params.D_margin

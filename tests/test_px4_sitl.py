@@ -4,6 +4,7 @@ Two PX4 instances, homes 20 m apart as paper-2's starts, each with its own local
 home. Needs ``../shared/px4-sitl/px4-sitl`` (see its README); skipped elsewhere.
 """
 
+import dataclasses
 import math
 import os
 import shutil
@@ -122,11 +123,17 @@ def px4_pair(tmp_path):
         stop()
 
 
+PX4_D_MARGIN = 0.6
+"""The margin the PX4 flights add to D (docs/mavlink.md): PX4 ends a control step a median
+0.17-0.19 m from the plan (the MuJoCo loops: 0.06 m), so the safe preset's 0.3 m, sized on the
+MuJoCo loops, does not cover two UAVs' errors at once (1.94-1.98 m flown with it)."""
+
+
 def _paper_2():
     scn = scenario.load("paper-2")
     preset = presets.get("safe")
     params, limits = scn.apply(preset.params_for("distributed"), preset.limits)
-    return scn, params, limits
+    return scn, dataclasses.replace(params, D_margin=PX4_D_MARGIN), limits
 
 
 def _check_handshakes(handshakes):
@@ -177,15 +184,11 @@ def test_px4_flies_paper_2_over_the_plant_through_the_handshake(px4_pair):
     assert summary["end"]["action"] == "land"
     assert all(summary["end"]["accepted"].values())
     assert all(t is not None for t in summary["end"]["landed_s"].values())  # disarmed
-    if separation.distance_m < params.D:
-        # A known shortfall, reported rather than hidden (docs/mavlink.md): the separation is
-        # measured from PX4's own position estimates placed by their homes (each off by some
-        # tenths of a metre) and PX4 lags the plan more than the MuJoCo loops, which the safe
-        # preset's margins were sized on. With the half-plane preset one flight came to 1.940 m.
-        pytest.xfail(
-            f"D not kept on PX4 SIH: {separation.distance_m:.3f} m < {params.D} m "
-            "(estimator and tracking error beyond the preset's margin)"
-        )
+    # D on the vehicles themselves, measured from PX4's own position estimates placed by their
+    # homes, with the margin PX4's tracking error asks for
+    errors = metrics.prediction_errors(a["predictions"], a["states"])
+    print(f"prediction error median {np.median(errors):.3f} m, max {errors.max():.3f} m")
+    assert separation.distance_m >= params.D
 
 
 def _min_track_separation(tracks):
