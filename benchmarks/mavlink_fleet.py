@@ -30,9 +30,11 @@ def _row(label: str, summary: dict, wall_s: float) -> str:
     flight = summary["flight_time_s"]
     flight_text = "-" if flight is None else f"{flight:.2f} s"
     reached = "all" if summary["reached"] else "NOT all"
+    e = summary["prediction_error_m"]
     return (
         f"| {label} | {summary['outcome']} | {reached} | {flight_text} | "
-        f"{summary['min_separation_m']:.3f} m | {wall_s:.1f} s |"
+        f"{summary['min_separation_m']:.3f} m | {e['p95']:.3f} / {e['max']:.3f} m | "
+        f"{wall_s:.1f} s |"
     )
 
 
@@ -100,8 +102,11 @@ def main() -> None:
         f"{args.case}: {scn.n} UAVs, distributed MPC, safe preset, telemetry "
         f"{args.rate_hz:g} Hz (2-core shared machine)"
     )
-    print("| plant | outcome | arrived | flight | min separation | wall |")
-    print("|---|---|---|---|---|---|")
+    print(
+        "| plant | outcome | arrived | flight | min separation | prediction error p95 / max "
+        "| wall |"
+    )
+    print("|---|---|---|---|---|---|---|")
     print(_row("MuJoCo, in process", mujoco, mujoco_wall))
     print(_row("MuJoCo behind MAVLink (`mjdmpc sitl`, px4)", wire, wire_wall))
     print(f"sitl start (process to first telemetry): {start_s:.1f} s")

@@ -145,6 +145,26 @@ def test_a_silent_vehicle_ends_the_run():
                 plant.step(np.zeros((1, 6)))
 
 
+def test_a_step_that_starts_late_still_takes_the_newest_position():
+    """Telemetry that queued while the controller computed is all read before a position is
+    used: a step begun 10 ms before its interval ends, behind a backlog of 4000 positions
+    (more than the reads of those 10 ms take in), returns the position sent last. Reading only
+    while it waited out its interval, the plant fell ever further behind a 50-UAV fleet (up to
+    0.8 s) and the controller planned from old positions (two UAVs came within 0.22 m)."""
+    with FakeVehicle(autopilot=mavlink2.MAV_AUTOPILOT_GENERIC, armed=True) as vehicle:
+        with MavlinkPlant(vehicle.url, 1, T_C) as plant:
+            plant.reset()
+            plant.step(np.zeros((1, 6)))
+            interval_end = time.monotonic() + T_C
+            for i in range(4000):  # north 0.000 .. 3.999 m: old news
+                msg = mavlink2.MAVLink_local_position_ned_message(0, i * 1e-3, 0.0, 0.0, 0, 0, 0)
+                vehicle.link.send(msg)
+            vehicle.local_enu = np.array([0.0, 7.0, 0.0])  # what it publishes from now on
+            time.sleep(max(0.0, interval_end - 0.01 - time.monotonic()))
+            state = plant.step(np.zeros((1, 6))).state
+    assert state[0, 1] == pytest.approx(7.0)
+
+
 FAST = TakeoverSettings(stream_first_s=0.1, command_timeout_s=1.0, retry_s=0.2)
 
 

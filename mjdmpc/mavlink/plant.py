@@ -107,6 +107,8 @@ def announced_system_id(msg: mavlink2.MAVLink_message) -> int | None:
 """Zero NED velocity and yaw rate: what is streamed while control is taken or handed back."""
 
 _PING_S = 0.2
+DRAIN_READS = 64
+"""Reads of each link (up to 256 messages each) a drain makes at most before it moves on."""
 
 
 class TelemetryTimeoutError(TimeoutError):
@@ -503,6 +505,15 @@ class MavlinkPlant:
         wait_readable(self._links, timeout)
         self._read_all()
 
+    def _drain(self) -> None:
+        """Read every link until nothing more is pending (at most DRAIN_READS reads of each):
+        telemetry that queued while the controller computed is taken in before a position is
+        used, else a step that starts late leaves a backlog that grows, and the controller
+        plans from positions ever older (swap-50 over the wire: up to 0.8 s)."""
+        for _ in range(DRAIN_READS):
+            if not self._read_all():
+                return
+
     def _read_all(self) -> bool:
         got = False
         for k, link in enumerate(self._links):
@@ -604,6 +615,7 @@ class MavlinkPlant:
                         self._send_timesync(link_index)
                     self._next_timesync = now + 1.0 / self.settings.timesync_hz
                 self._pump(deadline - now)
+            self._drain()  # a late step: what queued meanwhile, so the position is the newest
             fine[k] = self._position
             virtual = (None, None, None, self._virtual[:, 0], self._virtual[:, 1], self._yaw)
             rates = kinematics.derivative_entries(virtual, u_cols, np.sin, np.cos)
