@@ -224,3 +224,24 @@ def test_a_team_holds_its_most_recent_problems_and_builds_a_given_up_one_the_sam
     b = again.refine(x0, goal, u_prev, others, u_prev)
     assert np.array_equal(a.moves, b.moves)
     assert cache.reference_solves == 2
+
+
+def test_prepare_builds_every_slot_count_and_bounds_the_ipopt_hand_overs():
+    """Before a run on the wall clock every problem a step can ask for is built, each IPOPT
+    solve held to the given wall time; a hand-over out of time is a failed solve."""
+    from controllers.mpc import distributed
+
+    p, lim = presets.get("safe").params_for("distributed"), presets.get("safe").limits
+    cache = distributed.ProblemCache(p, lim, 30)
+    assert cache.slot_counts() == [16, 24, 32]
+    assert distributed.ProblemCache(p, lim, 5).slot_counts() == [4]
+    cache.prepare(1e-6)
+    assert cache.builds == 3 and list(cache._built) == [16, 24, 32]
+    built = cache.builds
+    for k in (3, 16, 17, 30):
+        cache.get(k)
+    assert cache.builds == built  # nothing left to build inside a step
+    rng = np.random.default_rng(3)
+    x0, goal, u_prev, _ = random_case(rng, p, 0)
+    out = cache.get(0).refine(x0, goal, u_prev, None, u_prev)
+    assert not out.outcome.success and "time" in out.outcome.status.lower()

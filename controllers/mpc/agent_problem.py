@@ -130,6 +130,10 @@ class AgentProblem:
         self.reference_solves = 0
         """Solves where the fast solver did not converge and IPOPT took over."""
 
+    def build(self) -> None:
+        """Builds its IPOPT solver now rather than at its first solve."""
+        self._reference.build()
+
     def _parameter_vector(
         self, x0, goal, u_prev, neighbours, active=None, yaw_weight=None
     ) -> np.ndarray:

@@ -327,6 +327,13 @@ class CentralizedMPC:
             guess[i, :, :3] = rot.T @ d / max(float(np.linalg.norm(d)), 1e-9) * self.limits.v_max
         return np.clip(guess.ravel(), lbx, ubx)
 
+    def prepare(self, realtime: bool = True) -> None:
+        """Before a run on the wall clock: its IPOPT solvers built now rather than in the
+        first step that hands a problem to them (0.3-0.5 s each)."""
+        for solvers in self._solvers.values():
+            for solver in solvers:
+                solver.build()
+
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
         t0 = time.perf_counter()

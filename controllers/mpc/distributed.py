@@ -56,6 +56,8 @@ give it only as many slots as neighbours within the pruning radius (at least SLO
 up to a multiple of SLOT_STEP, so that few problems are built)."""
 SLOT_STEP = 8
 PROBLEMS_KEPT = 12
+REALTIME_SOLVE_SHARE = 0.25
+"""On the wall clock, the share of T_c one IPOPT hand-over may take (DistributedMPC.prepare)."""
 """Agent problems (slot counts) a team holds at once (:class:`ProblemCache`)."""
 RELAXED_M = 1e-4
 """A solve whose half-plane constraints are violated by more than this [m] counts as relaxed
@@ -106,6 +108,25 @@ class ProblemCache:
     def reference_solves(self) -> int:
         """IPOPT hand-overs of all the problems built."""
         return self._given_up_solves + sum(p.reference_solves for p in self._built.values())
+
+    def slot_counts(self) -> list[int]:
+        """Every slot count :meth:`get` can give, smallest first (at most PROBLEMS_KEPT)."""
+        if self.n_agents - 1 <= SLOT_CAP:
+            return [self.n_agents - 1]
+        top = SLOT_STEP * -(-(self.n_agents - 1) // SLOT_STEP)
+        return list(range(SLOT_CAP, top + 1, SLOT_STEP))[:PROBLEMS_KEPT]
+
+    def prepare(self, solve_limit_s: float | None = None) -> None:
+        """Builds every problem and its IPOPT solver now (the first build of each otherwise
+        falls in the step that first asks for it, 0.2-0.5 s), with each IPOPT solve given at
+        most ``solve_limit_s`` of wall time (None: no limit; beyond it the solve counts as
+        failed and the agent brakes within the rate bound, as for any failed solve)."""
+        if solve_limit_s is not None:
+            self._options = dict(self._options or {}, **{"ipopt.max_wall_time": solve_limit_s})
+            self._given_up_solves += sum(p.reference_solves for p in self._built.values())
+            self._built.clear()
+        for slots in self.slot_counts():
+            self.get(slots).build()
 
 
 @dataclass(frozen=True)
@@ -505,6 +526,14 @@ class DistributedMPC:
             a.begin_step(state[a.index], self._positions[a.index], shift[a.index])
             for a in self.agents
         ]
+
+    def prepare(self, realtime: bool = True) -> None:
+        """Before a run on the wall clock (vehicles behind MAVLink): every agent problem and
+        its IPOPT solver built now, and each IPOPT hand-over held to REALTIME_SOLVE_SHARE of
+        T_c, so that no step spends seconds while the vehicles fly on their last setpoints
+        (a hand-over out of time counts as a failed solve: that agent brakes within the rate
+        bound). ``realtime=False`` only builds."""
+        self.problems.prepare(self.params.T_c * REALTIME_SOLVE_SHARE if realtime else None)
 
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""

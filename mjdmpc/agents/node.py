@@ -17,6 +17,7 @@ import time
 
 import numpy as np
 
+from controllers.mpc.distributed import REALTIME_SOLVE_SHARE
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solvers.nlp import Solver
 from mjdmpc.agents import codec, stale, transport
@@ -52,6 +53,8 @@ class AgentNode:
         self.n = len(goals)
         self.keys = settings.keys
         self.solver = AgentSolver(index, goals, params, limits, Solver(settings.solver))
+        if settings.clock is Clock.REALTIME:  # no solver build inside a step, hand-overs bounded
+            self.solver.problems.prepare(params.T_c * REALTIME_SOLVE_SHARE)
         self._warm_up(goals)
         self.round_s = settings.round_length(params)
         self.v_stale = settings.stale_speed(limits)
