@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from bridge import EndAction, SetpointMode, TakeoverSettings
+from bridge import SetpointMode
 from bridge.frames import WGS84_A, WGS84_F
 from controllers.mpc.distributed import DistributedMPC
 from mjdmpc import loop, metrics, presets, runner, scenario
@@ -201,15 +201,10 @@ def _min_track_separation(tracks):
 
 def test_px4_follows_a_streamed_paper_2_run_with_takeover(px4_pair):
     """--mavlink streaming: the MPC flies the kinematic plant, both PX4s follow its predicted
-    positions (converted into their own local frames) and hold there at the end (landing, 25-31
-    s from 20 m, is checked by the closed-loop flight above)."""
+    positions (converted into their own local frames) and land at the end."""
     t_start = time.perf_counter()
     scn = scenario.load("paper-2")
-    settings = StreamSettings(
-        mode=SetpointMode.POSITION_VELOCITY_LOCAL_NED,
-        realtime=True,
-        takeover=TakeoverSettings(at_end=EndAction.HOLD),
-    )
+    settings = StreamSettings(mode=SetpointMode.POSITION_VELOCITY_LOCAL_NED, realtime=True)
     request = runner.RunRequest(scn, plant="kinematic", t_max=30.0)
     with MavlinkStreamObserver(URLS, scn.n, settings) as observer:
         taken = time.perf_counter()
@@ -233,8 +228,8 @@ def test_px4_follows_a_streamed_paper_2_run_with_takeover(px4_pair):
         f"PX4 paper-2 streamed: run {run.outcome.value} {ran - taken:.1f} s, vehicles within "
         f"0.5 m {arrived - ran:.1f} s after it, final errors {np.round(errors, 2)} m, min "
         f"separation {separation:.3f} m, handshakes "
-        f"{[round(h['seconds'], 2) for h in summary['handshakes']]} s, at the end "
-        f"{summary['end']['action']}, test {time.perf_counter() - t_start:.1f} s"
+        f"{[round(h['seconds'], 2) for h in summary['handshakes']]} s, landed after "
+        f"{summary['end']['landed_s']} s, test {time.perf_counter() - t_start:.1f} s"
     )
     assert run.error is None and run.outcome is loop.Outcome.SETTLED
     _check_handshakes(summary["handshakes"])
@@ -252,4 +247,4 @@ def test_px4_follows_a_streamed_paper_2_run_with_takeover(px4_pair):
     a = run.recorder.arrays()
     assert metrics.min_separation(a["fine_t"], a["fine_positions"]).distance_m >= run.params.D
     assert separation >= run.params.D - 0.8
-    assert summary["end"]["action"] == "hold" and all(summary["end"]["accepted"].values())
+    assert all(t is not None for t in summary["end"]["landed_s"].values())
