@@ -89,3 +89,23 @@ def test_python_dash_m_runs_the_cli():
     )
     assert out.returncode == 0, out.stderr
     assert "usage: mjdmpc" in out.stdout
+
+
+def test_an_install_that_is_not_editable_carries_the_models_and_the_c_sources():
+    """Every file the code reads from the tree (the MJCF files and meshes under models/, the C
+    sources the solvers compile at first use) is named by pyproject.toml's package data, so a
+    wheel holds it where the code looks for it (checked by hand: a wheel installed with
+    --target flies paper-2 on MuJoCo)."""
+    import fnmatch
+    import tomllib
+
+    config = tomllib.loads((ROOT / "pyproject.toml").read_text())["tool"]["setuptools"]
+    assert "models*" in config["packages"]["find"]["include"]
+    data = config["package-data"]
+    needed = [p for p in (ROOT / "models").rglob("*") if p.is_file()]
+    needed += [p for d in ("controllers", "bridge", "mjdmpc") for p in (ROOT / d).rglob("*.c")]
+    assert needed
+    patterns = [f"{owner.replace('.', '/')}/{glob}" for owner, gs in data.items() for glob in gs]
+    for path in needed:
+        rel = path.relative_to(ROOT).as_posix()
+        assert any(fnmatch.fnmatch(rel, p) for p in patterns), f"{rel} is not package data"
