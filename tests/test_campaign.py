@@ -33,7 +33,7 @@ def _campaign(tmp_path: Path, *argv: str) -> tuple[int, dict]:
 
 
 def test_local_and_ray_give_the_same_rows(tmp_path):
-    pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[ray]')")
+    pytest.importorskip("ray", reason="ray is not installed (pip install -e '.[test]' has it)")
     argv = ("random-3", "random-6", "--seeds", "3", "--workers", "2")
     s_local, local = _campaign(tmp_path / "local", *argv)
     s_ray, ray = _campaign(tmp_path / "ray", *argv, "--engine", "ray")
