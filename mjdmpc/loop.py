@@ -30,7 +30,9 @@ class Controller(Protocol):
 
 
 class Observer(Protocol):
-    """Watches the run (a streamer, a pacer); it never owns the loop."""
+    """Watches the run (a streamer, a pacer); it never owns the loop. One that holds the run
+    to the wall clock says so with a true ``realtime`` attribute (the runner then builds the
+    controller's solvers before the first step)."""
 
     def on_step(self, t: float, state: np.ndarray, step: ControllerStep) -> None:
         """Called after each control step: t [s] at which ``step.u`` is applied to the (n, 6)

@@ -105,9 +105,8 @@ class RunRequest:
     def stem(self) -> str:
         """The run's file-name stem: ``<scenario>-<controller>-<preset>-<plant>``, then
         ``-<solver>`` unless the solver is ``auto``, ``-margin-<m>`` for ``--d-margin`` and
-        ``-disturbed-<hash>`` (of the
-        disturbances and the seed) for a disturbed run, so different requests never share
-        files."""
+        ``-disturbed-<hash>`` (of the disturbances and the seed) for a disturbed run, so
+        different requests never share files."""
         plant = self.plant.split(":", 1)[0]
         stem = f"{self.scenario.name}-{self.controller.value}-{self.preset}-{plant}"
         if self.solver is not Solver.AUTO:
@@ -209,7 +208,7 @@ def execute(
         _close(controller)
         raise
     realtime = request.plant.startswith("mavlink:") or any(
-        getattr(getattr(o, "settings", None), "realtime", False) for o in observers
+        getattr(o, "realtime", False) for o in observers
     )
     prepare = getattr(controller, "prepare", None)
     if realtime and prepare is not None:  # no solver build inside a step on the wall clock

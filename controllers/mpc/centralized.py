@@ -329,7 +329,9 @@ class CentralizedMPC:
 
     def prepare(self, realtime: bool = True) -> None:
         """Before a run on the wall clock: its IPOPT solvers built now rather than in the
-        first step that hands a problem to them (0.3-0.5 s each)."""
+        first step that hands a problem to them (0.3-0.5 s each). ``realtime`` is taken as
+        :meth:`DistributedMPC.prepare` takes it; its solves are not bounded in time (a
+        centralized step beyond 20 UAVs takes seconds, and a bound would only fail it)."""
         for solvers in self._solvers.values():
             for solver in solvers:
                 solver.build()

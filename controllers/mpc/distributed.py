@@ -56,9 +56,9 @@ give it only as many slots as neighbours within the pruning radius (at least SLO
 up to a multiple of SLOT_STEP, so that few problems are built)."""
 SLOT_STEP = 8
 PROBLEMS_KEPT = 12
+"""Agent problems (slot counts) a team holds at once (:class:`ProblemCache`)."""
 REALTIME_SOLVE_SHARE = 0.25
 """On the wall clock, the share of T_c one IPOPT hand-over may take (DistributedMPC.prepare)."""
-"""Agent problems (slot counts) a team holds at once (:class:`ProblemCache`)."""
 RELAXED_M = 1e-4
 """A solve whose half-plane constraints are violated by more than this [m] counts as relaxed
 (its slack was used: no input met them)."""
@@ -86,12 +86,15 @@ class ProblemCache:
         self.builds = 0
         """Problems built so far (the first build of a slot count and any rebuilds)."""
 
+    def _slots(self, n_neighbours: int) -> int:
+        """The slot count of the problem that serves ``n_neighbours`` neighbours."""
+        if self.n_agents - 1 <= SLOT_CAP:
+            return self.n_agents - 1
+        return max(SLOT_CAP, SLOT_STEP * -(-n_neighbours // SLOT_STEP))
+
     def get(self, n_neighbours: int) -> AgentProblem:
         """A problem with at least ``n_neighbours`` slots."""
-        if self.n_agents - 1 <= SLOT_CAP:
-            slots = self.n_agents - 1
-        else:
-            slots = max(SLOT_CAP, SLOT_STEP * -(-n_neighbours // SLOT_STEP))
+        slots = self._slots(n_neighbours)
         if slots in self._built:
             self._built.move_to_end(slots)
         else:
@@ -111,10 +114,7 @@ class ProblemCache:
 
     def slot_counts(self) -> list[int]:
         """Every slot count :meth:`get` can give, smallest first (at most PROBLEMS_KEPT)."""
-        if self.n_agents - 1 <= SLOT_CAP:
-            return [self.n_agents - 1]
-        top = SLOT_STEP * -(-(self.n_agents - 1) // SLOT_STEP)
-        return list(range(SLOT_CAP, top + 1, SLOT_STEP))[:PROBLEMS_KEPT]
+        return sorted({self._slots(k) for k in range(self.n_agents)})[:PROBLEMS_KEPT]
 
     def prepare(self, solve_limit_s: float | None = None) -> None:
         """Builds every problem and its IPOPT solver now (the first build of each otherwise

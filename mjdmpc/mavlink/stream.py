@@ -170,6 +170,8 @@ class RealtimePacer:
         self._origin: float | None = None
         self.late_max_s = 0.0
         """Largest lateness of a step behind its wall-clock time (s)."""
+        self.realtime = True
+        """It holds the run to the wall clock (:class:`mjdmpc.loop.Observer`)."""
 
     def wait(self, t: float) -> None:
         """Return at wall-clock time ``origin + t / speed``; the first call sets the origin."""
@@ -218,6 +220,8 @@ class MavlinkStreamObserver:
         self._clash: str | None = None
         self._monitor = VehicleMonitor()
         self._pacer = RealtimePacer(self.settings.speed) if self.settings.realtime else None
+        self.realtime = self.settings.realtime
+        """Whether it holds the run to the wall clock (:class:`mjdmpc.loop.Observer`)."""
         self._stack: contextlib.ExitStack | None = None
         self._streamer: SetpointStreamer | None = None
         self._last_stats: StreamerStats | None = None
