@@ -235,7 +235,9 @@ def test_realtime_agents_silent_for_3_s_are_braked_by_their_failsafes_and_keep_d
     assert len(stalled) == 2 and ended(launcher)
     m = launcher.controller.summary()
     hold = round(m["input_hold_s"] / T_C)
+    print(f"min separation {s['min_separation_m']:.3f} m, {m}")
     assert m["late_inputs"] >= 2 * 13  # 15 silent steps each, the first ones may make it
+    assert m["late_inputs"] <= 2 * (15 + 3)  # and on time again within 3 steps of resuming
     assert m["failsafe_steps"] >= 2 * (13 - hold)
     assert s["reached"] and s["min_separation_m"] >= s["D_m"]
 

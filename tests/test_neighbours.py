@@ -245,3 +245,21 @@ def test_prepare_builds_every_slot_count_and_bounds_the_ipopt_hand_overs():
     x0, goal, u_prev, _ = random_case(rng, p, 0)
     out = cache.get(0).refine(x0, goal, u_prev, None, u_prev)
     assert not out.outcome.success and "time" in out.outcome.status.lower()
+
+
+def test_a_run_held_to_the_wall_clock_prepares_its_controller_and_no_other(monkeypatch):
+    """The runner builds the solvers before the first step where an observer holds the run to
+    the wall clock (a paced MAVLink stream) or the plant is behind MAVLink, never otherwise."""
+    from controllers.mpc import distributed
+    from mjdmpc import runner, scenario
+    from mjdmpc.mavlink.stream import RealtimePacer
+
+    calls = []
+    monkeypatch.setattr(
+        distributed.DistributedMPC, "prepare", lambda self, realtime=True: calls.append(realtime)
+    )
+    req = runner.RunRequest(scenario.load("paper-2"), t_max=0.4)
+    runner.execute(req, progress=False)
+    assert calls == []
+    runner.execute(req, progress=False, observers=[RealtimePacer(speed=100.0)])
+    assert calls == [True]
