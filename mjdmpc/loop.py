@@ -31,8 +31,8 @@ class Controller(Protocol):
 
 class Observer(Protocol):
     """Watches the run (a streamer, a pacer); it never owns the loop. One that holds the run
-    to the wall clock says so with a true ``realtime`` attribute (the runner then builds the
-    controller's solvers before the first step)."""
+    to the wall clock says so with a true ``realtime`` attribute (:func:`run_closed_loop` then
+    builds the controller's solvers before the first step)."""
 
     def on_step(self, t: float, state: np.ndarray, step: ControllerStep) -> None:
         """Called after each control step: t [s] at which ``step.u`` is applied to the (n, 6)
@@ -196,10 +196,19 @@ def run_closed_loop(
         the run are caught and reported as ``Outcome.FAILED``, a KeyboardInterrupt as
         ``Outcome.INTERRUPTED``; the recorder keeps every finished step.
 
+    Where the plant or an observer holds the run to the wall clock (a true ``realtime``
+    attribute: vehicles behind MAVLink, a paced stream), the controller's ``prepare`` (where it
+    has one) builds its solvers before the plant starts, so that no step pays for a build.
+
     Raises:
-        Exception: whatever ``plant.reset()`` raises (no step was flown: nothing to keep).
+        Exception: whatever ``controller.prepare()`` or ``plant.reset()`` raises (no step was
+            flown: nothing to keep).
     """
     goals = np.asarray(goals, dtype=float)
+    prepare = getattr(controller, "prepare", None)
+    on_wall_clock = any(getattr(x, "realtime", False) for x in (plant, *observers))
+    if on_wall_clock and prepare is not None:
+        prepare(realtime=True)
     recorder = Recorder(goals=goals, T_c=plant.T_c)
     hold_steps = max(1, int(round(hold_s / plant.T_c)))
     max_steps = int(round(t_max / plant.T_c))

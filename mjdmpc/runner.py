@@ -207,17 +207,6 @@ def execute(
     except BaseException:
         _close(controller)
         raise
-    realtime = request.plant.startswith("mavlink:") or any(
-        getattr(o, "realtime", False) for o in observers
-    )
-    prepare = getattr(controller, "prepare", None)
-    if realtime and prepare is not None:  # no solver build inside a step on the wall clock
-        try:
-            prepare(realtime=True)
-        except BaseException:
-            _close(plant)
-            _close(controller)
-            raise
     total = int(round(request.t_max / params.T_c))
     desc = f"{request.scenario.name} {request.controller.value} ({request.preset})"
     try:

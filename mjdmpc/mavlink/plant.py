@@ -192,6 +192,10 @@ class MavlinkPlant:
             origins); None: unknown.
     """
 
+    realtime = True
+    """Its time is the wall clock's (so :func:`mjdmpc.loop.run_closed_loop` prepares the
+    controller)."""
+
     def __init__(
         self,
         url: str | Sequence[str],
