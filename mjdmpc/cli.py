@@ -218,6 +218,12 @@ def _takeover_lines(*summaries: dict | None) -> list[str]:
                 else:
                     parts.append(f"system {sid} accepted")
             lines.append(f"at the end, {end['action']}: " + "; ".join(parts))
+        follow = s.get("follow")
+        if follow and follow["held_steps"]:
+            lines.append(
+                f"waited {follow['held_s']:.1f} s for the vehicles on {follow['held_steps']} "
+                f"of {follow['steps']} steps (--max-lag {follow['tolerance_m']:g})"
+            )
     return lines
 
 

@@ -272,3 +272,43 @@ def test_one_system_id_on_two_links_is_refused():
         with pytest.raises(ValueError, match=r"system id 4 answers on 'udpout:127.0.0.1:\d+'"):
             observer.open()
         observer.close()
+
+
+def _segment_distance(p, a, b):
+    """Distance of point p from each segment a[k] -> b[k] (arrays (k, 3))."""
+    ab = b - a
+    s = np.clip(
+        np.einsum("ij,ij->i", p - a, ab) / np.maximum(np.einsum("ij,ij->i", ab, ab), 1e-12), 0, 1
+    )
+    return np.linalg.norm(a + ab * s[:, None] - p, axis=1)
+
+
+def test_ramped_position_targets_move_from_each_position_to_the_next(realtime):
+    """With ramp, a step's position targets go from the UAV's position in the run towards its
+    predicted next one over the step's wall-clock interval, not one target per step."""
+    generic = mavlink2.MAV_AUTOPILOT_GENERIC
+    home = GeoPoint(47.397742, 8.545594, 488.0)
+    a = FakeVehicle(1, generic, local_enu=(0.0, 0.0, 0.0), origin=home, armed=True)
+    b = FakeVehicle(2, generic, local_enu=(0.0, 0.0, 0.0), origin=east_north(home, 20.0, 0.0))
+    mode = SetpointMode.POSITION_VELOCITY_LOCAL_NED
+    settings = StreamSettings(rate_hz=50.0, mode=mode, realtime=True, speed=2.0, ramp=True)
+    with a, b:
+        with MavlinkStreamObserver([a.url, b.url], 2, settings) as observer:
+            run, _ = _run([observer])
+        summary = observer.summary()
+    arrays = run.recorder.arrays()
+    origins = np.array(summary["origins_m"])
+    steps = len(arrays["inputs"])
+    for i, vehicle in enumerate((a, b)):
+        starts = enu_to_ned(arrays["states"][:steps, i, :3] - origins[i])
+        ends = enu_to_ned(arrays["predictions"][:, i, 0] - origins[i])
+        wire = np.array([[m.x, m.y, m.z] for m in vehicle.setpoints])
+        assert len(wire) > 2 * steps
+        assert max(min(_segment_distance(p, starts, ends)) for p in wire) < 0.03
+        # between the ends: most targets lie strictly inside a step's segment
+        inside = [
+            np.min(np.linalg.norm(starts - p, axis=1)) > 0.02
+            and np.min(np.linalg.norm(ends - p, axis=1)) > 0.02
+            for p in wire
+        ]
+        assert np.mean(inside) > 0.3

@@ -24,13 +24,16 @@ step by :func:`bridge.offboard.origins.place_origins` (the run's first state giv
 
 Without pacing the run goes as fast as it can (the vehicle then
 sees one setpoint in many); :class:`RealtimePacer` (``realtime=True``) holds each step until its
-time comes on the wall clock.
+time comes on the wall clock. With ``follow_m``, each step is also held until the vehicles under
+control have caught up with the run (:class:`~mjdmpc.mavlink.follow.VehicleGate`), and the
+clock resumes from there: the run goes at the pace of the slowest vehicle.
 """
 
 from __future__ import annotations
 
 import argparse
 import contextlib
+import dataclasses
 import logging
 import math
 import threading
@@ -56,7 +59,7 @@ from bridge import (
     setpoint_from_command,
 )
 from bridge.errors import BridgeError
-from bridge.frames import ned_to_enu
+from bridge.frames import enu_to_ned, ned_to_enu
 from bridge.offboard.handshake import OffboardTakeover, TakeoverSettings, Vehicle
 from bridge.offboard.monitor import VehicleMonitor
 from bridge.offboard.origins import OriginSource, Placement, place_origins
@@ -64,6 +67,7 @@ from bridge.transport.links import LinkSigning, wait_readable
 from bridge.transport.links import split_urls as _split
 from controllers.step import ControllerStep
 from mjdmpc.mavlink import plant as mavlink_plant
+from mjdmpc.mavlink.follow import VehicleGate
 
 __all__ = [
     "MODES",
@@ -86,6 +90,13 @@ MODES = {
     "position-velocity-ned": SetpointMode.POSITION_VELOCITY_LOCAL_NED,
 }
 """Command-line names of the setpoint modes."""
+
+FOLLOW_M = 3.0
+"""Default ``--max-lag`` (m): how far a streamed vehicle may fall behind its position in the run
+before the run waits for it. PX4 follows a ramped path about 0.5 s behind (1 to 1.5 m at 3 m/s,
+each vehicle alike), so this catches a vehicle that falls far behind (the take-off) and leaves
+the rest of the flight alone: tighter tolerances hold the run on most steps, and the vehicles'
+stops and starts then cost more separation than they save (docs/mavlink.md)."""
 
 
 def split_urls(text: str) -> tuple[str, ...]:
@@ -131,6 +142,20 @@ class StreamSettings:
     """Explicit world ENU origins of the vehicles' local frames (m); None: by ``origin``."""
     signing: LinkSigning | None = None
     """MAVLink 2 signing of the links; None: unsigned."""
+    follow_m: float | None = None
+    """Hold each step until no vehicle taken into offboard control is more than this far
+    behind its position in the run (m, > 0, along the run's path;
+    :class:`~mjdmpc.mavlink.follow.VehicleGate`); D_margin / 2 suits. None: the run does not
+    wait for them."""
+    follow_timeout_s: float = 10.0
+    """Longest wait of one step for the vehicles (s), > 0; past it the run ends with
+    :class:`~mjdmpc.mavlink.follow.VehicleLagError`."""
+    ramp: bool = False
+    """Position modes, paced: move each position target from the UAV's position in the run to
+    its predicted next one over the step's wall-clock interval, at every setpoint sent, instead
+    of sending the predicted next position for the whole step. An autopilot's position loop
+    (PX4: a gain of about 1/s) then follows the run's path with its velocity feed-forward
+    instead of chasing a target that jumps one step ahead every T_c."""
 
     def __post_init__(self) -> None:
         StreamerSettings(rate_hz=self.rate_hz, heartbeat_hz=self.heartbeat_hz)
@@ -142,6 +167,22 @@ class StreamSettings:
             self.speed <= 0.0
         ):
             raise ValueError(f"speed must be a finite number > 0, got {self.speed!r}")
+        for name in ("follow_m", "follow_timeout_s"):
+            value = getattr(self, name)
+            if value is None and name == "follow_m":
+                continue
+            if not (isinstance(value, int | float) and math.isfinite(value) and value > 0.0):
+                raise ValueError(f"{name} must be a finite number > 0, got {value!r}")
+        if self.follow_m is not None and not self.mode.uses_position:
+            raise ValueError(
+                f"follow_m needs a mode that sends positions (the vehicles are held at the "
+                f"run's positions while it waits for them), got {self.mode.name}"
+            )
+        if self.ramp and not (self.mode.uses_position and self.realtime):
+            raise ValueError(
+                f"ramp needs a mode that sends positions and realtime pacing, got "
+                f"{self.mode.name} with realtime={self.realtime}"
+            )
 
 
 class RealtimePacer:
@@ -183,6 +224,12 @@ class RealtimePacer:
             self._sleep(delay)
         else:
             self.late_max_s = max(self.late_max_s, -delay)
+
+    def shift(self, seconds: float) -> None:
+        """Move the wall-clock times of the steps to come ``seconds`` later (a hold that the
+        run should not make up for by hurrying)."""
+        if self._origin is not None:
+            self._origin += seconds
 
     def on_step(self, t: float, state: np.ndarray, step: ControllerStep) -> None:
         """Observer hook: waits for ``t``."""
@@ -236,6 +283,12 @@ class MavlinkStreamObserver:
         self._local = np.full((n, 3), np.nan)
         self._track: list[list[tuple[float, np.ndarray]]] = [[] for _ in range(n)]
         self._placement: Placement | None = None
+        self._gate: VehicleGate | None = None
+        self._ramp_lock = threading.Lock()
+        self._ramps: dict[int, tuple[Setpoint, np.ndarray, np.ndarray]] = {}
+        self._ramp_window = (0.0, 0.0)
+        self._ramping = threading.Event()
+        self._ramp_thread: threading.Thread | None = None
 
     def _tlog(self, system_id: int | None) -> Path | None:
         path = self.settings.tlog_path
@@ -299,6 +352,19 @@ class MavlinkStreamObserver:
             self._takeover = OffboardTakeover(vehicles, s.takeover, monitor=self._monitor)
             if s.takeover.enabled:
                 self._take_control()
+            self._gate = (
+                None
+                if s.follow_m is None
+                else VehicleGate(self._world_positions, s.follow_m, timeout_s=s.follow_timeout_s)
+            )
+            if s.ramp:
+                self._ramps = {}
+                self._ramping.set()
+                self._ramp_thread = threading.Thread(
+                    target=self._ramp_loop, args=(streamer,), name="mavlink-ramp", daemon=True
+                )
+                self._ramp_thread.start()
+                stack.callback(self._stop_ramp)
             self._stack = stack.pop_all()
         return self
 
@@ -442,6 +508,33 @@ class MavlinkStreamObserver:
         )
         return placement
 
+    def _world_positions(self) -> np.ndarray:
+        """(n, 3) the vehicles' latest positions in the run's world (ENU m, NaN unreported)."""
+        with self._track_lock:
+            local = self._local.copy()
+        return local if self._placement is None else self._placement.to_world(local)
+
+    def _followed(self) -> list[int]:
+        """The UAVs the gate waits for: those whose vehicle was taken into offboard control and
+        is in the air. One that says it is on the ground or taking off is not waited for:
+        there its position estimate drifts by tenths of a metre (PX4's barometer) and it takes
+        off only once the run's positions climb away from it; the gate then holds the run until
+        it has caught up."""
+        if self._takeover is None:
+            return []
+        taken = set(self._takeover.taken)
+        grounded = (
+            mavlink2.MAV_LANDED_STATE_ON_GROUND,
+            mavlink2.MAV_LANDED_STATE_TAKEOFF,
+        )
+        monitor = self._takeover.monitor
+        return [
+            i
+            for i, ident in enumerate(self._identities)
+            if ident.system_id in taken
+            and monitor.status(ident.system_id).landed_state not in grounded
+        ]
+
     def vehicle_tracks(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """What the vehicles reported: per UAV (times (k,) monotonic s, positions (k, 3) world
         ENU m), placed by the origins of the first step (local frames before it)."""
@@ -471,6 +564,9 @@ class MavlinkStreamObserver:
             "origins_m": None
             if self._placement is None
             else np.round(self._placement.origins, 4).tolist(),
+            "follow": None
+            if self._gate is None
+            else {"tolerance_m": self._gate.tolerance_m, **self._gate.stats.as_dict()},
         }
 
     def close(self) -> None:
@@ -478,6 +574,7 @@ class MavlinkStreamObserver:
         stack, self._stack = self._stack, None
         if stack is None:
             return
+        self._stop_ramp()  # the vehicles are handed back with the last setpoints as they are
         try:
             if self._takeover is not None and self._takeover.taken:
                 self._takeover.finish()
@@ -518,6 +615,8 @@ class MavlinkStreamObserver:
         Raises:
             StreamerError: The observer is not open.
             OffboardLostError: An autopilot under control left offboard control or disarmed.
+            VehicleLagError: With ``follow_m``, a vehicle under control did not come within it
+                of the run's position in ``follow_timeout_s``.
             ValueError: A command or attitude that cannot be sent (not finite, gimbal lock).
         """
         if self._streamer is None:
@@ -528,15 +627,77 @@ class MavlinkStreamObserver:
             self._placement = self._place(state)
         if self._pacer is not None:
             self._pacer.wait(t)
+        if self._gate is not None and self._t_last is not None:  # the first: where they are
+            followed = self._followed()
+            waited = self._gate.wait(
+                t,
+                state[:, :3],
+                step.predictions[:, 0] - state[:, :3],
+                followed,
+                on_hold=lambda: self._hold_at(state, followed),
+            )
+            if self._pacer is not None:
+                self._pacer.shift(waited)
         if self._t_last is not None:
             self._dt_last = t - self._t_last
         self._t_last = t
         mode = self.settings.mode
         targets = self._placement.to_local(step.predictions[:, 0]) if mode.uses_position else None
+        starts = enu_to_ned(self._placement.to_local(state[:, :3])) if self.settings.ramp else None
+        if starts is not None:
+            interval = 0.0 if self._dt_last is None else self._dt_last / self.settings.speed
+            with self._ramp_lock:
+                self._ramp_window = (time.monotonic(), interval)
         for i, identity in enumerate(self._identities):
             position = targets[i] if targets is not None else None
             setpoint = setpoint_from_command(step.u[i], state[i, 3:6], mode=mode, position=position)
-            self._streamer.update(identity.system_id, setpoint)
+            self._send(identity.system_id, setpoint, None if starts is None else starts[i])
+
+    def _hold_at(self, state: np.ndarray, followed: Sequence[int]) -> None:
+        """Stream each followed UAV's position in the run, at rest, while the run waits for
+        the vehicles to get there (position modes only)."""
+        targets = self._placement.to_local(state[:, :3])
+        for i in followed:
+            setpoint = setpoint_from_command(
+                np.zeros(6), state[i, 3:6], mode=self.settings.mode, position=targets[i]
+            )
+            self._send(self._identities[i].system_id, setpoint)
+
+    def _send(self, system_id: int, setpoint: Setpoint, start: np.ndarray | None = None) -> None:
+        """Hand a UAV's setpoint to the streamer; with ``ramp``, its position target moves from
+        ``start`` (NED, m; None: from the setpoint's own) to the setpoint's over the window."""
+        if not self.settings.ramp:
+            self._streamer.update(system_id, setpoint)
+            return
+        end = np.array(setpoint.position)
+        begin = end if start is None else np.asarray(start, dtype=float)
+        with self._ramp_lock:
+            self._ramps[system_id] = (setpoint, begin, end)
+        self._streamer.update(system_id, dataclasses.replace(setpoint, position=tuple(begin)))
+
+    def _stop_ramp(self) -> None:
+        self._ramping.clear()
+        if self._ramp_thread is not None:
+            self._ramp_thread.join(2.0)
+            self._ramp_thread = None
+
+    def _ramp_loop(self, streamer: SetpointStreamer) -> None:
+        """Ramp thread: moves each position target along its window at the setpoint rate."""
+        period = 1.0 / self.settings.rate_hz
+        try:
+            while self._ramping.is_set():
+                time.sleep(period)
+                with self._ramp_lock:
+                    ramps = dict(self._ramps)
+                    w0, length = self._ramp_window
+                share = (
+                    1.0 if length <= 0.0 else min(max((time.monotonic() - w0) / length, 0.0), 1.0)
+                )
+                for sid, (setpoint, begin, end) in ramps.items():
+                    position = tuple(begin + (end - begin) * share)
+                    streamer.update(sid, dataclasses.replace(setpoint, position=position))
+        except Exception:  # thread boundary: the streamer was closed under it, or a bug
+            logger.exception("MAVLink position ramp stopped")
 
     def stats(self) -> StreamerStats | None:
         """The streamer's counters (the last ones once closed; None before opening)."""
@@ -571,6 +732,14 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         metavar="SPEED",
         help="pace the run to wall-clock time (optionally SPEED times faster)",
     )
+    g.add_argument(
+        "--max-lag",
+        metavar="M|off",
+        default=None,
+        help="with position-velocity-ned and --realtime: the run waits while a vehicle under "
+        "control is more than M behind its position in the run (default "
+        f"{FOLLOW_M:g}; 'off' never waits), and each position target moves along its step",
+    )
 
 
 def observer_from_args(args: argparse.Namespace, n: int) -> MavlinkStreamObserver | None:
@@ -586,10 +755,15 @@ def observer_from_args(args: argparse.Namespace, n: int) -> MavlinkStreamObserve
     if args.mavlink is None:
         if args.realtime is not None:
             raise ValueError("--realtime paces the MAVLink stream: give --mavlink URL too")
+        if getattr(args, "max_lag", None) is not None:
+            raise ValueError("--max-lag waits for streamed vehicles: give --mavlink URL too")
         return None
+    mode = MODES[args.mavlink_mode]
+    ramp = mode.uses_position and args.realtime is not None
+    follow = _follow_from_args(getattr(args, "max_lag", None), ramp)
     settings = StreamSettings(
         rate_hz=args.mavlink_rate_hz,
-        mode=MODES[args.mavlink_mode],
+        mode=mode,
         realtime=args.realtime is not None,
         speed=1.0 if args.realtime is None else args.realtime,
         tlog_path=args.mavlink_tlog,
@@ -599,5 +773,32 @@ def observer_from_args(args: argparse.Namespace, n: int) -> MavlinkStreamObserve
         origin=OriginSource(getattr(args, "origin", OriginSource.AUTO.value)),
         origins=mavlink_plant.origins_from_args(args) if hasattr(args, "origins") else None,
         signing=mavlink_plant.signing_from_args(args) if hasattr(args, "mavlink_key") else None,
+        follow_m=follow,
+        ramp=ramp,
     )
     return MavlinkStreamObserver(split_urls(args.mavlink), n, settings)
+
+
+def _follow_from_args(text: str | None, ramp: bool) -> float | None:
+    """``--max-lag M|off``: the gate's tolerance (m), or None; the default where ``ramp``.
+
+    Raises:
+        ValueError: Not a number > 0 or 'off', or given where the stream sends no positions or
+            is not paced (the message names ``--max-lag``).
+    """
+    if text is None:
+        return FOLLOW_M if ramp else None
+    if text == "off":
+        return None
+    try:
+        value = float(text)
+    except ValueError:
+        value = math.nan
+    if not (math.isfinite(value) and value > 0.0):
+        raise ValueError(f"--max-lag must be a distance in m > 0 or 'off', got {text!r}")
+    if not ramp:
+        raise ValueError(
+            f"--max-lag {text} needs --mavlink-mode position-velocity-ned and --realtime (the "
+            f"vehicles are held at the run's positions while it waits for them)"
+        )
+    return value
