@@ -9,7 +9,7 @@ import pytest
 
 from controllers import kinematics
 from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
-from mjdmpc.sim import physics_step
+from mjdmpc.sim import mujoco_vehicles, physics_step
 from mjdmpc.sim.actuation import UnsupportedActuatorError
 from mjdmpc.sim.mujoco_plant import (
     Disturbances,
@@ -277,6 +277,34 @@ def test_a_mixed_fleet_flies_each_vehicle_as_it_flies_alone():
     assert summary["vehicle"] == ["quadrotor", "hexarotor"]
     assert summary["vehicle_gains"]["hexarotor"]["c_d"] == pytest.approx(0.25 * 2.0 / 1.2)
     assert [g.vehicle.n_act for g in mixed.vehicles.groups] == [4, 6]
+
+
+@pytest.mark.parametrize(
+    ("vehicle", "motor_tau"),
+    [("quadrotor", 0.0), ("quadrotor", 0.03), (["quadrotor", "hexarotor", "nanoquad"], 0.0)],
+)
+def test_views_bound_once_fly_as_indexing_data_at_every_step(vehicle, motor_tau):
+    """The fleet's views of ``qpos``, ``qvel``, ``qfrc_applied`` and ``xmat`` (bound at
+    construction) fly bit for bit as indexing ``data`` at every step does (the path of a scene
+    whose vehicles' entries are not consecutive), with and without actuator lags."""
+    starts = np.array([[0.0, 0.0, 1.0], [4.0, 0.0, 1.0], [0.0, 4.0, 1.0]])
+    yaws = np.array([0.3, -1.0, 2.0])
+    dist = Disturbances(motor_tau=motor_tau)
+    bound, indexed = (
+        MujocoPlant(starts, yaws, T_C, model_path=vehicle, disturbances=dist) for _ in range(2)
+    )
+    indexed.vehicles._views = mujoco_vehicles._FleetViews(None, None, None, None)
+    assert bound.vehicles._views.qfrc is not None and bound.vehicles._views.xmat is not None
+    u = np.zeros((3, 6))
+    u[:, kinematics.U] = [1.0, 0.5, -0.5]
+    u[:, kinematics.W] = [0.8, 0.3, 0.5]
+    u[:, kinematics.R] = [0.05, -0.05, 0.1]
+    for _ in range(5):
+        a, b = bound.step(u), indexed.step(u)
+        np.testing.assert_array_equal(a.state, b.state)
+        np.testing.assert_array_equal(a.fine_positions, b.fine_positions)
+        np.testing.assert_array_equal(a.info["fine_quat"], b.info["fine_quat"])
+    assert a.state[:, kinematics.Z].min() > 1.1  # it climbed
 
 
 @pytest.mark.parametrize(("vehicle", "motor_tau"), [("quadrotor", 0.03), ("nanoquad", 0.0)])

@@ -160,14 +160,15 @@ class FleetActuation:
         return force @ self._B_T
 
 
-def world_force(R: np.ndarray, force: np.ndarray) -> np.ndarray:
+def world_force(R: np.ndarray, force: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
     """Body-frame forces rotated to the world, ``R f``, (n, 3).
 
     Args:
         R: Body-to-world rotations, (n, 3, 3).
         force: Body-frame forces, (n, 3).
+        out: Where to write the result, (n, 3) (a view of ``qfrc_applied``); None: a new array.
     """
-    return (R * force[:, None, :]).sum(axis=2)
+    return np.add.reduce(R * force[:, None, :], axis=2, out=out)
 
 
 def fleet_lags(

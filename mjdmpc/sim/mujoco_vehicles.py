@@ -110,21 +110,43 @@ class VehicleGroup:
     """Their actuators, applied as wrenches on the root bodies."""
 
 
+@dataclass(frozen=True)
+class _FleetViews:
+    """Views of ``data``'s arrays over the fleet, bound once (each is None where the fleet's
+    entries are not consecutive, one free body per vehicle with nothing between them: fancy
+    indexing would copy, so the callers index instead)."""
+
+    qpos: np.ndarray | None
+    """``qpos`` as (n, 7): position, quaternion."""
+    qvel: np.ndarray | None
+    """``qvel`` as (n, 6): world linear velocity, body angular velocity."""
+    qfrc: np.ndarray | None
+    """``qfrc_applied`` as (n, 6)."""
+    xmat: np.ndarray | None
+    """``xmat`` of the root bodies as (n, 3, 3)."""
+
+
+def _consecutive(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
+    """``array[index]`` as a view, shaped ``index.shape + array.shape[1:]``, where ``index``
+    counts up one by one (the fleet's entries consecutive: one free body per vehicle, nothing
+    between them), else None: a slice where fancy indexing would copy."""
+    flat = index.ravel()
+    if not np.array_equal(flat, np.arange(flat[0], flat[0] + flat.size)):
+        return None
+    return array[flat[0] : flat[0] + flat.size].reshape(index.shape + array.shape[1:])
+
+
 def _fleet_views(
-    data: mujoco.MjData, i_twist: np.ndarray, roots: np.ndarray
-) -> tuple[np.ndarray | None, np.ndarray | None]:
-    """Views of ``qfrc_applied`` as (n, 6) and of ``xmat`` as (n, 3, 3) where the vehicles'
-    degrees of freedom and root bodies are consecutive (one free body per vehicle, nothing
-    between them), else None: slices where fancy indexing would copy."""
-    n = len(roots)
-    dofs = i_twist.ravel()
-    qfrc = None
-    if np.array_equal(dofs, np.arange(dofs[0], dofs[0] + 6 * n)):
-        qfrc = data.qfrc_applied[dofs[0] : dofs[0] + 6 * n].reshape(n, 6)
-    xmat = None
-    if np.array_equal(roots, np.arange(roots[0], roots[0] + n)):
-        xmat = data.xmat[roots[0] : roots[0] + n].reshape(n, 3, 3)
-    return qfrc, xmat
+    data: mujoco.MjData, i_qpos: np.ndarray, i_twist: np.ndarray, roots: np.ndarray
+) -> _FleetViews:
+    """Views of ``data`` over the fleet, bound once (:class:`_FleetViews`)."""
+    xmat = _consecutive(data.xmat, roots)
+    return _FleetViews(
+        qpos=_consecutive(data.qpos, i_qpos),
+        qvel=_consecutive(data.qvel, i_twist),
+        qfrc=_consecutive(data.qfrc_applied, i_twist),
+        xmat=None if xmat is None else xmat.reshape(len(roots), 3, 3),
+    )
 
 
 class MujocoVehicles:
@@ -208,7 +230,11 @@ class MujocoVehicles:
         for group in self.groups:
             self._c_d[group.uavs] = group.c_d
         self._lagged = any(group.actuation.lagged for group in self.groups)
-        self._qfrc, self._xmat = _fleet_views(self.data, self._i_twist, roots)
+        self._views = _fleet_views(self.data, qadr[:, None] + np.arange(7), self._i_twist, roots)
+        self._warnings = self.data.warning.number  # a view: MuJoCo's warning counters
+        self._body = np.empty((self.n, 6))
+        b = self.bounds
+        self._sq_bounds = np.array([b.v_max**2, b.omega_max**2])
         uav_of_root = np.full(m.nbody, -1)
         uav_of_root[roots] = np.arange(self.n)
         self._geom_uav = uav_of_root[m.body_rootid[m.geom_bodyid]]
@@ -295,12 +321,19 @@ class MujocoVehicles:
     @property
     def positions(self) -> np.ndarray:
         """Vehicle origins, world ENU, (n, 3) (m); a copy."""
-        return self.data.qpos[self._i_pos]
+        qpos = self._views.qpos
+        return self.data.qpos[self._i_pos] if qpos is None else qpos[:, :3].copy()
 
     @property
     def quats(self) -> np.ndarray:
         """Attitudes as quaternions [w, x, y, z], body FLU to world ENU, (n, 4); a copy."""
-        return self.data.qpos[self._i_quat]
+        qpos = self._views.qpos
+        return self.data.qpos[self._i_quat] if qpos is None else qpos[:, 3:].copy()
+
+    def _positions_now(self) -> np.ndarray:
+        """Vehicle origins, (n, 3) (m): a view of ``qpos`` where there is one; do not modify."""
+        qpos = self._views.qpos
+        return self.data.qpos[self._i_pos] if qpos is None else qpos[:, :3]
 
     @property
     def rotations(self) -> np.ndarray:
@@ -347,7 +380,7 @@ class MujocoVehicles:
         self.t += T
         self._saturation_time += T * out.saturated
         self._R, self._twist = self._measure()
-        self._check_stable(self.positions, self._R, self._twist)
+        self._check_stable(self._positions_now(), self._R, self._twist)
         if d.ncon:
             self._record_contacts()
         return out
@@ -359,37 +392,45 @@ class MujocoVehicles:
         with that step's attitude (:mod:`mjdmpc.sim.actuation`); ``mj_step1`` after it computes
         the positions, contacts and velocities of the new state (the next step's first half and
         this period's measurement), so ``data``'s kinematics are current between periods.
+        Without actuator lags the body wrench is the same at every step of the period, so it is
+        computed (and its torque set) once; only the force turns with the attitude.
         """
-        m, d = self.model, self.data
+        m, d, qfrc, xmat = self.model, self.data, self._views.qfrc, self._views.xmat
         single = self.groups[0].actuation if len(self.groups) == 1 else None
-        body = np.empty((self.n, 6))
+        body = self._body
         for j in range(self.rates.n_physics):
             if j > 0:
-                R = self._rotations()
-            if single is not None:
-                body = single.body_wrench()
-            else:
-                for g in self.groups:
-                    body[g.uavs] = g.actuation.body_wrench()
-            if self._qfrc is not None:
-                self._qfrc[:, :3] = world_force(R, body[:, :3])
-                self._qfrc[:, 3:] = body[:, 3:]
+                R = xmat if xmat is not None else self._rotations()
+            if j == 0 or self._lagged:
+                if single is not None:
+                    body = single.body_wrench()
+                else:
+                    for g in self.groups:
+                        body[g.uavs] = g.actuation.body_wrench()
+                if qfrc is not None:
+                    qfrc[:, 3:] = body[:, 3:]
+                else:
+                    d.qfrc_applied[self._i_twist[:, 3:]] = body[:, 3:]
+            if qfrc is not None:
+                world_force(R, body[:, :3], out=qfrc[:, :3])
             else:
                 d.qfrc_applied[self._i_twist[:, :3]] = world_force(R, body[:, :3])
-                d.qfrc_applied[self._i_twist[:, 3:]] = body[:, 3:]
             mujoco.mj_step2(m, d)
             mujoco.mj_step1(m, d)
 
     def _rotations(self) -> np.ndarray:
         """Body-to-world rotations of the vehicles from ``data``, (n, 3, 3); a copy."""
-        if self._xmat is not None:
-            return self._xmat.copy()
+        xmat = self._views.xmat
+        if xmat is not None:
+            return xmat.copy()
         return self.data.xmat[self._roots].reshape(-1, 3, 3)
 
     def _measure(self) -> tuple[np.ndarray, np.ndarray]:
         """Body-to-world rotations (n, 3, 3) and [world linear velocity, body angular velocity]
-        (n, 6) of the vehicles (m/s, rad/s)."""
-        return self._rotations(), self.data.qvel[self._i_twist]
+        (n, 6) of the vehicles (m/s, rad/s); copies."""
+        qvel = self._views.qvel
+        twist = self.data.qvel[self._i_twist] if qvel is None else qvel.copy()
+        return self._rotations(), twist
 
     def _air(self, T: float) -> np.ndarray:
         """Air velocity at each vehicle, world frame, (n, 3) (m/s); advances the gusts by T."""
@@ -402,13 +443,18 @@ class MujocoVehicles:
 
     def _check_stable(self, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> None:
         """Raise :class:`SimulationUnstableError` on a MuJoCo warning, NaN or a runaway."""
-        b, warnings = self.bounds, self.data.warning.number
+        b, warnings = self.bounds, self._warnings
         sq = twist * twist
-        v_sq, w_sq = sq[:, :3].sum(axis=1), sq[:, 3:].sum(axis=1)
-        fine = np.abs(p).max() <= b.p_max and v_sq.max() <= b.v_max**2
-        upright = R[:, 2, 2].min() >= self._cos_tilt_bound
-        if fine and upright and w_sq.max() <= b.omega_max**2 and not warnings.any():
+        # [speed^2, angular speed^2] of each vehicle against their bounds; NaN compares False
+        within = (sq.reshape(-1, 2, 3).sum(axis=2) <= self._sq_bounds).all()
+        if (
+            within
+            and np.abs(p).max() <= b.p_max
+            and R[:, 2, 2].min() >= self._cos_tilt_bound
+            and not warnings.any()
+        ):
             return
+        v_sq, w_sq = sq[:, :3].sum(axis=1), sq[:, 3:].sum(axis=1)
         at = f"at t = {self.t:.3f} s"
         for kind in np.flatnonzero(warnings):
             info = int(self.data.warning[kind].lastinfo)
