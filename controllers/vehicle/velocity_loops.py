@@ -142,7 +142,11 @@ def _wrap(angle: np.ndarray) -> np.ndarray:
 
 
 class VelocityLoopController:
-    """Tracks world velocity and yaw rate commands for n identical vehicles."""
+    """Tracks world velocity and yaw rate commands for n identical vehicles.
+
+    The plant runs the same cascade compiled (``mjdmpc.sim.compiled_loops``), with this one as
+    its reference.
+    """
 
     def __init__(
         self,
@@ -174,8 +178,31 @@ class VelocityLoopController:
         self._tan_tilt_max = math.tan(gn.tilt_max)
         self._JK_omega_T = (vehicle.J * np.array([gn.K_omega_xy, gn.K_omega_xy, gn.K_omega_z])).T
         self._J_T = vehicle.J.T.copy()
-        self._v_int = np.zeros((n, 3))
-        self._psi_ref = np.zeros(n)
+        self.integrators = np.zeros((n, 4))
+        """The integrators, [v_int (3), psi_ref] per vehicle, (n, 4) (m/s, rad); updated in
+        place (a compiled cascade shares them)."""
+        self._v_int = self.integrators[:, :3]
+        self._psi_ref = self.integrators[:, 3]
+
+    def constants(self) -> np.ndarray:
+        """The cascade's constants packed for a compiled cascade, (41,): K_v, K_i, K_R,
+        omega_max, v_int_max (3 each), (J K_omega)^T and J^T (3x3 each, row-major), a_max_z,
+        a_max_xy, tan(tilt_max), psi_err_max, g, T_inner, m, pi."""
+        gn = self.gains
+        scalars = [gn.a_max_z, gn.a_max_xy, self._tan_tilt_max, gn.psi_err_max]
+        scalars += [self.vehicle.g, self.rates.T_inner, self.vehicle.m, np.pi]
+        return np.concatenate(
+            [
+                self._K_v,
+                self._K_i,
+                self._K_R,
+                self._omega_max,
+                self._v_int_max,
+                self._JK_omega_T.ravel(),
+                self._J_T.ravel(),
+                scalars,
+            ]
+        )
 
     def reset(self, R: np.ndarray) -> None:
         """Clear the integrators and hold the current yaw.
@@ -231,7 +258,9 @@ class VelocityLoopController:
 
         psi = yaw_of(R)
         lead = _wrap(self._psi_ref + psi_dot_cmd * T - psi)
-        self._psi_ref = psi + np.minimum(np.maximum(lead, -gn.psi_err_max), gn.psi_err_max)
+        np.add(
+            psi, np.minimum(np.maximum(lead, -gn.psi_err_max), gn.psi_err_max), out=self._psi_ref
+        )
         # b2 = b3 x heading, heading = [cos psi_ref, sin psi_ref, 0]
         cos_ref, sin_ref = np.cos(self._psi_ref), np.sin(self._psi_ref)
         R_d = np.empty_like(R)

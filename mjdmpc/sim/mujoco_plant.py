@@ -121,6 +121,7 @@ class MujocoPlant:
         rng: np.random.Generator | None = None,
         colors: np.ndarray | None = None,
         limits: VehicleLimits | None = None,
+        compiled: bool = True,
     ) -> None:
         """Build the scene, the nominal vehicle models and the loops.
 
@@ -142,6 +143,8 @@ class MujocoPlant:
             colors: RGBA per vehicle, (n, 4).
             limits: The MPC's vehicle limits, checked against what each vehicle can follow;
                 None checks nothing.
+            compiled: Run the velocity loops compiled where a C compiler builds them; False:
+                the numpy loops (see :class:`MujocoVehicles`).
 
         Raises:
             ValueError: rates that do not divide, bad shapes, or a start below the ground.
@@ -166,6 +169,7 @@ class MujocoPlant:
             bounds=bounds,
             rng=rng,
             colors=colors,
+            compiled=compiled,
         )
         self.n = self.vehicles.n
         self.disturbances = self.vehicles.disturbances

@@ -27,7 +27,7 @@ from controllers.vehicle.velocity_loops import (
     VelocityLoopController,
     VelocityLoopGains,
 )
-from mjdmpc.sim import vehicle_limits, vehicles
+from mjdmpc.sim import compiled_loops, vehicle_limits, vehicles
 from mjdmpc.sim.actuation import FleetActuation, world_force
 from mjdmpc.sim.disturbances import Disturbances
 from mjdmpc.sim.scene import (
@@ -104,6 +104,8 @@ class VehicleGroup:
     """Gains derived from the model and the authority behind them."""
     controller: VelocityLoopController
     """The loops of these k vehicles."""
+    loops: VelocityLoopController | compiled_loops.CompiledLoops
+    """What runs them each step: the controller's cascade compiled, or the controller."""
     c_d: float
     """Still-air drag coefficient of each of them (N s/m)."""
     actuation: FleetActuation
@@ -172,6 +174,8 @@ class MujocoVehicles:
         bounds: Divergence bounds.
         rng: Source of the gusts; a fixed seed when not given.
         colors: RGBA per vehicle, (n, 4).
+        compiled: Run the loops compiled (:mod:`mjdmpc.sim.compiled_loops`) where a C compiler
+            builds them; False: the numpy loops, their reference (the two agree to rounding).
 
     Raises:
         ValueError: bad shapes, or a start below the ground.
@@ -192,6 +196,7 @@ class MujocoVehicles:
         bounds: SafetyBounds | None = None,
         rng: np.random.Generator | None = None,
         colors: np.ndarray | None = None,
+        compiled: bool = True,
     ) -> None:
         self.rates = rates
         self.disturbances = Disturbances() if disturbances is None else disturbances
@@ -213,7 +218,7 @@ class MujocoVehicles:
         self._apply_disturbances(spec)
         self.model = spec.compile()
         self.data = mujoco.MjData(self.model)
-        self.groups = self._make_groups(entries, g, gains)
+        self.groups = self._make_groups(entries, g, gains, compiled)
         self.vehicle = self.groups[0].vehicle
         self.controller = self.groups[0].controller
         self.entries = tuple(entries)
@@ -245,6 +250,7 @@ class MujocoVehicles:
         entries: Sequence[vehicles.VehicleEntry],
         g: float,
         gains: VelocityLoopGains | None,
+        compiled: bool,
     ) -> tuple[VehicleGroup, ...]:
         """One group per vehicle model; its nominal model is read from the model alone, with
         the scene's gravity (a mixed fleet flies in the first model's options)."""
@@ -265,13 +271,20 @@ class MujocoVehicles:
             actuation = FleetActuation(
                 alone, vehicle, len(uavs), self.rates.dt, self.disturbances.motor_tau
             )
+            controller = VelocityLoopController(vehicle, len(uavs), chosen, self.rates)
+            loops = controller
+            if compiled and compiled_loops.available():
+                loops = compiled_loops.CompiledLoops(controller)
+            elif compiled:
+                logger.info("no C compiler: the velocity loops run in numpy")
             groups.append(
                 VehicleGroup(
                     entry=entry,
                     uavs=uavs,
                     vehicle=vehicle,
                     tuning=tuning,
-                    controller=VelocityLoopController(vehicle, len(uavs), chosen, self.rates),
+                    controller=controller,
+                    loops=loops,
                     c_d=c_d,
                     actuation=actuation,
                 )
@@ -362,14 +375,14 @@ class MujocoVehicles:
         R, twist, d = self._R, self._twist, self.data
         T, v = self.rates.T_inner, twist[:, :3]
         if len(self.groups) == 1:
-            one = self.controller.update(R, v, twist[:, 3:], v_cmd, psi_dot_cmd)
+            one = self.groups[0].loops.update(R, v, twist[:, 3:], v_cmd, psi_dot_cmd)
             self.groups[0].actuation.set_ctrl(one.ctrl)
             out = FleetOutput(one.a_cmd, one.accel_limited, one.allocation.saturated)
         else:
             out = FleetOutput(np.empty((self.n, 3)), np.empty(self.n, bool), np.empty(self.n, bool))
             for g in self.groups:
                 k = g.uavs
-                part = g.controller.update(R[k], v[k], twist[k, 3:], v_cmd[k], psi_dot_cmd[k])
+                part = g.loops.update(R[k], v[k], twist[k, 3:], v_cmd[k], psi_dot_cmd[k])
                 g.actuation.set_ctrl(part.ctrl)
                 out.a_cmd[k] = part.a_cmd
                 out.accel_limited[k] = part.accel_limited

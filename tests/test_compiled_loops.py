@@ -1,0 +1,77 @@
+"""The compiled velocity cascade and allocation against the numpy reference."""
+
+import numpy as np
+import pytest
+
+from controllers import kinematics
+from controllers.vehicle.model import VehicleModel
+from controllers.vehicle.velocity_loops import VelocityLoopController
+from mjdmpc.sim import compiled_loops
+from mjdmpc.sim.mujoco_plant import MujocoPlant
+from tests.test_vehicle_model import MODEL_NAMES, models
+
+pytestmark = pytest.mark.skipif(not compiled_loops.available(), reason="no C compiler")
+
+
+@pytest.mark.parametrize("n", [1, 5, 20])
+@pytest.mark.parametrize("name", MODEL_NAMES)
+def test_compiled_loops_equal_the_numpy_loops(name, n):
+    """Same controls, accelerations, allocation and integrators to float rounding, step after
+    step, through demands that fit and demands (body rates of a few rad/s) that saturate the
+    allocation."""
+    model, root = models()[name]
+    vehicle = VehicleModel.from_mujoco(model, root)
+    controller, reference = VelocityLoopController(vehicle, n), VelocityLoopController(vehicle, n)
+    compiled = compiled_loops.CompiledLoops(controller)
+    rng = np.random.default_rng(n)
+    R0 = kinematics.rotation_matrix(*rng.uniform(-0.3, 0.3, (3, n)))
+    controller.reset(R0)
+    reference.reset(R0)
+    paths = set()
+    for step in range(120):
+        wild = 1.0 if step % 3 == 0 else 0.001  # a third of the steps saturate, the rest fit
+        angles = rng.uniform(-0.5, 0.5, (3, n)) * [[wild], [wild], [1.0]]
+        R = kinematics.rotation_matrix(*angles)
+        if step % 3 == 1:  # the integrators of the wild step cleared, in both
+            controller.reset(R)
+            reference.reset(R)
+        v, omega = rng.normal(0.0, 1.0, (n, 3)), rng.normal(0.0, 4.0 * wild, (n, 3))
+        v_cmd = v + rng.normal(0.0, 5.0 * wild, (n, 3))
+        psi_dot = rng.normal(0.0, 0.5 * wild, n)
+        a = compiled.update(R, v, omega, v_cmd, psi_dot)
+        b = reference.update(R, v, omega, v_cmd, psi_dot)
+        paths.add(bool(b.allocation.saturated.any()))
+        np.testing.assert_array_equal(a.accel_limited, b.accel_limited)
+        np.testing.assert_array_equal(a.allocation.saturated, b.allocation.saturated)
+        for x, y in (
+            (a.ctrl, b.ctrl),
+            (a.a_cmd, b.a_cmd),
+            (a.allocation.thrust, b.allocation.thrust),
+            (a.allocation.torque, b.allocation.torque),
+            (a.allocation.s_rp, b.allocation.s_rp),
+            (a.allocation.s_yaw, b.allocation.s_yaw),
+            (controller.integrators, reference.integrators),
+        ):
+            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+    assert paths == {False, True}  # both the direct and the saturating allocation were taken
+
+
+@pytest.mark.parametrize("vehicle", ["quadrotor", ["quadrotor", "hexarotor", "nanoquad"]])
+def test_the_plant_flies_the_compiled_loops_as_the_numpy_loops(vehicle):
+    """A climbing, turning flight of 2 s: the same states to rounding (1e-9 m, rad)."""
+    starts = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
+    yaws = np.array([0.3, -1.0, 2.0])
+    compiled, reference = (
+        MujocoPlant(starts, yaws, 0.2, model_path=vehicle, compiled=flag) for flag in (True, False)
+    )
+    assert all(isinstance(g.loops, compiled_loops.CompiledLoops) for g in compiled.vehicles.groups)
+    assert all(g.loops is g.controller for g in reference.vehicles.groups)
+    u = np.zeros((3, 6))
+    u[:, kinematics.U] = [1.0, 0.5, -0.5]
+    u[:, kinematics.W] = [0.8, 0.3, 0.5]
+    u[:, kinematics.R] = [0.05, -0.05, 0.1]
+    for _ in range(10):
+        a, b = compiled.step(u), reference.step(u)
+        np.testing.assert_allclose(a.state, b.state, rtol=0.0, atol=1e-9)
+        np.testing.assert_allclose(a.fine_positions, b.fine_positions, rtol=0.0, atol=1e-9)
+    assert a.state[:, kinematics.Z].min() > 0.4  # it climbed
