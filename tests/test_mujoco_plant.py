@@ -107,6 +107,35 @@ def test_constant_command_moves_the_state_accordingly(two_uavs):
         assert step.info[key].shape[0] == 2
 
 
+@pytest.mark.parametrize("n", [1, 2, 7])
+def test_the_loops_command_is_the_kinematic_models_derivative_bit_for_bit(n):
+    """The plant's command (each sine and cosine once) against
+    kinematics.derivative_entries at [x, y, z, phi_c, theta_c, psi], psi measured."""
+    plant = MujocoPlant(
+        np.zeros((n, 3)) + np.arange(n)[:, None] * [3.0, 0.0, 0.0], np.zeros(n), T_C
+    )
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        virtual = rng.uniform(-1.0, 1.0, (n, 2))
+        R = kinematics.rotation_matrix(*rng.uniform(-np.pi, np.pi, (3, n)))
+        u = rng.normal(0.0, 1.0, (n, 6))
+        plant._virtual[:] = virtual
+        v_cmd = np.empty((3, n))
+        psi_dot = plant._command(R, np.ascontiguousarray(u.T), v_cmd)
+        psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+        state = (None, None, None, virtual[:, 0], virtual[:, 1], psi)
+        rates = kinematics.derivative_entries(state, tuple(u.T), np.sin, np.cos)
+        np.testing.assert_array_equal(v_cmd, np.array(rates[: kinematics.PHI]))
+        np.testing.assert_array_equal(psi_dot, rates[kinematics.PSI])
+        T = plant.rates.T_inner
+        np.testing.assert_array_equal(
+            plant._virtual[:, 0], virtual[:, 0] + T * rates[kinematics.PHI]
+        )
+        np.testing.assert_array_equal(
+            plant._virtual[:, 1], virtual[:, 1] + T * rates[kinematics.THETA]
+        )
+
+
 def test_virtual_roll_and_pitch_follow_the_commanded_rates(two_uavs):
     """P, Q integrate into the MPC's roll and pitch; the vehicle tracks R(phi_c, theta_c, psi) u."""
     two_uavs.reset()

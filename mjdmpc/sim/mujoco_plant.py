@@ -190,7 +190,12 @@ class MujocoPlant:
     def reset(self) -> np.ndarray:
         """Vehicles at rest at their start poses; returns the (n, 6) MPC state."""
         self.vehicles.reset()
-        self._virtual = np.zeros((self.n, 2))
+        # [phi_c, theta_c, psi] per vehicle as rows, (3, n): the virtual roll and pitch, and
+        # the measured yaw of the current loop period
+        self._angles = np.zeros((3, self.n))
+        self._virtual = self._angles[:2].T
+        self._trig = np.empty((2, 3, self.n))
+        self._R_c = np.empty((3, 3, self.n))
         self._psi = quat_to_euler_zyx(self.vehicles.quats)[:, 2]
         self._err_sq_sum = 0.0
         self._err_max = 0.0
@@ -218,33 +223,29 @@ class MujocoPlant:
         if u.shape != (self.n, kinematics.NU) or not np.all(np.isfinite(u)):
             raise ValueError(f"u must be finite with shape ({self.n}, 6), got {u.shape}")
         wall_start = time.perf_counter()
-        vehicles, T, n_inner = self.vehicles, self.rates.T_inner, self.rates.n_inner
-        fine = np.empty((n_inner, self.n, 3))
-        fine_quat = np.empty((n_inner, self.n, 4))
-        err_sq = np.zeros(self.n)
-        err_peak = np.zeros(self.n)
-        cos_tilt_min = np.ones(self.n)
-        saturated = np.zeros(self.n, dtype=bool)
-        u_cols = tuple(u.T)
+        vehicles, n_inner, n = self.vehicles, self.rates.n_inner, self.n
+        fine = np.empty((n_inner, n, 3))
+        fine_quat = np.empty((n_inner, n, 4))
+        v_cmd, v = np.empty((n_inner, n, 3)), np.empty((n_inner, n, 3))
+        cos_tilt = np.empty((n_inner, n))
+        saturated = np.empty((n_inner, n), dtype=bool)
+        u_rows = np.ascontiguousarray(u.T)
         for k in range(n_inner):
-            R, v = vehicles.rotations, vehicles.twist[:, :3]
-            psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
-            virtual_state = (None, None, None, self._virtual[:, 0], self._virtual[:, 1], psi)
-            rates_c = kinematics.derivative_entries(virtual_state, u_cols, np.sin, np.cos)
-            v_cmd = np.empty((self.n, 3))
-            v_cmd[:, 0], v_cmd[:, 1], v_cmd[:, 2] = rates_c[: kinematics.PHI]
-            out = vehicles.step(v_cmd, rates_c[kinematics.PSI])
-            self._virtual[:, 0] += T * rates_c[kinematics.PHI]
-            self._virtual[:, 1] += T * rates_c[kinematics.THETA]
-
-            e = v_cmd - v
-            e_sq = (e * e).sum(axis=1)
-            err_sq += e_sq
-            np.maximum(err_peak, e_sq, out=err_peak)
-            np.minimum(cos_tilt_min, R[:, 2, 2], out=cos_tilt_min)
-            saturated |= out.saturated
+            R = vehicles.rotations
+            v[k] = vehicles.twist[:, :3]
+            psi_dot = self._command(R, u_rows, v_cmd[k].T)
+            out = vehicles.step(v_cmd[k], psi_dot)
+            cos_tilt[k] = R[:, 2, 2]
+            saturated[k] = out.saturated
             fine[k] = vehicles.positions
             fine_quat[k] = vehicles.quats
+        # the period's tracking, as it accumulates (sums in order over the periods)
+        e = v_cmd - v
+        e_sq = (e * e).sum(axis=2)
+        err_sq, err_peak = np.add.reduce(e_sq, axis=0), e_sq.max(axis=0)
+        cos_tilt_min = np.minimum(1.0, cos_tilt.min(axis=0))
+        saturated = saturated.any(axis=0)
+        v_cmd = v_cmd[-1].copy()
         kinematics.check_pitch(self._virtual[:, 1])
         euler = quat_to_euler_zyx(vehicles.quats)
         self._psi = self._psi + (euler[:, 2] - self._psi + np.pi) % (2.0 * np.pi) - np.pi
@@ -264,6 +265,48 @@ class MujocoPlant:
             "fine_quat": fine_quat,
         }
         return PlantStep(state=self._state(), fine_positions=fine, info=info)
+
+    def _command(self, R: np.ndarray, u_rows: np.ndarray, v_cmd_rows: np.ndarray) -> np.ndarray:
+        """The loops' command at the virtual state, and the virtual roll and pitch advanced by
+        one loop period: :func:`controllers.kinematics.derivative_entries` at
+        ``[x, y, z, phi_c, theta_c, psi]`` with each sine and cosine taken once (the same
+        products, in the same order).
+
+        Args:
+            R: Body-to-world rotations, (n, 3, 3) (the measured yaw).
+            u_rows: The MPC's input, one row per entry [U, V, W, P, Q, R], (6, n).
+            v_cmd_rows: Where the world velocity command goes, (3, n) (m/s).
+
+        Returns:
+            The yaw-rate command, (n,) (rad/s).
+        """
+        angles, trig, R_c = self._angles, self._trig, self._R_c
+        np.arctan2(R[:, 1, 0], R[:, 0, 0], out=angles[2])
+        np.sin(angles, out=trig[0])
+        np.cos(angles, out=trig[1])
+        f, st, ct, p = trig[:, 0], trig[0, 1], trig[1, 1], trig[:, 2]  # f = [sin, cos] of phi_c
+        # R_c[i, j]: entry (i, j) of R(phi_c, theta_c, psi), as kinematics.rotation_entries
+        np.multiply(ct, trig[::-1, 2], out=R_c[0:2, 0])
+        np.negative(st, out=R_c[2, 0])
+        np.multiply(f, ct, out=R_c[2, 1:3])
+        sf_st_p = (f * st)[:, None] * p  # [sf st, cf st] x [sp, cp]
+        sf_p = f[:, None] * p  # [sf, cf] x [sp, cp]
+        np.subtract(sf_st_p[0, 1], sf_p[1, 0], out=R_c[0, 1])
+        np.add(sf_st_p[1, 1], sf_p[0, 0], out=R_c[0, 2])
+        np.add(sf_st_p[0, 0], sf_p[1, 1], out=R_c[1, 1])
+        np.subtract(sf_st_p[1, 0], sf_p[0, 1], out=R_c[1, 2])
+        np.add.reduce(R_c * u_rows[None, :3], axis=1, out=v_cmd_rows)
+        # Euler rates of the virtual state: T(phi_c, theta_c) [P, Q, R]
+        pp, qr = u_rows[3], u_rows[4:6]
+        tt = st / ct
+        f_tt_qr = f * tt * qr  # [sf tt Q, cf tt R]
+        f_qr = f[:, None] * qr  # [sf, cf] x [Q, R]
+        phi_dot = pp + f_tt_qr[0] + f_tt_qr[1]
+        theta_dot = f_qr[1, 0] - f_qr[0, 1]
+        T = self.rates.T_inner
+        angles[0] += T * phi_dot
+        angles[1] += T * theta_dot
+        return (f_qr[0, 0] + f_qr[1, 1]) / ct
 
     def summary(self) -> dict:
         """Run metrics: tracking, tilt, saturation, UAV-UAV contacts, speed (JSON-ready)."""

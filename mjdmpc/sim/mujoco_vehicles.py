@@ -238,6 +238,7 @@ class MujocoVehicles:
         self._views = _fleet_views(self.data, qadr[:, None] + np.arange(7), self._i_twist, roots)
         self._warnings = self.data.warning.number  # a view: MuJoCo's warning counters
         self._body = np.empty((self.n, 6))
+        self._turned = np.empty((self.n, 3, 3))
         b = self.bounds
         self._sq_bounds = np.array([b.v_max**2, b.omega_max**2])
         uav_of_root = np.full(m.nbody, -1)
@@ -411,6 +412,9 @@ class MujocoVehicles:
         m, d, qfrc, xmat = self.model, self.data, self._views.qfrc, self._views.xmat
         single = self.groups[0].actuation if len(self.groups) == 1 else None
         body = self._body
+        if not self._lagged and qfrc is not None and xmat is not None:
+            self._fly_held(single)
+            return
         for j in range(self.rates.n_physics):
             if j > 0:
                 R = xmat if xmat is not None else self._rotations()
@@ -430,6 +434,26 @@ class MujocoVehicles:
                 d.qfrc_applied[self._i_twist[:, :3]] = world_force(R, body[:, :3])
             mujoco.mj_step2(m, d)
             mujoco.mj_step1(m, d)
+
+    def _fly_held(self, single: FleetActuation | None) -> None:
+        """:meth:`_fly` where the wrench is held over the period (no actuator lags) and the
+        fleet's views are bound: each physics step only turns the force with ``xmat`` (its
+        attitude, current after ``mj_step1``) into ``qfrc_applied``."""
+        m, d, qfrc, xmat = self.model, self.data, self._views.qfrc, self._views.xmat
+        body = self._body
+        if single is not None:
+            body = single.body_wrench()
+        else:
+            for g in self.groups:
+                body[g.uavs] = g.actuation.body_wrench()
+        qfrc[:, 3:] = body[:, 3:]
+        force, turned, world = body[:, None, :3], self._turned, qfrc[:, :3]
+        step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        for _ in range(self.rates.n_physics):
+            np.multiply(xmat, force, out=turned)  # world_force's product, summed in place
+            np.add.reduce(turned, axis=2, out=world)
+            step2(m, d)
+            step1(m, d)
 
     def _rotations(self) -> np.ndarray:
         """Body-to-world rotations of the vehicles from ``data``, (n, 3, 3); a copy."""
