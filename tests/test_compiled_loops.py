@@ -75,3 +75,27 @@ def test_the_plant_flies_the_compiled_loops_as_the_numpy_loops(vehicle):
         np.testing.assert_allclose(a.state, b.state, rtol=0.0, atol=1e-9)
         np.testing.assert_allclose(a.fine_positions, b.fine_positions, rtol=0.0, atol=1e-9)
     assert a.state[:, kinematics.Z].min() > 0.4  # it climbed
+
+
+@pytest.mark.parametrize("n", [1, 5, 20])
+def test_the_compiled_command_is_the_numpy_command_bit_for_bit(n):
+    """The command at the virtual state, and the advanced virtual roll and pitch, equal the
+    plant's numpy command (itself kinematics.derivative_entries bit for bit)."""
+    plant = MujocoPlant(np.arange(n)[:, None] * [3.0, 0.0, 0.0], np.zeros(n), 0.2, compiled=False)
+    assert plant._compiled_command is None
+    angles, u_rows = np.zeros((3, n)), np.zeros((6, n))
+    command = compiled_loops.CompiledCommand(angles, u_rows, plant.rates.T_inner)
+    rng = np.random.default_rng(n)
+    for _ in range(50):
+        virtual = rng.uniform(-1.5, 1.5, (n, 2))
+        R = kinematics.rotation_matrix(*rng.uniform(-np.pi, np.pi, (3, n)))
+        u_rows[:] = rng.normal(0.0, 2.0, (6, n))
+        plant._virtual[:] = virtual
+        v_cmd = np.empty((3, n))
+        psi_dot = plant._command(R, u_rows, v_cmd)
+        angles[:2] = virtual.T
+        np.arctan2(R[:, 1, 0], R[:, 0, 0], out=angles[2])
+        command()
+        np.testing.assert_array_equal(command.v_cmd, v_cmd.T)
+        np.testing.assert_array_equal(command.psi_dot, psi_dot)
+        np.testing.assert_array_equal(angles[:2], plant._virtual.T)

@@ -1,11 +1,16 @@
-"""The velocity cascade and the control allocation compiled to C, one call per inner-loop step.
+"""The plant's loop-rate work compiled to C: the command at the virtual state, the velocity
+cascade and the control allocation, one call each per loop period.
 
 With a handful of vehicles the numpy loops (:class:`controllers.vehicle.velocity_loops.
 VelocityLoopController`) spend their time in about a hundred small-array calls per step, not in
 arithmetic; :class:`CompiledLoops` runs the same cascade and the same allocation vehicle by
 vehicle in C (built once with the machine's compiler and cached,
 :mod:`controllers.solvers.native`), on the controller's own constants, allocation tables and
-integrators. The numpy controller stays the reference the tests hold this one to: the
+integrators; :class:`CompiledCommand` evaluates the kinematic model's derivative at the plant's
+virtual state (:mod:`mjdmpc.sim.mujoco_plant`) with the same products in the same order as
+:func:`controllers.kinematics.derivative_entries` and the C library's sine and cosine, which are
+numpy's here: the tests hold it to numpy's bit for bit (the yaw's ``arctan2`` stays numpy's).
+The numpy controller stays the reference the tests hold the cascade to: the
 operations are the same and in the same order, so the two agree to float rounding (numpy's small
 matrix products go through BLAS, and its ``arctan2`` and ``hypot`` are its own; C sums the
 products in order and calls the C library).
@@ -49,6 +54,33 @@ static double rem(double a, double b) {
 
 static const int NXT[3] = {1, 2, 0};
 static const int PRV[3] = {2, 0, 1};
+
+/* The loops' command at the virtual state [phi_c, theta_c, psi] for the input u: the world
+   velocity R(phi_c, theta_c, psi) [U V W] and the Euler rates T(phi_c, theta_c) [P Q R] as
+   controllers.kinematics.derivative_entries orders them; phi_c, theta_c advanced by T.
+   angles (3, n) rows phi_c theta_c psi; u (6, n) rows U V W P Q R; v_cmd (n, 3); psi_dot (n) */
+void command(int n, double T, double *angles, const double *u, double *v_cmd, double *psi_dot) {
+    for (int i = 0; i < n; i++) {
+        double phi = angles[i], theta = angles[n + i], psi = angles[2 * n + i];
+        double sf = sin(phi), cf = cos(phi), st = sin(theta), ct = cos(theta);
+        double sp = sin(psi), cp = cos(psi);
+        double r[9] = {
+            ct * cp, sf * st * cp - cf * sp, cf * st * cp + sf * sp,
+            ct * sp, sf * st * sp + cf * cp, cf * st * sp - sf * cp,
+            -st, sf * ct, cf * ct,
+        };
+        double uu = u[i], vv = u[n + i], ww = u[2 * n + i];
+        double pp = u[3 * n + i], qq = u[4 * n + i], rr = u[5 * n + i];
+        for (int c = 0; c < 3; c++)
+            v_cmd[3 * i + c] = r[3 * c] * uu + r[3 * c + 1] * vv + r[3 * c + 2] * ww;
+        double tt = st / ct;
+        double phi_dot = pp + sf * tt * qq + cf * tt * rr;
+        double theta_dot = cf * qq - sf * rr;
+        psi_dot[i] = (sf * qq + cf * rr) / ct;
+        angles[i] = phi + T * phi_dot;
+        angles[n + i] = theta + T * theta_dot;
+    }
+}
 
 /* P: K_v[3] K_i[3] K_R[3] omega_max[3] v_int_max[3] JK_T[9] J_T[9]
       a_max_z a_max_xy tan_tilt_max psi_err_max g T m pi
@@ -226,6 +258,8 @@ def _library() -> ctypes.CDLL:
     lib = native.load("velocity_loops", _SOURCE)
     lib.loops_update.argtypes = [ctypes.c_int] * 4 + [ctypes.c_void_p] * 8
     lib.loops_update.restype = ctypes.c_int
+    lib.command.argtypes = [ctypes.c_int, ctypes.c_double] + [ctypes.c_void_p] * 4
+    lib.command.restype = None
     return lib
 
 
@@ -310,3 +344,34 @@ class CompiledLoops:
             accel_limited=o[:, k + 3] != 0.0,
             allocation=allocation,
         )
+
+
+class CompiledCommand:
+    """The loops' command at the plant's virtual state, in C, on the plant's own buffers.
+
+    Args:
+        angles: [phi_c, theta_c, psi] of each vehicle as rows, (3, n) (rad): read, and phi_c,
+            theta_c advanced by one loop period.
+        u_rows: The MPC's input [U, V, W, P, Q, R] as rows, (6, n) (m/s, rad/s).
+        T: The loop period (s).
+
+    Raises:
+        controllers.solvers.native.CompilerError: no C compiler, or the build failed.
+    """
+
+    def __init__(self, angles: np.ndarray, u_rows: np.ndarray, T: float) -> None:
+        n = angles.shape[1]
+        for name, array, shape in (("angles", angles, (3, n)), ("u_rows", u_rows, (6, n))):
+            if array.shape != shape or array.dtype != float or not array.flags.c_contiguous:
+                raise ValueError(f"{name} must be a C-contiguous float array {shape}")
+        self.v_cmd = np.zeros((n, 3))
+        """The world velocity command of the last call, (n, 3) (m/s); overwritten by the next."""
+        self.psi_dot = np.zeros(n)
+        """The yaw-rate command of the last call, (n,) (rad/s); overwritten by the next."""
+        self._keep = (angles, u_rows)
+        pointers = (angles, u_rows, self.v_cmd, self.psi_dot)
+        self._call = functools.partial(_library().command, n, T, *(a.ctypes.data for a in pointers))
+
+    def __call__(self) -> None:
+        """Evaluate the command into :attr:`v_cmd` and :attr:`psi_dot`; advance the angles."""
+        self._call()

@@ -31,7 +31,7 @@ import numpy as np
 from controllers import kinematics
 from controllers.parameters import VehicleLimits
 from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
-from mjdmpc.sim import physics_step, vehicle_limits, vehicles
+from mjdmpc.sim import compiled_loops, physics_step, vehicle_limits, vehicles
 from mjdmpc.sim.actuation import fleet_lags
 from mjdmpc.sim.mujoco_vehicles import (
     Disturbances,
@@ -180,6 +180,18 @@ class MujocoPlant:
         self.controller = self.vehicles.controller
         if limits is not None:
             vehicle_limits.check(limits, self.T_c, self.vehicles.capabilities())
+        # [phi_c, theta_c, psi] per vehicle as rows, (3, n): the virtual roll and pitch, and
+        # the measured yaw of the current loop period; the input's entries as rows, (6, n)
+        self._angles = np.zeros((3, self.n))
+        self._virtual = self._angles[:2].T
+        self._u_rows = np.zeros((kinematics.NU, self.n))
+        self._trig = np.empty((2, 3, self.n))
+        self._R_c = np.empty((3, 3, self.n))
+        self._compiled_command = None
+        if compiled and compiled_loops.available():
+            self._compiled_command = compiled_loops.CompiledCommand(
+                self._angles, self._u_rows, self.rates.T_inner
+            )
         self.reset()
 
     @property
@@ -190,12 +202,7 @@ class MujocoPlant:
     def reset(self) -> np.ndarray:
         """Vehicles at rest at their start poses; returns the (n, 6) MPC state."""
         self.vehicles.reset()
-        # [phi_c, theta_c, psi] per vehicle as rows, (3, n): the virtual roll and pitch, and
-        # the measured yaw of the current loop period
-        self._angles = np.zeros((3, self.n))
-        self._virtual = self._angles[:2].T
-        self._trig = np.empty((2, 3, self.n))
-        self._R_c = np.empty((3, 3, self.n))
+        self._angles[:] = 0.0
         self._psi = quat_to_euler_zyx(self.vehicles.quats)[:, 2]
         self._err_sq_sum = 0.0
         self._err_max = 0.0
@@ -229,11 +236,17 @@ class MujocoPlant:
         v_cmd, v = np.empty((n_inner, n, 3)), np.empty((n_inner, n, 3))
         cos_tilt = np.empty((n_inner, n))
         saturated = np.empty((n_inner, n), dtype=bool)
-        u_rows = np.ascontiguousarray(u.T)
+        u_rows, command = self._u_rows, self._compiled_command
+        u_rows[:] = u.T
         for k in range(n_inner):
             R = vehicles.rotations
             v[k] = vehicles.twist[:, :3]
-            psi_dot = self._command(R, u_rows, v_cmd[k].T)
+            if command is not None:
+                np.arctan2(R[:, 1, 0], R[:, 0, 0], out=self._angles[2])
+                command()
+                v_cmd[k], psi_dot = command.v_cmd, command.psi_dot
+            else:
+                psi_dot = self._command(R, u_rows, v_cmd[k].T)
             out = vehicles.step(v_cmd[k], psi_dot)
             cos_tilt[k] = R[:, 2, 2]
             saturated[k] = out.saturated
