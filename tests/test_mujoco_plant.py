@@ -313,16 +313,17 @@ def test_a_mixed_fleet_flies_each_vehicle_as_it_flies_alone():
     [("quadrotor", 0.0), ("quadrotor", 0.03), (["quadrotor", "hexarotor", "nanoquad"], 0.0)],
 )
 def test_views_bound_once_fly_as_indexing_data_at_every_step(vehicle, motor_tau):
-    """The fleet's views of ``qpos``, ``qvel``, ``qfrc_applied`` and ``xmat`` (bound at
-    construction) fly bit for bit as indexing ``data`` at every step does (the path of a scene
-    whose vehicles' entries are not consecutive), with and without actuator lags."""
+    """The fleet's views of ``qpos``, ``qvel``, ``qfrc_applied``, ``xmat`` and ``xfrc_applied``
+    (bound at construction) fly bit for bit as indexing ``data`` at every step does (the path
+    of a scene whose vehicles' entries are not consecutive), with and without actuator lags,
+    in the default drag."""
     starts = np.array([[0.0, 0.0, 1.0], [4.0, 0.0, 1.0], [0.0, 4.0, 1.0]])
     yaws = np.array([0.3, -1.0, 2.0])
     dist = Disturbances(motor_tau=motor_tau)
     bound, indexed = (
         MujocoPlant(starts, yaws, T_C, model_path=vehicle, disturbances=dist) for _ in range(2)
     )
-    indexed.vehicles._views = mujoco_vehicles._FleetViews(None, None, None, None)
+    indexed.vehicles._views = mujoco_vehicles._FleetViews(None, None, None, None, None)
     assert bound.vehicles._views.qfrc is not None and bound.vehicles._views.xmat is not None
     u = np.zeros((3, 6))
     u[:, kinematics.U] = [1.0, 0.5, -0.5]

@@ -126,6 +126,8 @@ class _FleetViews:
     """``qfrc_applied`` as (n, 6)."""
     xmat: np.ndarray | None
     """``xmat`` of the root bodies as (n, 3, 3)."""
+    xfrc: np.ndarray | None
+    """``xfrc_applied`` of the root bodies as (n, 6)."""
 
 
 def _consecutive(array: np.ndarray, index: np.ndarray) -> np.ndarray | None:
@@ -148,6 +150,7 @@ def _fleet_views(
         qvel=_consecutive(data.qvel, i_twist),
         qfrc=_consecutive(data.qfrc_applied, i_twist),
         xmat=None if xmat is None else xmat.reshape(len(roots), 3, 3),
+        xfrc=_consecutive(data.xfrc_applied, roots),
     )
 
 
@@ -389,7 +392,10 @@ class MujocoVehicles:
                 out.accel_limited[k] = part.accel_limited
                 out.saturated[k] = part.allocation.saturated
         if self.disturbances.c_d > 0.0:
-            d.xfrc_applied[self._roots, :3] = self._c_d * (self._air(T) - v)
+            if self._views.xfrc is not None:
+                np.multiply(self._c_d, self._air(T) - v, out=self._views.xfrc[:, :3])
+            else:
+                d.xfrc_applied[self._roots, :3] = self._c_d * (self._air(T) - v)
         self._fly(R)
         self.t += T
         self._saturation_time += T * out.saturated
@@ -482,13 +488,14 @@ class MujocoVehicles:
         """Raise :class:`SimulationUnstableError` on a MuJoCo warning, NaN or a runaway."""
         b, warnings = self.bounds, self._warnings
         sq = twist * twist
-        # [speed^2, angular speed^2] of each vehicle against their bounds; NaN compares False
-        within = (sq.reshape(-1, 2, 3).sum(axis=2) <= self._sq_bounds).all()
+        # [speed^2, angular speed^2] of each vehicle against their bounds; NaN compares False.
+        # (ufunc reductions: the array methods' Python wrappers cost more than these sums.)
+        within = np.add.reduce(sq.reshape(-1, 2, 3), axis=2) <= self._sq_bounds
         if (
-            within
-            and np.abs(p).max() <= b.p_max
-            and R[:, 2, 2].min() >= self._cos_tilt_bound
-            and not warnings.any()
+            np.logical_and.reduce(within, axis=None)
+            and np.maximum.reduce(np.abs(p), axis=None) <= b.p_max
+            and np.minimum.reduce(R[:, 2, 2]) >= self._cos_tilt_bound
+            and not np.logical_or.reduce(warnings)
         ):
             return
         v_sq, w_sq = sq[:, :3].sum(axis=1), sq[:, 3:].sum(axis=1)
