@@ -1,4 +1,4 @@
-"""The compiled velocity cascade and allocation against the numpy reference."""
+"""The compiled velocity cascade, allocation and command against the numpy ones, bit for bit."""
 
 import numpy as np
 import pytest
@@ -15,10 +15,9 @@ pytestmark = pytest.mark.skipif(not compiled_loops.available(), reason="no C com
 
 @pytest.mark.parametrize("n", [1, 5, 20])
 @pytest.mark.parametrize("name", MODEL_NAMES)
-def test_compiled_loops_equal_the_numpy_loops(name, n):
-    """Same controls, accelerations, allocation and integrators to float rounding, step after
-    step, through demands that fit and demands (body rates of a few rad/s) that saturate the
-    allocation."""
+def test_compiled_loops_equal_the_numpy_loops_bit_for_bit(name, n):
+    """Same controls, accelerations, allocation and integrators, step after step, through
+    demands that fit and demands (body rates of a few rad/s) that saturate the allocation."""
     model, root = models()[name]
     vehicle = VehicleModel.from_mujoco(model, root)
     controller, reference = VelocityLoopController(vehicle, n), VelocityLoopController(vehicle, n)
@@ -52,13 +51,13 @@ def test_compiled_loops_equal_the_numpy_loops(name, n):
             (a.allocation.s_yaw, b.allocation.s_yaw),
             (controller.integrators, reference.integrators),
         ):
-            np.testing.assert_allclose(x, y, rtol=1e-12, atol=1e-12)
+            np.testing.assert_array_equal(x, y)
     assert paths == {False, True}  # both the direct and the saturating allocation were taken
 
 
 @pytest.mark.parametrize("vehicle", ["quadrotor", ["quadrotor", "hexarotor", "nanoquad"]])
 def test_the_plant_flies_the_compiled_loops_as_the_numpy_loops(vehicle):
-    """A climbing, turning flight of 2 s: the same states to rounding (1e-9 m, rad)."""
+    """A climbing, turning flight of 2 s: the same states, bit for bit."""
     starts = np.array([[0.0, 0.0, 0.0], [4.0, 0.0, 0.0], [0.0, 4.0, 0.0]])
     yaws = np.array([0.3, -1.0, 2.0])
     compiled, reference = (
@@ -72,8 +71,9 @@ def test_the_plant_flies_the_compiled_loops_as_the_numpy_loops(vehicle):
     u[:, kinematics.R] = [0.05, -0.05, 0.1]
     for _ in range(10):
         a, b = compiled.step(u), reference.step(u)
-        np.testing.assert_allclose(a.state, b.state, rtol=0.0, atol=1e-9)
-        np.testing.assert_allclose(a.fine_positions, b.fine_positions, rtol=0.0, atol=1e-9)
+        np.testing.assert_array_equal(a.state, b.state)
+        np.testing.assert_array_equal(a.fine_positions, b.fine_positions)
+        np.testing.assert_array_equal(a.info["fine_quat"], b.info["fine_quat"])
     assert a.state[:, kinematics.Z].min() > 0.4  # it climbed
 
 

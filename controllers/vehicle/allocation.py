@@ -75,33 +75,11 @@ class ControlAllocator:
         # room[i, j] = gamma_j - alpha_i without any base controls
         self._room = self._gamma[None, :] - self._alpha[:, None]
 
-    def tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """What the compiled allocation (``mjdmpc.sim.compiled_loops``) reads.
-
-        Returns:
-            (indices of the actuators that carry thrust (c,), of those that do not, and the
-            tables packed: ``a`` (k,), ``A_rp^T`` (2, k), ``a_yaw`` (k,), the control ranges
-            (k,) twice, the allocated rows of ``B`` (4, k), and over the carrying actuators
-            ``a`` (c,), ``alpha`` (c,), ``gamma`` (c,) and the room (c, c)), flattened.
-        """
-        packed = np.concatenate(
-            [
-                np.ravel(x)
-                for x in (
-                    self._a,
-                    self._A_rp_T,
-                    self._a_yaw,
-                    self._lo,
-                    self._hi,
-                    self._M,
-                    self._a_c,
-                    self._alpha,
-                    self._gamma,
-                    self._room,
-                )
-            ]
-        )
-        return self._c, self._idle, packed
+    def direct_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """What a compiled direct allocation (``mjdmpc.sim.compiled_loops``) reads: ``A_rp^T``
+        (2, k), the right-hand side of :meth:`allocate`'s product, and rows ``a``, ``a_yaw``
+        and the control ranges, (4, k); do not modify."""
+        return self._A_rp_T, np.stack([self._a, self._a_yaw, self._lo, self._hi])
 
     def thrust_range(self, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Collective thrusts T for which ``base + T a`` is within the ranges.

@@ -185,24 +185,19 @@ class VelocityLoopController:
         self._psi_ref = self.integrators[:, 3]
 
     def constants(self) -> np.ndarray:
-        """The cascade's constants packed for a compiled cascade, (41,): K_v, K_i, K_R,
-        omega_max, v_int_max (3 each), (J K_omega)^T and J^T (3x3 each, row-major), a_max_z,
-        a_max_xy, tan(tilt_max), psi_err_max, g, T_inner, m, pi."""
+        """The cascade's constants packed for a compiled cascade, (23,): K_v, K_i, K_R,
+        omega_max, v_int_max (3 each), a_max_z, a_max_xy, tan(tilt_max), psi_err_max, g,
+        T_inner, m, pi."""
         gn = self.gains
         scalars = [gn.a_max_z, gn.a_max_xy, self._tan_tilt_max, gn.psi_err_max]
         scalars += [self.vehicle.g, self.rates.T_inner, self.vehicle.m, np.pi]
-        return np.concatenate(
-            [
-                self._K_v,
-                self._K_i,
-                self._K_R,
-                self._omega_max,
-                self._v_int_max,
-                self._JK_omega_T.ravel(),
-                self._J_T.ravel(),
-                scalars,
-            ]
-        )
+        gains = (self._K_v, self._K_i, self._K_R, self._omega_max, self._v_int_max)
+        return np.concatenate([*gains, scalars])
+
+    def rate_matrices(self) -> tuple[np.ndarray, np.ndarray]:
+        """The rate loop's matrices as :meth:`update` multiplies by them (right-hand side),
+        ``(J K_omega)^T`` and ``J^T``, each (3, 3); do not modify."""
+        return self._JK_omega_T, self._J_T
 
     def reset(self, R: np.ndarray) -> None:
         """Clear the integrators and hold the current yaw.
