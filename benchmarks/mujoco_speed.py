@@ -7,10 +7,13 @@ the MPC (controller steps), the physics (``mj_step1``/``mj_step2``) and the rest
 
     python benchmarks/mujoco_speed.py [--n 5 | --scenario NAME] [--t-max 40]
         [--controller distributed] [--preset safe] [--vehicle NAME_OR_PATH] [--classes]
+        [--numpy-loops]
 
 ``--classes`` flies the case once per built-in vehicle (and once as a mixed fleet of them, in
 turn) and prints the real-time factor of each, so that a heavier model's cost shows: the whole
 run, the plant alone (physics, loops, allocation, checks) and the physics alone.
+``--numpy-loops`` flies the plant's numpy loops and command (the reference of the compiled ones,
+:mod:`mjdmpc.sim.compiled_loops`), as a machine without a C compiler flies them.
 """
 
 from __future__ import annotations
@@ -24,7 +27,7 @@ import numpy as np
 
 from mjdmpc import runner, scenario
 from mjdmpc.runner import ControllerKind, RunRequest
-from mjdmpc.sim import vehicles
+from mjdmpc.sim import compiled_loops, vehicles
 
 
 def main() -> None:
@@ -36,7 +39,12 @@ def main() -> None:
     ap.add_argument("--preset", default="safe")
     ap.add_argument("--vehicle", default=None, help="a built-in name or an MJCF (default: quad)")
     ap.add_argument("--classes", action="store_true", help="one row per vehicle class")
+    ap.add_argument(
+        "--numpy-loops", action="store_true", help="the plant's numpy loops, not the compiled"
+    )
     args = ap.parse_args()
+    if args.numpy_loops:
+        compiled_loops.available = lambda: False  # what the plant asks before it compiles
     if args.classes:
         classes(args)
         return
@@ -69,10 +77,11 @@ def main() -> None:
     mpc = float(np.sum(run.recorder.arrays()["step_time_s"]))
     plant = s["plant_summary"]["wall_time_s"]
     sim = s["duration_s"]
+    loops = "numpy" if args.numpy_loops else "compiled"
     print(
         f"{case.name} {args.controller} ({args.preset}) on MuJoCo: physics dt "
         f"{s['plant_summary']['physics_dt_s'] * 1e3:g} ms, loops "
-        f"{s['plant_summary']['inner_loop_hz']:g} Hz, MPC every {run.params.T_c} s"
+        f"{s['plant_summary']['inner_loop_hz']:g} Hz ({loops}), MPC every {run.params.T_c} s"
     )
     print(
         f"simulated {sim:.1f} s in {wall:.2f} s wall: {sim / wall:.1f}x real time "
@@ -83,6 +92,11 @@ def main() -> None:
         f"split: MPC {mpc / wall:.0%}, physics {physics[0] / wall:.0%}, loops and the rest of "
         f"the plant {(plant - physics[0]) / wall:.0%}, set-up (scene, solvers), recording and "
         f"metrics {(wall - mpc - plant) / wall:.0%}"
+    )
+    periods = sim * s["plant_summary"]["inner_loop_hz"]
+    print(
+        f"plant per loop period: {plant / periods * 1e3:.3f} ms, of it the physics "
+        f"{physics[0] / periods * 1e3:.3f} ms"
     )
     st = s["step_time_s"]
     flight = "-" if s["flight_time_s"] is None else f"{s['flight_time_s']:.2f} s"
