@@ -178,7 +178,7 @@ class MujocoVehicles:
         rng: Source of the gusts; a fixed seed when not given.
         colors: RGBA per vehicle, (n, 4).
         compiled: Run the loops compiled (:mod:`mjdmpc.sim.compiled_loops`) where a C compiler
-            builds them; False: the numpy loops, their reference (the two agree to rounding).
+            builds them; False: the numpy loops, their reference (the same bit for bit).
 
     Raises:
         ValueError: bad shapes, or a start below the ground.
