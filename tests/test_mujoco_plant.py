@@ -9,7 +9,7 @@ import pytest
 
 from controllers import kinematics
 from controllers.vehicle.velocity_loops import LoopRates, VelocityLoopGains
-from mjdmpc.sim import physics_step
+from mjdmpc.sim import mujoco_vehicles, physics_step
 from mjdmpc.sim.actuation import UnsupportedActuatorError
 from mjdmpc.sim.mujoco_plant import (
     Disturbances,
@@ -105,6 +105,35 @@ def test_constant_command_moves_the_state_accordingly(two_uavs):
     assert summary["tilt_max_deg"] < np.degrees(np.arctan(K_v * 1.0 / 9.81)) + 1.0
     for key in ("v_cmd_w", "v_w", "tilt_max", "saturated", "v_err_rms", "euler_measured"):
         assert step.info[key].shape[0] == 2
+
+
+@pytest.mark.parametrize("n", [1, 2, 7])
+def test_the_loops_command_is_the_kinematic_models_derivative_bit_for_bit(n):
+    """The plant's command (each sine and cosine once) against
+    kinematics.derivative_entries at [x, y, z, phi_c, theta_c, psi], psi measured."""
+    plant = MujocoPlant(
+        np.zeros((n, 3)) + np.arange(n)[:, None] * [3.0, 0.0, 0.0], np.zeros(n), T_C
+    )
+    rng = np.random.default_rng(n)
+    for _ in range(20):
+        virtual = rng.uniform(-1.0, 1.0, (n, 2))
+        R = kinematics.rotation_matrix(*rng.uniform(-np.pi, np.pi, (3, n)))
+        u = rng.normal(0.0, 1.0, (n, 6))
+        plant._virtual[:] = virtual
+        v_cmd = np.empty((3, n))
+        psi_dot = plant._command(R, np.ascontiguousarray(u.T), v_cmd)
+        psi = np.arctan2(R[:, 1, 0], R[:, 0, 0])
+        state = (None, None, None, virtual[:, 0], virtual[:, 1], psi)
+        rates = kinematics.derivative_entries(state, tuple(u.T), np.sin, np.cos)
+        np.testing.assert_array_equal(v_cmd, np.array(rates[: kinematics.PHI]))
+        np.testing.assert_array_equal(psi_dot, rates[kinematics.PSI])
+        T = plant.rates.T_inner
+        np.testing.assert_array_equal(
+            plant._virtual[:, 0], virtual[:, 0] + T * rates[kinematics.PHI]
+        )
+        np.testing.assert_array_equal(
+            plant._virtual[:, 1], virtual[:, 1] + T * rates[kinematics.THETA]
+        )
 
 
 def test_virtual_roll_and_pitch_follow_the_commanded_rates(two_uavs):
@@ -277,6 +306,35 @@ def test_a_mixed_fleet_flies_each_vehicle_as_it_flies_alone():
     assert summary["vehicle"] == ["quadrotor", "hexarotor"]
     assert summary["vehicle_gains"]["hexarotor"]["c_d"] == pytest.approx(0.25 * 2.0 / 1.2)
     assert [g.vehicle.n_act for g in mixed.vehicles.groups] == [4, 6]
+
+
+@pytest.mark.parametrize(
+    ("vehicle", "motor_tau"),
+    [("quadrotor", 0.0), ("quadrotor", 0.03), (["quadrotor", "hexarotor", "nanoquad"], 0.0)],
+)
+def test_views_bound_once_fly_as_indexing_data_at_every_step(vehicle, motor_tau):
+    """The fleet's views of ``qpos``, ``qvel``, ``qfrc_applied``, ``xmat`` and ``xfrc_applied``
+    (bound at construction) fly bit for bit as indexing ``data`` at every step does (the path
+    of a scene whose vehicles' entries are not consecutive), with and without actuator lags,
+    in the default drag."""
+    starts = np.array([[0.0, 0.0, 1.0], [4.0, 0.0, 1.0], [0.0, 4.0, 1.0]])
+    yaws = np.array([0.3, -1.0, 2.0])
+    dist = Disturbances(motor_tau=motor_tau)
+    bound, indexed = (
+        MujocoPlant(starts, yaws, T_C, model_path=vehicle, disturbances=dist) for _ in range(2)
+    )
+    indexed.vehicles._views = mujoco_vehicles._FleetViews(None, None, None, None, None)
+    assert bound.vehicles._views.qfrc is not None and bound.vehicles._views.xmat is not None
+    u = np.zeros((3, 6))
+    u[:, kinematics.U] = [1.0, 0.5, -0.5]
+    u[:, kinematics.W] = [0.8, 0.3, 0.5]
+    u[:, kinematics.R] = [0.05, -0.05, 0.1]
+    for _ in range(5):
+        a, b = bound.step(u), indexed.step(u)
+        np.testing.assert_array_equal(a.state, b.state)
+        np.testing.assert_array_equal(a.fine_positions, b.fine_positions)
+        np.testing.assert_array_equal(a.info["fine_quat"], b.info["fine_quat"])
+    assert a.state[:, kinematics.Z].min() > 1.1  # it climbed
 
 
 @pytest.mark.parametrize(("vehicle", "motor_tau"), [("quadrotor", 0.03), ("nanoquad", 0.0)])

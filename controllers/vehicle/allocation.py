@@ -75,6 +75,12 @@ class ControlAllocator:
         # room[i, j] = gamma_j - alpha_i without any base controls
         self._room = self._gamma[None, :] - self._alpha[:, None]
 
+    def direct_tables(self) -> tuple[np.ndarray, np.ndarray]:
+        """What a compiled direct allocation (``mjdmpc.sim.compiled_loops``) reads: ``A_rp^T``
+        (2, k), the right-hand side of :meth:`allocate`'s product, and rows ``a``, ``a_yaw``
+        and the control ranges, (4, k); do not modify."""
+        return self._A_rp_T, np.stack([self._a, self._a_yaw, self._lo, self._hi])
+
     def thrust_range(self, base: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Collective thrusts T for which ``base + T a`` is within the ranges.
 
