@@ -99,17 +99,17 @@ def _args(*argv):
     return parser.parse_args(argv)
 
 
-def test_follow_and_ramp_from_the_command_line():
+def test_max_lag_from_the_command_line():
     url = ["--mavlink", "udpout:127.0.0.1:14599"]
     pv = ["--mavlink-mode", "position-velocity-ned", "--realtime"]
     s = stream.observer_from_args(_args(*url, *pv), 2).settings
-    assert (s.follow_m, s.ramp) == (stream.FOLLOW_M, True)
+    assert s.follow_m == stream.FOLLOW_M
     s = stream.observer_from_args(_args(*url, *pv, "--max-lag", "0.7"), 2).settings
-    assert (s.follow_m, s.ramp) == (0.7, True)
-    s = stream.observer_from_args(_args(*url, *pv, "--max-lag", "off"), 2).settings
-    assert (s.follow_m, s.ramp) == (None, True)
-    s = stream.observer_from_args(_args(*url, "--realtime"), 2).settings  # velocities only
-    assert (s.follow_m, s.ramp) == (None, False)
+    assert s.follow_m == 0.7
+    off = stream.observer_from_args(_args(*url, *pv, "--max-lag", "off"), 2).settings
+    assert off.follow_m is None
+    velocities = stream.observer_from_args(_args(*url, "--realtime"), 2).settings
+    assert velocities.follow_m is None
     for argv, match in [
         ((*url, *pv, "--max-lag", "-1"), r"a distance in m > 0 or 'off', got '-1'"),
         ((*url, *pv, "--max-lag", "far"), "got 'far'"),
@@ -121,11 +121,9 @@ def test_follow_and_ramp_from_the_command_line():
             stream.observer_from_args(_args(*argv), 2)
 
 
-def test_settings_refuse_follow_or_ramp_where_they_cannot_work():
+def test_settings_refuse_follow_where_it_cannot_work():
     with pytest.raises(ValueError, match="follow_m needs a mode that sends positions"):
         stream.StreamSettings(follow_m=1.0)
     pv = stream.SetpointMode.POSITION_VELOCITY_LOCAL_NED
-    with pytest.raises(ValueError, match="ramp needs .* realtime pacing"):
-        stream.StreamSettings(mode=pv, ramp=True)
     with pytest.raises(ValueError, match="follow_m must be a finite number > 0"):
         stream.StreamSettings(mode=pv, follow_m=0.0)

@@ -5,128 +5,55 @@ home. Needs ``../shared/px4-sitl/px4-sitl`` (see its README); skipped elsewhere.
 """
 
 import dataclasses
-import math
-import os
-import shutil
-import signal
-import socket
-import subprocess
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
 
 from bridge import SetpointMode
-from bridge.frames import WGS84_A, WGS84_F
 from controllers.mpc.distributed import DistributedMPC
-from mjdmpc import loop, metrics, presets, runner, scenario
+from mjdmpc import loop, metrics, presets, scenario
 from mjdmpc.mavlink.plant import MavlinkPlant
-from mjdmpc.mavlink.stream import MavlinkStreamObserver, StreamSettings
+from mjdmpc.mavlink.stream import StreamSettings
+from tests.px4_fixtures import (
+    PX4_SITL,
+    URLS,
+    PortsBusy,
+    fly_streamed,
+    px4_instances,
+)
 
-PX4_SITL = Path(__file__).resolve().parents[1].parent / "shared" / "px4-sitl" / "px4-sitl"
 pytestmark = pytest.mark.skipif(
     not PX4_SITL.is_file(),
     reason=f"no PX4 SITL at {PX4_SITL} (the real-PX4 tests need ../shared/px4-sitl)",
 )
 
-HOME = (47.397742, 8.545594)  # PX4's default SITL home
-INSTANCES = (0, 1)  # systems 1 and 2
-URLS = [f"udpin:127.0.0.1:{14540 + i}" for i in INSTANCES]
-
-
-def _home_of(start_enu):
-    """Geodetic home (deg) of a scenario start: east/north offsets from HOME on WGS-84."""
-    lat0 = math.radians(HOME[0])
-    e2 = WGS84_F * (2.0 - WGS84_F)
-    n = WGS84_A / math.sqrt(1.0 - e2 * math.sin(lat0) ** 2)  # prime vertical radius
-    m = WGS84_A * (1.0 - e2) / (1.0 - e2 * math.sin(lat0) ** 2) ** 1.5  # meridian radius
-    east, north = start_enu[0], start_enu[1]
-    return HOME[0] + math.degrees(north / m), HOME[1] + math.degrees(east / (n * math.cos(lat0)))
-
-
-def _launcher(tmp: Path) -> Path:
-    """The px4-sitl script, run from a copy whose bin/ holds PX4's command aliases as links.
-
-    PX4's ``px4-<module>`` aliases must be symlinks to ``px4``; where the shared install holds
-    them as plain non-executable files (their link target as text), PX4's start script cannot
-    run them, so the copy links them. The shared install is never changed.
-    """
-    shared_bin = PX4_SITL.parent / "bin"
-    if os.access(shared_bin / "px4-param", os.X_OK):
-        return PX4_SITL
-    root = tmp / "px4-root"
-    (root / "bin").mkdir(parents=True)
-    for entry in shared_bin.iterdir():
-        target = root / "bin" / entry.name
-        if entry.name == "px4":
-            target.symlink_to(entry)
-        elif entry.stat().st_size < 64 and entry.read_text().strip() == "px4":
-            target.symlink_to("px4")
-        else:
-            shutil.copy(entry, target)
-    (root / "etc").symlink_to(PX4_SITL.parent / "etc")
-    shutil.copy(PX4_SITL, root / "px4-sitl")
-    return root / "px4-sitl"
-
-
-def _port_free(port):
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        try:
-            s.bind(("127.0.0.1", port))
-        except OSError:
-            return False
-    return True
-
 
 @pytest.fixture
 def px4_pair(tmp_path):
     """Two fresh PX4 instances at paper-2's starts; every instance is stopped at the end."""
-    busy = [p for i in INSTANCES for p in (14540 + i, 14580 + i) if not _port_free(p)]
-    if busy:
-        pytest.skip(f"UDP ports {busy} on 127.0.0.1 are in use (another PX4 SITL?)")
-    launcher = _launcher(tmp_path)
-    env = dict(os.environ, PX4_SITL_WORK=str(tmp_path / "work"))
-    starts = scenario.load("paper-2").starts
-    started = []
-
-    def stop():
-        for i in started:
-            pid_file = tmp_path / "work" / str(i) / "px4.pid"
-            pid = int(pid_file.read_text()) if pid_file.exists() else None
-            subprocess.run([str(launcher), "stop", str(i)], env=env, capture_output=True)
-            deadline = time.monotonic() + 5.0
-            while pid is not None and time.monotonic() < deadline:
-                try:
-                    os.kill(pid, 0)
-                except ProcessLookupError:
-                    break
-                time.sleep(0.1)
-            else:
-                if pid is not None:
-                    os.kill(pid, signal.SIGKILL)
-
     try:
-        for i, start in zip(INSTANCES, starts, strict=True):
-            lat, lon = _home_of(start)
-            done = subprocess.run(
-                [str(launcher), "start", str(i), f"{lat:.9f}", f"{lon:.9f}"],
-                env=env,
-                capture_output=True,
-                text=True,
-                timeout=60,
-            )
-            started.append(i)
-            assert done.returncode == 0, done.stdout + done.stderr
-        yield
-    finally:
-        stop()
+        with px4_instances(tmp_path, scenario.load("paper-2").starts):
+            yield
+    except PortsBusy as e:
+        pytest.skip(str(e))
 
 
 PX4_D_MARGIN = 0.6
 """The margin the PX4 flights add to D (docs/mavlink.md): PX4 ends a control step a median
 0.17-0.19 m from the plan (the MuJoCo loops: 0.06 m), so the safe preset's 0.3 m, sized on the
 MuJoCo loops, does not cover two UAVs' errors at once (1.94-1.98 m flown with it)."""
+
+
+PX4_FOLLOW_M = 3.0
+"""How far a streamed PX4 may fall behind its position in the run before the run waits for it
+(m), the default of ``--max-lag``: PX4 follows the run 1.1-1.3 s behind (3-4 m), so this holds
+the run at the take-off, where the two vehicles' spool-up times differ, and little after it."""
+
+PX4_STREAM_D_MARGIN = 0.8
+"""The margin a streamed run adds to D for the PX4s (docs/mavlink.md): open loop, the vehicles'
+lags differ by up to a second at the take-off and by 0.1 s over the flight, more than the closed
+loop's errors; with the closed loop's 0.6 m, streamed flights came 1.86 to 2.43 m apart."""
 
 
 def _paper_2():
@@ -191,43 +118,28 @@ def test_px4_flies_paper_2_over_the_plant_through_the_handshake(px4_pair):
     assert separation.distance_m >= params.D
 
 
-def _min_track_separation(tracks):
-    (t0, p0), (t1, p1) = tracks
-    grid = np.arange(max(t0[0], t1[0]), min(t0[-1], t1[-1]), 0.02)
-    a = np.column_stack([np.interp(grid, t0, p0[:, k]) for k in range(3)])
-    b = np.column_stack([np.interp(grid, t1, p1[:, k]) for k in range(3)])
-    return float(np.min(np.linalg.norm(a - b, axis=1)))
-
-
 def test_px4_follows_a_streamed_paper_2_run_with_takeover(px4_pair):
-    """--mavlink streaming: the MPC flies the kinematic plant, both PX4s follow its predicted
-    positions (converted into their own local frames) and land at the end."""
+    """--mavlink streaming: the MPC flies the kinematic plant, both PX4s follow its positions
+    (converted into their own local frames), the run waits for them where they fall behind
+    (the take-off), they keep D and land at the end."""
     t_start = time.perf_counter()
-    scn = scenario.load("paper-2")
-    settings = StreamSettings(mode=SetpointMode.POSITION_VELOCITY_LOCAL_NED, realtime=True)
-    request = runner.RunRequest(scn, plant="kinematic", t_max=30.0)
-    with MavlinkStreamObserver(URLS, scn.n, settings) as observer:
-        taken = time.perf_counter()
-        taken_at = time.monotonic()
-        run = runner.execute(request, progress=False, observers=[observer])
-        ran = time.perf_counter()
-        deadline = time.monotonic() + 15.0  # the vehicles lag the simulation: let them arrive
-        while time.monotonic() < deadline:
-            ends = np.array([p[-1] for _, p in observer.vehicle_tracks()])
-            if np.all(np.linalg.norm(ends - scn.goals, axis=1) <= 0.5):
-                break
-            time.sleep(0.2)
-        arrived = time.perf_counter()
-        tracks = observer.vehicle_tracks()
-    summary = observer.summary()
-    final = np.array([p[-1] for _, p in tracks])
-    errors = np.linalg.norm(final - scn.goals, axis=1)
-    started = np.array([p[np.searchsorted(t, taken_at)] for t, p in tracks])
-    separation = _min_track_separation(tracks)
+    settings = StreamSettings(
+        mode=SetpointMode.POSITION_VELOCITY_LOCAL_NED,
+        realtime=True,
+        follow_m=PX4_FOLLOW_M,
+    )
+    flight = fly_streamed(settings, PX4_STREAM_D_MARGIN)
+    scn, run, summary = flight["scenario"], flight["run"], flight["summary"]
+    follow, errors, started = summary["follow"], flight["final_errors"], flight["started"]
+    lags = flight["lags"]
+    spread = np.abs(lags[:, 0] - lags[:, 1])
     print(
-        f"PX4 paper-2 streamed: run {run.outcome.value} {ran - taken:.1f} s, vehicles within "
-        f"0.5 m {arrived - ran:.1f} s after it, final errors {np.round(errors, 2)} m, min "
-        f"separation {separation:.3f} m, handshakes "
+        f"PX4 paper-2 streamed: run {run.outcome.value} {flight['run_s']:.1f} s (held "
+        f"{follow['held_s']:.1f} s on {follow['held_steps']} steps), vehicles within 0.5 m "
+        f"{flight['arrived_after_s']:.1f} s after it, final errors {np.round(errors, 2)} m, "
+        f"min separation {flight['separation']:.3f} m, lag behind the run median "
+        f"{np.round(np.nanmedian(lags, axis=0), 2)} s, lag difference median "
+        f"{np.nanmedian(spread):.2f} max {np.nanmax(spread):.2f} s, handshakes "
         f"{[round(h['seconds'], 2) for h in summary['handshakes']]} s, landed after "
         f"{summary['end']['landed_s']} s, test {time.perf_counter() - t_start:.1f} s"
     )
@@ -239,12 +151,8 @@ def test_px4_follows_a_streamed_paper_2_run_with_takeover(px4_pair):
     np.testing.assert_allclose(started[:, :2], scn.starts[:, :2], atol=0.5)
     np.testing.assert_allclose(started[:, 2], scn.starts[:, 2], atol=1.5)
     assert np.all(errors <= 0.5)
-    # The MPC keeps D in the run it controls; the PX4s follow it open loop, and PX4's take-off
-    # ramp (MPC_TKO_RAMP_T, 3 s) and its own position loop put them off the run's paths by a
-    # few tenths of a metre where the paths cross (measured: 1.63 to 1.77 m apart at the
-    # closest). Flying them closed loop (--plant mavlink:) keeps D on the vehicles themselves
-    # (the test above).
     a = run.recorder.arrays()
     assert metrics.min_separation(a["fine_t"], a["fine_positions"]).distance_m >= run.params.D
-    assert separation >= run.params.D - 0.8
+    assert follow["held_steps"] >= 1  # the take-off: PX4 spools up for seconds
+    assert flight["separation"] >= run.params.D
     assert all(t is not None for t in summary["end"]["landed_s"].values())

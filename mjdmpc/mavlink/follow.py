@@ -4,12 +4,13 @@ A run streamed to autopilots (``mjdmpc run ... --mavlink``) is open loop: the MP
 plant and the vehicles follow the setpoints, each with its own lag (PX4's take-off, its
 position loop). Vehicles that lag by different amounts leave the plan's geometry, and two of
 them can come closer than D where the plan keeps D + D_margin: on PX4 the take-off alone puts
-them seconds apart. :class:`VehicleGate` holds each step of the run until no followed vehicle
-is more than ``tolerance_m`` behind its position in the run, measured along the direction the
-run moves it next; the run's clock then goes at the pace of the slowest vehicle. What is left
-is each vehicle's error across its path and its estimator's noise, which the margin must
-cover: two vehicles each within D_margin / 2 of plans D + D_margin apart are at least D apart
-(the triangle inequality).
+them up to 1.5 s apart in time. :class:`VehicleGate` holds each step of the run until no
+followed vehicle is more than ``tolerance_m`` behind its position in the run, measured along
+the direction the run moves it next; the run's clock then goes at the pace of the slowest
+vehicle. What is left is the difference of the vehicles' lags within the tolerance, their
+errors across their paths and their estimators' noise, which the margin must cover: two
+vehicles each within D_margin / 2 of plans D + D_margin apart are at least D apart (the
+triangle inequality).
 
 The lag is measured along the path, not as a distance, because an autopilot's position estimate
 wanders by tenths of a metre in hover (PX4 SIH: about 0.5 m over seconds): a vehicle held

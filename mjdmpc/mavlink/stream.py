@@ -33,7 +33,6 @@ from __future__ import annotations
 
 import argparse
 import contextlib
-import dataclasses
 import logging
 import math
 import threading
@@ -59,7 +58,7 @@ from bridge import (
     setpoint_from_command,
 )
 from bridge.errors import BridgeError
-from bridge.frames import enu_to_ned, ned_to_enu
+from bridge.frames import ned_to_enu
 from bridge.offboard.handshake import OffboardTakeover, TakeoverSettings, Vehicle
 from bridge.offboard.monitor import VehicleMonitor
 from bridge.offboard.origins import OriginSource, Placement, place_origins
@@ -93,10 +92,10 @@ MODES = {
 
 FOLLOW_M = 3.0
 """Default ``--max-lag`` (m): how far a streamed vehicle may fall behind its position in the run
-before the run waits for it. PX4 follows a ramped path about 0.5 s behind (1 to 1.5 m at 3 m/s,
-each vehicle alike), so this catches a vehicle that falls far behind (the take-off) and leaves
-the rest of the flight alone: tighter tolerances hold the run on most steps, and the vehicles'
-stops and starts then cost more separation than they save (docs/mavlink.md)."""
+before the run waits for it. PX4 follows a streamed run about 1.1-1.3 s behind (3-4 m at the
+run's speeds); with this, 0.4-0.6 s after the take-off, where the run waits on about 9 of 71
+steps of paper-2. Tighter tolerances hold the run on most steps, and the vehicles' stops and
+starts then cost more separation than they save (docs/mavlink.md)."""
 
 
 def split_urls(text: str) -> tuple[str, ...]:
@@ -150,12 +149,6 @@ class StreamSettings:
     follow_timeout_s: float = 10.0
     """Longest wait of one step for the vehicles (s), > 0; past it the run ends with
     :class:`~mjdmpc.mavlink.follow.VehicleLagError`."""
-    ramp: bool = False
-    """Position modes, paced: move each position target from the UAV's position in the run to
-    its predicted next one over the step's wall-clock interval, at every setpoint sent, instead
-    of sending the predicted next position for the whole step. An autopilot's position loop
-    (PX4: a gain of about 1/s) then follows the run's path with its velocity feed-forward
-    instead of chasing a target that jumps one step ahead every T_c."""
 
     def __post_init__(self) -> None:
         StreamerSettings(rate_hz=self.rate_hz, heartbeat_hz=self.heartbeat_hz)
@@ -177,11 +170,6 @@ class StreamSettings:
             raise ValueError(
                 f"follow_m needs a mode that sends positions (the vehicles are held at the "
                 f"run's positions while it waits for them), got {self.mode.name}"
-            )
-        if self.ramp and not (self.mode.uses_position and self.realtime):
-            raise ValueError(
-                f"ramp needs a mode that sends positions and realtime pacing, got "
-                f"{self.mode.name} with realtime={self.realtime}"
             )
 
 
@@ -284,11 +272,7 @@ class MavlinkStreamObserver:
         self._track: list[list[tuple[float, np.ndarray]]] = [[] for _ in range(n)]
         self._placement: Placement | None = None
         self._gate: VehicleGate | None = None
-        self._ramp_lock = threading.Lock()
-        self._ramps: dict[int, tuple[Setpoint, np.ndarray, np.ndarray]] = {}
-        self._ramp_window = (0.0, 0.0)
-        self._ramping = threading.Event()
-        self._ramp_thread: threading.Thread | None = None
+        self._step_times: list[tuple[float, float]] = []
 
     def _tlog(self, system_id: int | None) -> Path | None:
         path = self.settings.tlog_path
@@ -357,14 +341,6 @@ class MavlinkStreamObserver:
                 if s.follow_m is None
                 else VehicleGate(self._world_positions, s.follow_m, timeout_s=s.follow_timeout_s)
             )
-            if s.ramp:
-                self._ramps = {}
-                self._ramping.set()
-                self._ramp_thread = threading.Thread(
-                    target=self._ramp_loop, args=(streamer,), name="mavlink-ramp", daemon=True
-                )
-                self._ramp_thread.start()
-                stack.callback(self._stop_ramp)
             self._stack = stack.pop_all()
         return self
 
@@ -535,6 +511,11 @@ class MavlinkStreamObserver:
             and monitor.status(ident.system_id).landed_state not in grounded
         ]
 
+    def step_times(self) -> np.ndarray:
+        """(k, 2) each step's run time and the monotonic wall time its setpoints went out (s):
+        where the vehicles were sent, against :meth:`vehicle_tracks`."""
+        return np.array(self._step_times).reshape(-1, 2)
+
     def vehicle_tracks(self) -> list[tuple[np.ndarray, np.ndarray]]:
         """What the vehicles reported: per UAV (times (k,) monotonic s, positions (k, 3) world
         ENU m), placed by the origins of the first step (local frames before it)."""
@@ -574,7 +555,6 @@ class MavlinkStreamObserver:
         stack, self._stack = self._stack, None
         if stack is None:
             return
-        self._stop_ramp()  # the vehicles are handed back with the last setpoints as they are
         try:
             if self._takeover is not None and self._takeover.taken:
                 self._takeover.finish()
@@ -641,17 +621,13 @@ class MavlinkStreamObserver:
         if self._t_last is not None:
             self._dt_last = t - self._t_last
         self._t_last = t
+        self._step_times.append((t, time.monotonic()))
         mode = self.settings.mode
         targets = self._placement.to_local(step.predictions[:, 0]) if mode.uses_position else None
-        starts = enu_to_ned(self._placement.to_local(state[:, :3])) if self.settings.ramp else None
-        if starts is not None:
-            interval = 0.0 if self._dt_last is None else self._dt_last / self.settings.speed
-            with self._ramp_lock:
-                self._ramp_window = (time.monotonic(), interval)
         for i, identity in enumerate(self._identities):
             position = targets[i] if targets is not None else None
             setpoint = setpoint_from_command(step.u[i], state[i, 3:6], mode=mode, position=position)
-            self._send(identity.system_id, setpoint, None if starts is None else starts[i])
+            self._streamer.update(identity.system_id, setpoint)
 
     def _hold_at(self, state: np.ndarray, followed: Sequence[int]) -> None:
         """Stream each followed UAV's position in the run, at rest, while the run waits for
@@ -661,43 +637,7 @@ class MavlinkStreamObserver:
             setpoint = setpoint_from_command(
                 np.zeros(6), state[i, 3:6], mode=self.settings.mode, position=targets[i]
             )
-            self._send(self._identities[i].system_id, setpoint)
-
-    def _send(self, system_id: int, setpoint: Setpoint, start: np.ndarray | None = None) -> None:
-        """Hand a UAV's setpoint to the streamer; with ``ramp``, its position target moves from
-        ``start`` (NED, m; None: from the setpoint's own) to the setpoint's over the window."""
-        if not self.settings.ramp:
-            self._streamer.update(system_id, setpoint)
-            return
-        end = np.array(setpoint.position)
-        begin = end if start is None else np.asarray(start, dtype=float)
-        with self._ramp_lock:
-            self._ramps[system_id] = (setpoint, begin, end)
-        self._streamer.update(system_id, dataclasses.replace(setpoint, position=tuple(begin)))
-
-    def _stop_ramp(self) -> None:
-        self._ramping.clear()
-        if self._ramp_thread is not None:
-            self._ramp_thread.join(2.0)
-            self._ramp_thread = None
-
-    def _ramp_loop(self, streamer: SetpointStreamer) -> None:
-        """Ramp thread: moves each position target along its window at the setpoint rate."""
-        period = 1.0 / self.settings.rate_hz
-        try:
-            while self._ramping.is_set():
-                time.sleep(period)
-                with self._ramp_lock:
-                    ramps = dict(self._ramps)
-                    w0, length = self._ramp_window
-                share = (
-                    1.0 if length <= 0.0 else min(max((time.monotonic() - w0) / length, 0.0), 1.0)
-                )
-                for sid, (setpoint, begin, end) in ramps.items():
-                    position = tuple(begin + (end - begin) * share)
-                    streamer.update(sid, dataclasses.replace(setpoint, position=position))
-        except Exception:  # thread boundary: the streamer was closed under it, or a bug
-            logger.exception("MAVLink position ramp stopped")
+            self._streamer.update(self._identities[i].system_id, setpoint)
 
     def stats(self) -> StreamerStats | None:
         """The streamer's counters (the last ones once closed; None before opening)."""
@@ -738,7 +678,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
         default=None,
         help="with position-velocity-ned and --realtime: the run waits while a vehicle under "
         "control is more than M behind its position in the run (default "
-        f"{FOLLOW_M:g}; 'off' never waits), and each position target moves along its step",
+        f"{FOLLOW_M:g}; 'off' never waits)",
     )
 
 
@@ -759,8 +699,8 @@ def observer_from_args(args: argparse.Namespace, n: int) -> MavlinkStreamObserve
             raise ValueError("--max-lag waits for streamed vehicles: give --mavlink URL too")
         return None
     mode = MODES[args.mavlink_mode]
-    ramp = mode.uses_position and args.realtime is not None
-    follow = _follow_from_args(getattr(args, "max_lag", None), ramp)
+    positions_paced = mode.uses_position and args.realtime is not None
+    follow = _follow_from_args(getattr(args, "max_lag", None), positions_paced)
     settings = StreamSettings(
         rate_hz=args.mavlink_rate_hz,
         mode=mode,
@@ -774,20 +714,20 @@ def observer_from_args(args: argparse.Namespace, n: int) -> MavlinkStreamObserve
         origins=mavlink_plant.origins_from_args(args) if hasattr(args, "origins") else None,
         signing=mavlink_plant.signing_from_args(args) if hasattr(args, "mavlink_key") else None,
         follow_m=follow,
-        ramp=ramp,
     )
     return MavlinkStreamObserver(split_urls(args.mavlink), n, settings)
 
 
-def _follow_from_args(text: str | None, ramp: bool) -> float | None:
-    """``--max-lag M|off``: the gate's tolerance (m), or None; the default where ``ramp``.
+def _follow_from_args(text: str | None, positions_paced: bool) -> float | None:
+    """``--max-lag M|off``: the gate's tolerance (m), or None; the default where the stream
+    sends positions, paced.
 
     Raises:
         ValueError: Not a number > 0 or 'off', or given where the stream sends no positions or
             is not paced (the message names ``--max-lag``).
     """
     if text is None:
-        return FOLLOW_M if ramp else None
+        return FOLLOW_M if positions_paced else None
     if text == "off":
         return None
     try:
@@ -796,7 +736,7 @@ def _follow_from_args(text: str | None, ramp: bool) -> float | None:
         value = math.nan
     if not (math.isfinite(value) and value > 0.0):
         raise ValueError(f"--max-lag must be a distance in m > 0 or 'off', got {text!r}")
-    if not ramp:
+    if not positions_paced:
         raise ValueError(
             f"--max-lag {text} needs --mavlink-mode position-velocity-ned and --realtime (the "
             f"vehicles are held at the run's positions while it waits for them)"
