@@ -4,6 +4,7 @@ import casadi as ca
 import numpy as np
 import pytest
 
+from controllers import kinematics
 from controllers.mpc import centralized, formulation
 from controllers.mpc.centralized import CentralizedMPC
 from controllers.parameters import MPCParameters
@@ -347,3 +348,84 @@ def test_bad_pairs_are_named():
         with pytest.raises(ValueError, match=r"pairs must be increasing indices into the 3 pairs"):
             team.at(step, np.array(bad))
     assert team.at(step, np.array([], dtype=int)).m == team.n_rate
+
+
+def _residuals(mpc: CentralizedMPC):
+    """The stacked least-squares residuals r(w) of CentralizedMPC's cost (f = ||r||^2) and
+    their Jacobian, from formulation's own functions: the Gauss-Newton model's reference."""
+    w, par, _, _ = mpc.problem
+    n, params = mpc.n, mpc.params
+    nx_, nm = kinematics.NX, kinematics.NU * params.N_c
+    x0 = ca.reshape(par[: nx_ * n], nx_, n)
+    goal = ca.reshape(par[nx_ * n : (nx_ + 3) * n], 3, n)
+    u_prev = ca.reshape(par[(nx_ + 3) * n : (nx_ + 3 + kinematics.NU) * n], kinematics.NU, n)
+    r = []
+    for i in range(n):
+        moves = [w[i * nm + 6 * j : i * nm + 6 * j + 6] for j in range(params.N_c)]
+        states = formulation.predict(x0[:, i], moves, params)
+        r += [formulation.tracking_residual(states, goal[:, i], params)]
+        r += [formulation.smoothness_residual(moves, u_prev[:, i], params)]
+    r = ca.vertcat(*r)
+    return ca.Function("residuals", [w, par], [r, ca.jacobian(r, w)])
+
+
+@pytest.mark.parametrize("case", sorted(CASES))
+@pytest.mark.parametrize("n", [1, 3])
+def test_the_gauss_newton_model_is_two_jt_j_of_the_cost_residuals(case, n):
+    """hessian(..., gauss_newton=True) is 2 J^T J of the cost's residuals (CasADi's Jacobian
+    of formulation's residuals), whatever the multipliers: positive semi-definite, where the
+    exact Hessian at the same points has negative eigenvalues."""
+    rng = np.random.default_rng(7 + n)
+    params = CASES[case]
+    goals = rng.uniform(-10, 10, (n, 3))
+    mpc = CentralizedMPC(goals, params, LIMITS, solver=Solver.IPOPT)
+    reference = _residuals(mpc)
+    team = TeamProblem(n, params, LIMITS)
+    lowest_exact = np.inf
+    for _ in range(3):
+        x = rng.uniform(-1.0, 1.0, team.nx)
+        pv = rng.uniform(-8.0, 8.0, mpc.problem[1].numel())
+        problem = team.at(TeamStep.from_parameters(pv, n))
+        jac = reference(x, pv)[1].full()
+        expected = 2.0 * jac.T @ jac
+        for lam_col in (np.zeros(team.n_collisions), -rng.uniform(0, 5, team.n_collisions)):
+            got = problem.hessian(x, 1.0, lam_col, gauss_newton=True)
+            np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+        assert np.linalg.eigvalsh(got).min() >= -1e-9 * np.abs(got).max()
+        exact = problem.hessian(x, 1.0, lam_col)
+        lowest_exact = min(lowest_exact, np.linalg.eigvalsh(exact).min())
+    assert lowest_exact < 0  # the model differs where it matters
+
+
+@pytest.mark.parametrize("preset", ["paper", "safe"])
+def test_the_gauss_newton_steps_reach_ipopts_solutions_on_random_steps(preset):
+    """With the Gauss-Newton model where the exact Hessian is not positive definite, the
+    compiled solver converges where IPOPT does, to its inputs within 1e-5 (a stationary point
+    passes the exact second-order test); with the safe preset the model changes the path (other
+    iteration counts) on some steps."""
+    p = presets.get(preset)
+    params, limits, n = p.params_for("centralized"), p.limits, 6
+    rng = np.random.default_rng(11)
+    goals = rng.uniform(-10.0, 10.0, (n, 3)) + [0.0, 0.0, 15.0]
+    mpc = CentralizedMPC(goals, params, limits, solver=Solver.IPOPT)
+    team = TeamProblem(n, params, limits)
+    solved, other_path = 0, 0
+    for guess, pv, lbx, ubx in _random_steps(rng, n, params, goals, 12):
+        ref = mpc._solvers["exact"][0].solve(guess, pv, lbx, ubx, mpc._lbg, mpc._ubg)
+        if not ref.success:
+            continue
+        solved += 1
+        problem = team.at(TeamStep.from_parameters(pv, n))
+        model = problem.solve(guess, lbx, ubx, InteriorPointSettings(gauss_newton=True))
+        assert model.success, model.status
+        np.testing.assert_allclose(model.x, ref.x, rtol=0, atol=1e-5)
+        other_path += model.iterations != problem.solve(guess, lbx, ubx).iterations
+    assert solved >= 8
+    assert other_path > 0 if preset == "safe" else other_path == 0
+
+
+def test_bad_model_settings_are_named():
+    with pytest.raises(
+        ValueError, match="InteriorPointSettings.gauss_newton must be True or False, got 1"
+    ):
+        InteriorPointSettings(gauss_newton=1)

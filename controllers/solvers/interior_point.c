@@ -5,10 +5,11 @@
 
    The problem comes as two callbacks: ipm_eval (f, c and, when asked, the gradient and the
    Jacobian A's nonzeros) and ipm_hess (the Hessian of lam_f f - z^T c at the x of the last
-   ipm_eval with derivatives, dense). A is stored by rows: row r's nonzeros are
-   A[start[r] .. start[r + 1]) in the columns col[start[r] ..], a pattern fixed for the solve
-   (a collision row touches two UAVs' inputs, a rate row two values): every product with A and
-   the condensed matrix's accumulation cost its nonzeros, not m n. */
+   ipm_eval with derivatives, dense; with model != 0 a positive semi-definite model of it). A
+   is stored by rows: row r's nonzeros are A[start[r] .. start[r + 1]) in the columns
+   col[start[r] ..], a pattern fixed for the solve (a collision row touches two UAVs' inputs, a
+   rate row two values): every product with A and the condensed matrix's accumulation cost its
+   nonzeros, not m n. */
 
 #include <math.h>
 #include <stdlib.h>
@@ -17,7 +18,7 @@
 typedef int (*ipm_eval_fn)(void *ctx, const double *x, int derivatives, double *f, double *g,
                            double *c, double *A);
 typedef int (*ipm_hess_fn)(void *ctx, const double *x, double lam_f, const double *z,
-                           double *H);
+                           int model, double *H);
 
 enum { IPM_CONVERGED = 0, IPM_MAX_ITER = 1, IPM_LINE_SEARCH = 2, IPM_SINGULAR = 3,
        IPM_EVAL_FAILED = 4, IPM_NO_MEMORY = 5, IPM_SADDLE = 6 };
@@ -25,7 +26,7 @@ enum { IPM_CONVERGED = 0, IPM_MAX_ITER = 1, IPM_LINE_SEARCH = 2, IPM_SINGULAR = 
 /* The order of interior_point.InteriorPointSettings's fields. */
 enum { S_TOL, S_MAX_ITER, S_TAU_MIN, S_ARMIJO, S_MIN_STEP, S_BOUND_PUSH, S_BOUND_FRAC,
        S_SLACK_PUSH, S_MU_INIT, S_DELTA_FIRST, S_KAPPA_SIGMA, S_RHO, S_SCALING_MAX_GRADIENT,
-       S_S_MAX, S_COUNT };
+       S_S_MAX, S_GAUSS_NEWTON, S_COUNT };
 
 static double dmin(double a, double b) { return a < b ? a : b; }
 
@@ -111,9 +112,9 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
   const double tol = st[S_TOL];
   const int max_iter = (int)st[S_MAX_ITER];
   const size_t nn = (size_t)n * n, mn = (size_t)start[m];
-  double *buf = malloc((3 * nn + mn + 11 * (size_t)n + 9 * (size_t)m + 1) * sizeof(double));
+  double *buf = malloc((4 * nn + mn + 11 * (size_t)n + 9 * (size_t)m + 1) * sizeof(double));
   if (!buf) return IPM_NO_MEMORY;
-  double *H = buf, *K = H + nn, *L = K + nn, *A = L + nn, *g = A + mn;
+  double *H = buf, *K = H + nn, *L = K + nn, *G = L + nn, *A = G + nn, *g = A + mn;
   double *xl = g + n, *xu = xl + n, *zl = xu + n, *zu = zl + n, *rd = zu + n, *dx = rd + n;
   double *dzl = dx + n, *dzu = dzl + n, *x_new = dzu + n, *tmp = x_new + n;
   double *c = tmp + n, *s = c + m, *z = s + m, *rp = z + m, *ds = rp + m, *dz = ds + m;
@@ -192,7 +193,7 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
 
     /* The condensed Newton system K dx = rhs. */
     for (int r = 0; r < m; ++r) w[r] = z[r] / scale;
-    if (hess(ctx, x, 1.0, w, H) || !finite(0, nn, H)) {
+    if (hess(ctx, x, 1.0, w, 0, H) || !finite(0, nn, H)) {
       status = IPM_EVAL_FAILED;
       break;
     }
@@ -218,8 +219,25 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
       status = cholesky(n, L) ? IPM_SADDLE : IPM_CONVERGED;
       break;
     }
+    int factorised = !cholesky(n, L);
+    if (!factorised && st[S_GAUSS_NEWTON] != 0.0) {
+      /* Not positive definite: the step takes the Gauss-Newton model G of the Hessian in
+         H's place (K - H + G is positive definite: G is positive semi-definite, the
+         bounds' Sigma_x positive) instead of an inertia correction. */
+      if (hess(ctx, x, 1.0, w, 1, G) || !finite(0, nn, G)) {
+        status = IPM_EVAL_FAILED;
+        break;
+      }
+      for (size_t k = 0; k < nn; ++k) {
+        G[k] *= scale;
+        K[k] += G[k] - H[k];
+      }
+      memcpy(H, G, nn * sizeof(double));
+      memcpy(L, K, nn * sizeof(double));
+      factorised = !cholesky(n, L);
+    }
     double delta = 0.0;
-    if (cholesky(n, L)) {
+    if (!factorised) {
       const double first = st[S_DELTA_FIRST];
       delta = last_delta == 0.0 ? first : dmax(first * 1e-4, last_delta / 3);
       for (;;) {

@@ -16,7 +16,10 @@ pattern. It is written in C (``interior_point.c``, compiled with the problem tha
   (H + Sigma_x + A^T Sigma_s A) dx = r, with H the Hessian of the Lagrangian f - z^T c, made
   positive definite where it is not by adding delta I (IPOPT's inertia correction: a
   Cholesky factorisation succeeds exactly when the uncondensed KKT matrix has the inertia of
-  a descent step);
+  a descent step); with ``gauss_newton`` the step takes the problem's positive
+  semi-definite Gauss-Newton model of H there instead, with which the matrix is positive
+  definite (no correction: an inertia correction that keeps growing shortens the steps to
+  a crawl along negative curvature);
 - the barrier parameter from the LOQO rule each iteration (mu = sigma times the mean of the
   m + 2n complementarity products, the bounds' included, with sigma from their spread;
   IPOPT's ``mu_oracle loqo``);
@@ -92,6 +95,13 @@ class InteriorPointSettings:
     nlp_scaling_max_gradient)."""
     s_max: float = 100.0
     """Scaling threshold of the dual infeasibility and complementarity (IPOPT's s_max)."""
+    gauss_newton: bool = False
+    """False: where the condensed matrix with the exact Hessian of the Lagrangian is not
+    positive definite, the inertia correction adds delta I until it is (IPOPT's rule). True:
+    there the step takes the problem's positive semi-definite Gauss-Newton model of the
+    Hessian instead (``team_derivatives.c``: the positions' second derivatives and the
+    collision terms left out), with which the matrix is positive definite; the exact Hessian
+    wherever the matrix is, and for the second-order test at a stationary point."""
 
     def __post_init__(self) -> None:
         def check(name: str, ok: bool, rule: str) -> None:
@@ -112,6 +122,7 @@ class InteriorPointSettings:
         check("bound_frac", 0 < self.bound_frac <= 0.5, "in (0, 0.5]")
         check("rho", 0 <= self.rho < 1, "in [0, 1)")
         check("kappa_sigma", self.kappa_sigma > 1, "> 1")
+        check("gauss_newton", isinstance(self.gauss_newton, bool), "True or False")
 
 
 def as_array(settings: InteriorPointSettings) -> np.ndarray:

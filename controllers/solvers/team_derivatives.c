@@ -160,11 +160,15 @@ static void add_jtj(double *out, int stride, int nm, int h3, const double *Ja, c
 }
 
 /* H (n nm, n nm) = Hessian of lam_f f_T + sum lam_qk c_qk at the u of the last collision_terms
-   with derivatives (pos, jac its outputs). */
+   with derivatives (pos, jac its outputs). With gauss_newton != 0 its Gauss-Newton model
+   instead, lam_f sum_i J_i^T 2 W J_i: the second derivatives of the positions (tp_hmu) and the
+   collision terms left out. For multipliers of c >= 0 (lam <= 0) the collision terms' J^T J
+   part, 2 lam_qk (J_ik - J_jk)^T (J_ik - J_jk), is negative semi-definite, so the model is
+   positive semi-definite where the exact Hessian is not. */
 static int collision_hessian(const int *dims, const double *consts, const int *pi, const int *pj,
                     const double *x0, const double *goal, const double *s, const double *u,
                     const double *pos, const double *jac, double lam_f, const double *lam,
-                    double *H) {
+                    int gauss_newton, double *H) {
   const int n = dims[0], nm = dims[1], H_ = dims[2], h3 = 3 * H_, N_p = dims[3];
   const int N_D = dims[4], P = dims[5], nx = n * nm;
   double *mu = calloc((size_t)n * h3, sizeof(double));
@@ -188,7 +192,7 @@ static int collision_hessian(const int *dims, const double *consts, const int *p
         mu[i * h3 + r] = 2.0 * lam_f * consts[cc] * (pos[i * h3 + r] - goal[3 * i + cc]);
         wt[i * h3 + r] = 2.0 * lam_f * consts[cc];
       }
-  for (int q = 0; q < P; ++q) {
+  for (int q = 0; q < P && !gauss_newton; ++q) {
     const int i = pi[q], j = pj[q];
     int any = 0;
     for (int k = 0; k < N_D; ++k) {
@@ -213,7 +217,7 @@ static int collision_hessian(const int *dims, const double *consts, const int *p
     const double *Ji = jac + (size_t)i * nm * h3;
     add_jtj(H + (size_t)i * nm * nx + i * nm, nx, nm, h3, Ji, Ji, 0, h3, wt + i * h3, 1.0);
   }
-  for (int q = 0; q < P; ++q) { /* the lower block (j, i) mirrors (i, j) */
+  for (int q = 0; q < P && !gauss_newton; ++q) { /* the lower block (j, i) mirrors (i, j) */
     const int i = pi[q], j = pj[q];
     for (int m = 0; m < nm; ++m)
       for (int l = 0; l < nm; ++l)
@@ -228,8 +232,10 @@ static int collision_hessian(const int *dims, const double *consts, const int *p
      threads (OMP_WAIT_POLICY=passive, controllers/solvers/native.py) take longer to wake than
      a few agents' second derivatives take to compute. */
   const int threads = n >= PARALLEL_MIN_AGENTS ? MAX_THREADS : 1;
-  int rc = run_batch(tp_hmu_work, tp_hmu, n, 3, in, in_size, 1, out, out_size, threads);
-  if (rc == 0)
+  int rc = 0;
+  if (!gauss_newton)
+    rc = run_batch(tp_hmu_work, tp_hmu, n, 3, in, in_size, 1, out, out_size, threads);
+  if (rc == 0 && !gauss_newton)
     for (int i = 0; i < n; ++i)
       for (int m = 0; m < nm; ++m)
         for (int l = 0; l < nm; ++l)  /* tp_hmu is symmetric: its layout does not matter */
@@ -330,11 +336,12 @@ static int team_eval(void *ctx, const double *x, int derivatives, double *f, dou
 }
 
 /* The Hessian of lam_f f + sum lam_col c_col at the x of the last team_eval with
-   derivatives (the rate rows are linear). */
+   derivatives (the rate rows are linear), or with gauss_newton != 0 its Gauss-Newton model
+   (collision_hessian; the smoothness term is quadratic, the same in both). */
 static int team_lagrangian_hessian(team *t, const double *x, double lam_f, const double *lam_col,
-                                   double *H) {
+                                   int gauss_newton, double *H) {
   if (collision_hessian(t->dims, t->consts, t->pi, t->pj, t->x0, t->goal, t->s, x, t->pos,
-                        t->jac, lam_f, lam_col, H))
+                        t->jac, lam_f, lam_col, gauss_newton, H))
     return 1;
   const int nm = t->nm, nx = t->nx;
   const double h = 2.0 * lam_f * t->consts[4];
@@ -351,14 +358,15 @@ static int team_lagrangian_hessian(team *t, const double *x, double lam_f, const
   return 0;
 }
 
-/* ipm_hess: the Hessian of lam_f f - z^T c. */
-static int team_hess(void *ctx, const double *x, double lam_f, const double *z, double *H) {
+/* ipm_hess: the Hessian of lam_f f - z^T c (model 0) or its Gauss-Newton model (1). */
+static int team_hess(void *ctx, const double *x, double lam_f, const double *z, int model,
+                     double *H) {
   team *t = ctx;
   const int n_col = t->m - t->n_rate;
   double *lam = malloc(((size_t)n_col + 1) * sizeof(double));
   if (!lam) return 1;
   for (int r = 0; r < n_col; ++r) lam[r] = -z[t->n_rate + r];
-  const int rc = team_lagrangian_hessian(t, x, lam_f, lam, H);
+  const int rc = team_lagrangian_hessian(t, x, lam_f, lam, model, H);
   free(lam);
   return rc;
 }
@@ -391,11 +399,13 @@ int mjd_team_values(TEAM_ARGS, const double *x, int derivatives, double *f, doub
 }
 
 /* H = Hessian of lam_f f + sum lam_col c_col at x (IPOPT's convention; lam_col: the
-   collision rows' multipliers). 0, or 1 (no memory). */
-int mjd_team_hessian(TEAM_ARGS, const double *x, double lam_f, const double *lam_col, double *H) {
+   collision rows' multipliers), or with gauss_newton != 0 its Gauss-Newton model. 0, or 1
+   (no memory). */
+int mjd_team_hessian(TEAM_ARGS, const double *x, double lam_f, const double *lam_col,
+                     int gauss_newton, double *H) {
   team t;
   int rc = TEAM_OPEN(t) || predict(t.n, t.nm, 3 * dims[2], x0, x, t.pos, t.jac) ||
-           team_lagrangian_hessian(&t, x, lam_f, lam_col, H);
+           team_lagrangian_hessian(&t, x, lam_f, lam_col, gauss_newton, H);
   team_close(&t);
   return rc;
 }

@@ -62,7 +62,7 @@ def library(T_c: float, horizon: int, N_c: int) -> ctypes.CDLL:
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
     head = [ip, dp, ip, ip] + [dp] * 5  # dims, consts, pairs, x0, goal, s, u_prev, du
     lib.mjd_team_values.argtypes = head + [dp, ctypes.c_int, dp, dp, dp, dp]
-    lib.mjd_team_hessian.argtypes = head + [dp, ctypes.c_double, dp, dp]
+    lib.mjd_team_hessian.argtypes = head + [dp, ctypes.c_double, dp, ctypes.c_int, dp]
     lib.mjd_team_solve.argtypes = head + [dp, dp, dp, dp, ip]
     for fn in (lib.mjd_team_values, lib.mjd_team_hessian, lib.mjd_team_solve):
         fn.restype = ctypes.c_int
@@ -218,15 +218,22 @@ class TeamInstance:
         self._check(rc, "derivatives")
         return float(f[0]), g, c, a
 
-    def hessian(self, x: np.ndarray, lam_f: float, lam_col: np.ndarray) -> np.ndarray:
+    def hessian(
+        self, x: np.ndarray, lam_f: float, lam_col: np.ndarray, gauss_newton: bool = False
+    ) -> np.ndarray:
         """(nx, nx) Hessian of lam_f f + sum lam_col,r c_r over its collision rows (IPOPT's
-        convention: its g's multipliers; the rate rows are linear)."""
+        convention: its g's multipliers; the rate rows are linear), or with ``gauss_newton``
+        its Gauss-Newton model: lam_f times the tracking terms' 2 J^T W J and the smoothness
+        term's Hessian, the positions' second derivatives and the collision terms left out
+        (positive semi-definite for lam_f >= 0)."""
         x, pr = self._x(x), self.pr
         lam = np.ascontiguousarray(lam_col, dtype=float)
         if lam.shape != (self.n_collisions,):
             raise ValueError(f"lam_col must have shape ({self.n_collisions},), got {lam.shape}")
         out = np.empty((pr.nx, pr.nx))
-        rc = pr.lib.mjd_team_hessian(*self._head, _c(x), float(lam_f), _c(lam), _c(out))
+        rc = pr.lib.mjd_team_hessian(
+            *self._head, _c(x), float(lam_f), _c(lam), int(gauss_newton), _c(out)
+        )
         self._check(rc, "Hessian")
         return out
 
