@@ -10,9 +10,10 @@ from controllers.mpc.centralized import CentralizedMPC
 from controllers.parameters import MPCParameters
 from controllers.solvers import interior_point, native
 from controllers.solvers.interior_point import InteriorPointSettings
-from controllers.solvers.nlp import Solver
-from controllers.solvers.team_problem import TeamProblem, TeamStep
+from controllers.solvers.nlp import SolveOutcome, Solver
+from controllers.solvers.team_problem import TeamInstance, TeamProblem, TeamStep
 from mjdmpc import presets, runner
+from mjdmpc.families import swap
 from mjdmpc.scenario import paper_scenario
 
 CASES = {
@@ -424,8 +425,50 @@ def test_the_gauss_newton_steps_reach_ipopts_solutions_on_random_steps(preset):
     assert other_path > 0 if preset == "safe" else other_path == 0
 
 
+def test_beyond_exact_max_uavs_the_steps_take_the_large_team_settings(monkeypatch):
+    """Up to EXACT_MAX_UAVS the compiled solver takes INTERIOR_POINT and IPOPT the exact
+    Hessian first; beyond it LARGE_TEAM (the Gauss-Newton model) and the limited-memory
+    Hessian first, each failing solve handing over in that order."""
+    p = presets.get("paper")
+    params = p.params_for("centralized")
+    scn_small, scn_large = paper_scenario(2), swap(centralized.EXACT_MAX_UAVS + 1)
+    tried = []
+
+    def failing(self, guess, lb, ub, settings=None):
+        tried.append(settings)
+        return SolveOutcome(guess, False, "maximum iterations", 0, 0.0)
+
+    monkeypatch.setattr(TeamInstance, "solve", failing)
+    for scn, settings, order in (
+        (scn_small, centralized.INTERIOR_POINT, ["exact", "bfgs"]),
+        (scn_large, centralized.LARGE_TEAM, ["bfgs", "exact"]),
+    ):
+        mpc = CentralizedMPC(scn.goals, params, p.limits)
+        assert mpc.solver is Solver.NATIVE
+        assert mpc.quasi_newton_first is (order[0] == "bfgs")
+        called = []
+        for name in ("exact", "bfgs"):
+            hard = mpc._solvers[name][0]
+            original = hard.solve
+
+            def record(*args, _name=name, _original=original, _called=called):
+                _called.append(_name)
+                return _original(*args)
+
+            monkeypatch.setattr(hard, "solve", record)
+        tried.clear()
+        step = mpc.step(scn.initial_state())
+        assert tried == [settings] and called[:1] == order[:1]
+        assert step.failures == 0 and mpc.reference_solves == 1
+    assert centralized.LARGE_TEAM.gauss_newton and not centralized.INTERIOR_POINT.gauss_newton
+
+
 def test_bad_model_settings_are_named():
     with pytest.raises(
         ValueError, match="InteriorPointSettings.gauss_newton must be True or False, got 1"
     ):
         InteriorPointSettings(gauss_newton=1)
+    with pytest.raises(
+        ValueError, match="quasi_newton_first must be True, False or None, got 'yes'"
+    ):
+        CentralizedMPC(np.zeros((2, 3)), quasi_newton_first="yes")

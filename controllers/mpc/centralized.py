@@ -52,17 +52,28 @@ earlier bench today, 15.7-16.4 ms with the structured one in two later ones). A 
 no pairs, and there CasADi's is faster (4.9 against 6.0 ms, safe preset, two A/B runs)."""
 
 
-NATIVE_MAX_UAVS = 20
-"""Solver.AUTO takes the compiled solver up to this many UAVs, IPOPT alone beyond. Measured
-(median step, `swap-N`, first 3-4 s): 10 UAVs 26 against 92 ms, 20 UAVs 121 against 564 ms
-(safe preset) and 7.0 against 41 ms (paper preset); 50 UAVs 10.7 against 7.4 s (safe) and
-677 against 513 ms (paper): there the crossing puts many collision constraints near
-activity at once while each UAV's cost is strongly non-convex in its body rates (the
-Hessian's smallest eigenvalue about -500 at 20 m from the goals), the method's inertia
-correction keeps its steps short, it runs out of iterations on most steps and IPOPT then
-solves them from the start."""
+EXACT_MAX_UAVS = 20
+"""Up to this many UAVs the compiled solver takes INTERIOR_POINT (the exact Hessian with
+IPOPT's inertia correction) and IPOPT the exact Hessian first; beyond it LARGE_TEAM's
+Gauss-Newton model where the exact one is not positive definite, and IPOPT its
+limited-memory Hessian first. Measured with the exact Hessian (median step, `swap-N`, first
+3-4 s): 10 UAVs 26 against IPOPT's 92 ms, 20 UAVs 121 against 564 ms (safe preset) and 7.0
+against 41 ms (paper preset); 50 UAVs 10.7 against 7.4 s (safe) and 677 against 513 ms
+(paper): there the crossing puts many collision constraints near activity at once while each
+UAV's cost is strongly non-convex in its body rates (the Hessian's smallest eigenvalue about
+-500 at 20 m from the goals), the inertia correction keeps the steps short, and the method
+runs out of iterations on most steps. The paper cases (up to 20 UAVs) keep the exact
+Hessian's local minima."""
+NATIVE_MAX_UAVS = 50
+"""Solver.AUTO takes the compiled solver up to this many UAVs (the largest team measured,
+docs/centralized.md), IPOPT alone beyond."""
 INTERIOR_POINT = InteriorPointSettings()
-"""The compiled solver's settings (IPOPT's tolerance, 60 iterations before IPOPT takes over)."""
+"""The compiled solver's settings up to EXACT_MAX_UAVS (IPOPT's tolerance, 60 iterations
+before IPOPT takes over)."""
+LARGE_TEAM = InteriorPointSettings(gauss_newton=True, max_iter=200)
+"""... and beyond it: the Gauss-Newton model where the exact Hessian is not positive definite
+(docs/centralized.md, "Beyond 20 UAVs": in the crossing the steps take 70 to 190 iterations,
+each a fifth of an IPOPT iteration's time)."""
 
 
 PRUNE_MARGIN = 1e-3
@@ -165,13 +176,17 @@ class CentralizedMPC:
             to rounding) where a C compiler works (else, with a warning, CasADi's). False:
             CasADi's automatic Hessian. None (default): the structured one from
             STRUCTURED_MIN_SIZE on, up to STRUCTURED_MAX_HORIZON_MOVES.
-        solver: NATIVE: the compiled interior-point method first, IPOPT where it does not
-            converge (needs a C compiler). IPOPT: IPOPT alone (the reference). AUTO
-            (default): NATIVE up to NATIVE_MAX_UAVS and STRUCTURED_MAX_HORIZON_MOVES where a
-            compiler works (else IPOPT; without a compiler with a warning).
+        solver: NATIVE: the compiled interior-point method first (beyond EXACT_MAX_UAVS with
+            the LARGE_TEAM settings), IPOPT where it does not converge (needs a C compiler).
+            IPOPT: IPOPT alone (the reference). AUTO (default): NATIVE up to NATIVE_MAX_UAVS
+            and STRUCTURED_MAX_HORIZON_MOVES where a compiler works (else IPOPT; without a
+            compiler with a warning).
         prune: True (default): the compiled solver gets the collision rows of the pairs that
             can come within D_eff in the look-ahead only (:func:`pairs_that_can_meet`).
             False: every pair's (the same solutions; for comparisons).
+        quasi_newton_first: True: IPOPT solves the hard problem with its limited-memory
+            Hessian first and with the exact one only where that fails. False: the exact
+            one first. None (default): True beyond EXACT_MAX_UAVS UAVs.
     """
 
     def __init__(
@@ -183,10 +198,15 @@ class CentralizedMPC:
         structured_hessian: bool | None = None,
         solver: Solver = Solver.AUTO,
         prune: bool = True,
+        quasi_newton_first: bool | None = None,
     ):
         if structured_hessian is not None and not isinstance(structured_hessian, bool):
             raise ValueError(
                 f"structured_hessian must be True, False or None, got {structured_hessian!r}"
+            )
+        if quasi_newton_first is not None and not isinstance(quasi_newton_first, bool):
+            raise ValueError(
+                f"quasi_newton_first must be True, False or None, got {quasi_newton_first!r}"
             )
         if solver not in (Solver.AUTO, Solver.NATIVE, Solver.IPOPT):
             raise ValueError(
@@ -269,6 +289,10 @@ class CentralizedMPC:
         self.prune = prune
         """Whether the compiled solver leaves out the pairs :func:`pairs_that_can_meet` rules
         out (their rows are inactive on the whole feasible set)."""
+        if quasi_newton_first is None:
+            quasi_newton_first = n > EXACT_MAX_UAVS
+        self.quasi_newton_first = quasi_newton_first
+        """Whether IPOPT tries its limited-memory Hessian before the exact one."""
         self.reference_solves = 0
         """Hard problems the compiled solver did not converge on, handed to IPOPT."""
         self.u_prev = np.zeros((n, 6))
@@ -276,17 +300,31 @@ class CentralizedMPC:
 
     def _solve_hard(self, guess, pv, lbx, ubx, hessian, pairs=None) -> SolveOutcome:
         """The hard problem: the compiled solver first (exact Hessian only; with the collision
-        rows of ``pairs`` only, those that can be active), then IPOPT."""
+        rows of ``pairs`` only, those that can be active), then IPOPT with each Hessian of
+        :meth:`_ipopt_order` until one converges."""
         spent = 0.0
         if self.team is not None and hessian == "exact":
             problem = self.team.at(TeamStep.from_parameters(pv, self.n), pairs)
-            fast = problem.solve(guess, lbx, ubx, INTERIOR_POINT)
+            settings = INTERIOR_POINT if self.n <= EXACT_MAX_UAVS else LARGE_TEAM
+            fast = problem.solve(guess, lbx, ubx, settings)
             if fast.success:
                 return fast
             self.reference_solves += 1
             spent = fast.time_s
-        out = self._solvers[hessian][0].solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
-        return dataclasses.replace(out, time_s=out.time_s + spent)
+        for name in self._ipopt_order(hessian):
+            out = self._solvers[name][0].solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+            spent += out.time_s
+            if out.success:
+                break
+        return dataclasses.replace(out, time_s=spent)
+
+    def _ipopt_order(self, hessian: str) -> tuple[str, ...]:
+        """The IPOPT Hessians tried in turn on the hard problem: "bfgs" alone, or for
+        "exact" the exact one and then the limited-memory one -- the other way round with
+        :attr:`quasi_newton_first`."""
+        if hessian != "exact":
+            return (hessian,)
+        return ("bfgs", "exact") if self.quasi_newton_first else ("exact", "bfgs")
 
     def _solve(self, guess, pv, lbx, ubx, hessian="exact", pairs=None):
         """The hard problem, then its elastic version if that fails: (outcome, relaxed 0/1).
@@ -298,9 +336,6 @@ class CentralizedMPC:
         where the quasi-Newton one converges in ~20."""
         soft = self._solvers[hessian][1]
         out = self._solve_hard(guess, pv, lbx, ubx, hessian, pairs)
-        if not out.success and hessian == "exact":
-            retry = self._solvers["bfgs"][0].solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
-            out = dataclasses.replace(retry, time_s=out.time_s + retry.time_s)
         if out.success or not self._n_slack:
             return out, 0
         z = np.zeros(self._n_slack)
