@@ -4,9 +4,10 @@ Each case flies the safe preset's centralized MPC on the kinematic plant in this
 after the other: outcome, flight time and minimum separation, the steps whose hard separation
 constraints were relaxed (the elastic problem), the hand-overs from the compiled solver to
 IPOPT, the median step and the run's wall time (docs/centralized.md, "Negative curvature
-before any relaxation").
+before any relaxation"; with swap-30 and swap-50 and a --t-max, "Beyond 20 UAVs").
 
-    python benchmarks/centralized_relaxed.py [CASE ...]   (default: wall-5 grid-2 paper-2..5)
+    python benchmarks/centralized_relaxed.py [CASE ...] [--t-max T]
+        (default: wall-5 grid-2 paper-2..5, 60 s)
 """
 
 from __future__ import annotations
