@@ -65,8 +65,11 @@ UAV's cost is strongly non-convex in its body rates (the Hessian's smallest eige
 runs out of iterations on most steps. The paper cases (up to 20 UAVs) keep the exact
 Hessian's local minima."""
 NATIVE_MAX_UAVS = 50
-"""Solver.AUTO takes the compiled solver up to this many UAVs (the largest team measured,
-docs/centralized.md), IPOPT alone beyond."""
+"""Solver.AUTO takes the compiled solver up to this many UAVs (the largest team measured),
+IPOPT alone beyond. Measured beyond EXACT_MAX_UAVS with LARGE_TEAM against IPOPT alone with
+the exact Hessian first (median step, safe preset, docs/centralized.md "Beyond 20 UAVs"):
+swap-30 215 against 1679 ms over the whole flight, swap-50 2.2 against 16.2 s over its first
+3 s."""
 INTERIOR_POINT = InteriorPointSettings()
 """The compiled solver's settings up to EXACT_MAX_UAVS (IPOPT's tolerance, 60 iterations
 before IPOPT takes over)."""
