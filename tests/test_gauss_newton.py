@@ -131,3 +131,14 @@ def test_fast_and_reference_paths_fly_the_same_closed_loop(preset, n):
     for fast in out[1:]:
         assert abs(out[0]["flight_time_s"] - fast["flight_time_s"]) <= params.T_c
         assert abs(out[0]["min_separation_m"] - fast["min_separation_m"]) <= 0.01
+
+
+def test_the_run_summary_counts_the_agents_solves_handed_to_ipopt():
+    """The distributed MPC's summary counts its agents' hand-overs (its problem cache's count):
+    on MuJoCo's paper-5 a few agents' Gauss-Newton solves stall and IPOPT finishes them."""
+    from mjdmpc import runner
+    from mjdmpc.scenario import paper_scenario
+
+    req = runner.RunRequest(paper_scenario(5), plant="mujoco", t_max=40.0)
+    handed = runner.execute(req, progress=False).summary()["reference_solves"]
+    assert isinstance(handed, int) and handed > 0

@@ -535,6 +535,12 @@ class DistributedMPC:
         bound). ``realtime=False`` only builds."""
         self.problems.prepare(self.params.T_c * REALTIME_SOLVE_SHARE if realtime else None)
 
+    @property
+    def reference_solves(self) -> int:
+        """Agent solves the fast solver did not converge on and handed to IPOPT (all agents,
+        all steps; the run summary's ``reference_solves``)."""
+        return self.problems.reference_solves
+
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
         t0 = time.perf_counter()
