@@ -42,7 +42,7 @@ def home_of(start_enu: Sequence[float]) -> tuple[float, float]:
     return HOME[0] + math.degrees(north / m), HOME[1] + math.degrees(east / (n * math.cos(lat0)))
 
 
-def _launcher(tmp: Path) -> Path:
+def launcher(tmp: Path) -> Path:
     """The px4-sitl script, run from a copy whose bin/ holds PX4's command aliases as links.
 
     PX4's ``px4-<module>`` aliases must be symlinks to ``px4``; where the shared install holds
@@ -88,31 +88,14 @@ def px4_instances(tmp: Path, starts: np.ndarray) -> Iterator[None]:
     busy = [p for i in instances for p in (14540 + i, 14580 + i) if not _port_free(p)]
     if busy:
         raise PortsBusy(f"UDP ports {busy} on 127.0.0.1 are in use (another PX4 SITL?)")
-    launcher = _launcher(tmp)
+    script = launcher(tmp)
     env = dict(os.environ, PX4_SITL_WORK=str(tmp / "work"))
     started = []
-
-    def stop():
-        for i in started:
-            pid_file = tmp / "work" / str(i) / "px4.pid"
-            pid = int(pid_file.read_text()) if pid_file.exists() else None
-            subprocess.run([str(launcher), "stop", str(i)], env=env, capture_output=True)
-            deadline = time.monotonic() + 5.0
-            while pid is not None and time.monotonic() < deadline:
-                try:
-                    os.kill(pid, 0)
-                except ProcessLookupError:
-                    break
-                time.sleep(0.1)
-            else:
-                if pid is not None:
-                    os.kill(pid, signal.SIGKILL)
-
     try:
         for i, start in zip(instances, starts, strict=True):
             lat, lon = home_of(start)
             done = subprocess.run(
-                [str(launcher), "start", str(i), f"{lat:.9f}", f"{lon:.9f}"],
+                [str(script), "start", str(i), f"{lat:.9f}", f"{lon:.9f}"],
                 env=env,
                 capture_output=True,
                 text=True,
@@ -123,7 +106,25 @@ def px4_instances(tmp: Path, starts: np.ndarray) -> Iterator[None]:
                 raise RuntimeError(f"px4-sitl start {i} failed: {done.stdout}{done.stderr}")
         yield
     finally:
-        stop()
+        for i in started:
+            stop_instance(script, env, i)
+
+
+def stop_instance(script: Path, env: dict[str, str], instance: int) -> None:
+    """``px4-sitl stop``, then wait up to 5 s for the instance's process to end (SIGKILL after)."""
+    pid_file = Path(env["PX4_SITL_WORK"]) / str(instance) / "px4.pid"
+    pid = int(pid_file.read_text()) if pid_file.exists() else None
+    subprocess.run([str(script), "stop", str(instance)], env=env, capture_output=True)
+    deadline = time.monotonic() + 5.0
+    while pid is not None and time.monotonic() < deadline:
+        try:
+            os.kill(pid, 0)
+        except ProcessLookupError:
+            return
+        time.sleep(0.1)
+    if pid is not None:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)
 
 
 def min_track_separation(tracks) -> float:

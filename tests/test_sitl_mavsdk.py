@@ -11,8 +11,6 @@ import asyncio
 import json
 import math
 import os
-import shutil
-import signal
 import socket
 import subprocess
 import sys
@@ -32,6 +30,7 @@ from mavsdk.asyncio.plugins.telemetry import FlightMode, LandedState, TelemetryA
 from pymavlink.dialects.v20 import common as mavlink2
 
 from bridge.codec.modes import Px4Mode
+from tests import px4_fixtures
 
 CLIMB_M_S = 1.0
 """Commanded climb rate (m/s): NED down = -1."""
@@ -47,7 +46,7 @@ CLIMB_TOLERANCE_M_S = 0.1
 a second, and the rate is measured over the 1.5 s after that."""
 
 
-PX4_SITL = Path(__file__).resolve().parents[1].parent / "shared" / "px4-sitl" / "px4-sitl"
+PX4_SITL = px4_fixtures.PX4_SITL
 PX4_INSTANCE = 9
 """Real PX4 instance used here: system 10, sending from 14589 to 14549 (clear of the instances
 0 and 1 that other tests start)."""
@@ -225,27 +224,6 @@ def test_mavsdk_listens_and_the_sitl_sends_to_it(start_sitl):
     _check(flight, _stop(proc), "listening", time.perf_counter() - t0)
 
 
-def _px4_launcher(tmp: Path) -> Path:
-    """The px4-sitl script, from a copy whose bin/ links PX4's ``px4-<module>`` aliases where
-    the shared install holds them as plain files (PX4's start script must run them)."""
-    shared_bin = PX4_SITL.parent / "bin"
-    if os.access(shared_bin / "px4-param", os.X_OK):
-        return PX4_SITL
-    root = tmp / "px4-root"
-    (root / "bin").mkdir(parents=True)
-    for entry in shared_bin.iterdir():
-        target = root / "bin" / entry.name
-        if entry.name == "px4" or (
-            entry.stat().st_size < 64 and entry.read_text().strip() == "px4"
-        ):
-            target.symlink_to(entry if entry.name == "px4" else "px4")
-        else:
-            shutil.copy(entry, target)
-    (root / "etc").symlink_to(PX4_SITL.parent / "etc")
-    shutil.copy(PX4_SITL, root / "px4-sitl")
-    return root / "px4-sitl"
-
-
 class RealPx4:
     """One real PX4 instance shared by this module's tests, and the state it was left in."""
 
@@ -255,7 +233,7 @@ class RealPx4:
     """Disarmed on the ground in HOLD, after commands."""
 
     def __init__(self, tmp: Path):
-        self.launcher = _px4_launcher(tmp)
+        self.launcher = px4_fixtures.launcher(tmp)
         self.work = tmp / "work"
         self.env = dict(os.environ, PX4_SITL_WORK=str(self.work))
         self.port = 14540 + PX4_INSTANCE
@@ -278,21 +256,7 @@ class RealPx4:
         return self.port
 
     def stop(self) -> None:
-        pid_file = self.work / str(PX4_INSTANCE) / "px4.pid"
-        pid = int(pid_file.read_text()) if pid_file.exists() else None
-        subprocess.run(
-            [str(self.launcher), "stop", str(PX4_INSTANCE)], env=self.env, capture_output=True
-        )
-        deadline = time.monotonic() + 5.0
-        while pid is not None and time.monotonic() < deadline:
-            try:
-                os.kill(pid, 0)
-            except ProcessLookupError:
-                break
-            time.sleep(0.1)
-        else:
-            if pid is not None:
-                os.kill(pid, signal.SIGKILL)
+        px4_fixtures.stop_instance(self.launcher, self.env, PX4_INSTANCE)
         self.state = None
 
 
