@@ -21,6 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from bridge.frames import WGS84_A, WGS84_F
+from mjdmpc import runner, scenario
+from mjdmpc.mavlink.stream import MavlinkStreamObserver, StreamSettings
 
 PX4_SITL = Path(__file__).resolve().parents[1].parent / "shared" / "px4-sitl" / "px4-sitl"
 HOME = (47.397742, 8.545594)  # PX4's default SITL home
@@ -143,9 +145,9 @@ def time_lags(run, step_times: np.ndarray, tracks, window_s: float = 3.0):
     run's time t(w) from the wall times its steps went out (linear between them).
 
     Vehicles that lag alike keep the run's separations, shifted in time; the difference of their
-    lags is what moves them off the run's geometry (at the crossing speeds of paper-2, 0.1 s of
-    difference is about 0.4 m). Returns (times (k,) on a common wall-clock grid, lags (k, n) s),
-    NaN where a vehicle was not moving in the run.
+    lags is what moves them off the run's geometry (at paper-2's closest approach the two close
+    at about 5 m/s: 0.1 s of difference is about 0.5 m). Returns (times (k,) on a common
+    wall-clock grid, lags (k, n) s), NaN where a vehicle was not moving in the run.
     """
     a = run.recorder.arrays()
     fine_t, fine = a["fine_t"], a["fine_positions"]
@@ -166,14 +168,11 @@ def time_lags(run, step_times: np.ndarray, tracks, window_s: float = 3.0):
     return grid, lags
 
 
-def fly_streamed(settings, d_margin: float, scenario_name: str = "paper-2") -> dict:
-    """Stream a kinematic run of the scenario to the PX4 instances (URLS) with ``settings``
-    (a :class:`mjdmpc.mavlink.stream.StreamSettings`) and D_margin ``d_margin``; waits up to
-    15 s after the run for the vehicles to come within 0.5 m of their goals, then hands them
-    back (lands them by default). Returns what the tests and benchmarks look at."""
-    from mjdmpc import runner, scenario
-    from mjdmpc.mavlink.stream import MavlinkStreamObserver
-
+def fly_streamed(settings: StreamSettings, d_margin: float, scenario_name: str = "paper-2") -> dict:
+    """Stream a kinematic run of the scenario to the PX4 instances (URLS) with ``settings`` and
+    D_margin ``d_margin``; waits up to 15 s after the run for the vehicles to come within 0.5 m
+    of their goals, then hands them back (lands them by default). Returns what the tests and
+    benchmarks look at."""
     scn = scenario.load(scenario_name)
     request = runner.RunRequest(scn, plant="kinematic", t_max=60.0, d_margin=d_margin)
     with MavlinkStreamObserver(URLS[: scn.n], scn.n, settings) as observer:

@@ -9,6 +9,7 @@ from controllers.vehicle.velocity_loops import VelocityLoopController
 from mjdmpc.sim import compiled_loops
 from mjdmpc.sim.mujoco_plant import MujocoPlant
 from tests.test_vehicle_model import MODEL_NAMES, models
+from tests.vehicle_fixtures import assert_fly_alike, climbing_turn
 
 pytestmark = pytest.mark.skipif(not compiled_loops.available(), reason="no C compiler")
 
@@ -65,15 +66,7 @@ def test_the_plant_flies_the_compiled_loops_as_the_numpy_loops(vehicle):
     )
     assert all(isinstance(g.loops, compiled_loops.CompiledLoops) for g in compiled.vehicles.groups)
     assert all(g.loops is g.controller for g in reference.vehicles.groups)
-    u = np.zeros((3, 6))
-    u[:, kinematics.U] = [1.0, 0.5, -0.5]
-    u[:, kinematics.W] = [0.8, 0.3, 0.5]
-    u[:, kinematics.R] = [0.05, -0.05, 0.1]
-    for _ in range(10):
-        a, b = compiled.step(u), reference.step(u)
-        np.testing.assert_array_equal(a.state, b.state)
-        np.testing.assert_array_equal(a.fine_positions, b.fine_positions)
-        np.testing.assert_array_equal(a.info["fine_quat"], b.info["fine_quat"])
+    a = assert_fly_alike(compiled, reference, climbing_turn(), 10)
     assert a.state[:, kinematics.Z].min() > 0.4  # it climbed
 
 

@@ -21,6 +21,7 @@ from mjdmpc.sim.mujoco_plant import (
 )
 from mjdmpc.sim.plant import PlantStep
 from mjdmpc.sim.scene import MODEL_PATH, build_scene
+from tests.vehicle_fixtures import assert_fly_alike, climbing_turn
 
 T_C = 0.2
 
@@ -325,15 +326,7 @@ def test_views_bound_once_fly_as_indexing_data_at_every_step(vehicle, motor_tau)
     )
     indexed.vehicles._views = mujoco_vehicles._FleetViews(None, None, None, None, None)
     assert bound.vehicles._views.qfrc is not None and bound.vehicles._views.xmat is not None
-    u = np.zeros((3, 6))
-    u[:, kinematics.U] = [1.0, 0.5, -0.5]
-    u[:, kinematics.W] = [0.8, 0.3, 0.5]
-    u[:, kinematics.R] = [0.05, -0.05, 0.1]
-    for _ in range(5):
-        a, b = bound.step(u), indexed.step(u)
-        np.testing.assert_array_equal(a.state, b.state)
-        np.testing.assert_array_equal(a.fine_positions, b.fine_positions)
-        np.testing.assert_array_equal(a.info["fine_quat"], b.info["fine_quat"])
+    a = assert_fly_alike(bound, indexed, climbing_turn(), 5)
     assert a.state[:, kinematics.Z].min() > 1.1  # it climbed
 
 

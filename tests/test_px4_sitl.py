@@ -47,13 +47,14 @@ MuJoCo loops, does not cover two UAVs' errors at once (1.94-1.98 m flown with it
 
 PX4_FOLLOW_M = 3.0
 """How far a streamed PX4 may fall behind its position in the run before the run waits for it
-(m), the default of ``--max-lag``: PX4 follows the run 1.1-1.3 s behind (3-4 m), so this holds
+(m), the default of ``--max-lag``: PX4 follows the run 1.1-1.2 s behind (3-4 m), so this holds
 the run at the take-off, where the two vehicles' spool-up times differ, and little after it."""
 
 PX4_STREAM_D_MARGIN = 0.8
 """The margin a streamed run adds to D for the PX4s (docs/mavlink.md): open loop, the vehicles'
-lags differ by up to a second at the take-off and by 0.1 s over the flight, more than the closed
-loop's errors; with the closed loop's 0.6 m, streamed flights came 1.86 to 2.43 m apart."""
+lags differ by up to 1.9 s at the take-off and by 0.1 s over the flight, more than the closed
+loop's errors; with the closed loop's 0.6 m, streamed flights came 1.50 to 2.43 m apart
+(benchmarks/px4_streaming.py)."""
 
 
 def _paper_2():

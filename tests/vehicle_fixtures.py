@@ -10,6 +10,8 @@ from pathlib import Path
 
 import numpy as np
 
+from controllers import kinematics
+
 QUAD_X2 = """
 <mujoco model="x2-style">
   <compiler autolimits="true"/>
@@ -168,3 +170,23 @@ def write(folder: Path, name: str, text: str) -> Path:
     path = folder / (name.replace(" ", "-") + ".xml")
     path.write_text(text)
     return path
+
+
+def climbing_turn() -> np.ndarray:
+    """(3, 6) inputs that climb, fly forward and turn three UAVs at different rates."""
+    u = np.zeros((3, 6))
+    u[:, kinematics.U] = [1.0, 0.5, -0.5]
+    u[:, kinematics.W] = [0.8, 0.3, 0.5]
+    u[:, kinematics.R] = [0.05, -0.05, 0.1]
+    return u
+
+
+def assert_fly_alike(a, b, u: np.ndarray, steps: int):
+    """Step two plants with the same inputs: the same states, fine positions and attitudes, bit
+    for bit, at every step. Returns the last step of ``a``."""
+    for _ in range(steps):
+        sa, sb = a.step(u), b.step(u)
+        np.testing.assert_array_equal(sa.state, sb.state)
+        np.testing.assert_array_equal(sa.fine_positions, sb.fine_positions)
+        np.testing.assert_array_equal(sa.info["fine_quat"], sb.info["fine_quat"])
+    return sa

@@ -4,7 +4,7 @@ A run streamed to autopilots (``mjdmpc run ... --mavlink``) is open loop: the MP
 plant and the vehicles follow the setpoints, each with its own lag (PX4's take-off, its
 position loop). Vehicles that lag by different amounts leave the plan's geometry, and two of
 them can come closer than D where the plan keeps D + D_margin: on PX4 the take-off alone puts
-them up to 1.5 s apart in time. :class:`VehicleGate` holds each step of the run until no
+them up to 1.9 s apart in time. :class:`VehicleGate` holds each step of the run until no
 followed vehicle is more than ``tolerance_m`` behind its position in the run, measured along
 the direction the run moves it next; the run's clock then goes at the pace of the slowest
 vehicle. What is left is the difference of the vehicles' lags within the tolerance, their
