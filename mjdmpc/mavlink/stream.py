@@ -93,7 +93,7 @@ MODES = {
 FOLLOW_M = 3.0
 """Default ``--max-lag`` (m): how far a streamed vehicle may fall behind its position in the run
 before the run waits for it. PX4 follows a streamed run about 1.1-1.2 s behind (3-4 m at the
-run's speeds); with this, 0.35-0.5 s after the take-off, where the run waits on 8-9 of 71
+run's speeds); with this, 0.35-0.6 s after the take-off, where the run waits on 8-11 of 71
 steps of paper-2. A tolerance of 1 m holds the run on a third to a half of its steps, and the
 vehicles' stops and starts then cost more separation than they save (docs/mavlink.md)."""
 
