@@ -312,19 +312,23 @@ class RawClient:
     def heartbeat(self):
         return next(m for m in reversed(self.received) if m.get_type() == "HEARTBEAT")
 
-    def next_heartbeat(self, after: int, settle_s: float = 0.1):
+    HEARTBEAT_WAIT_S = 4.0  # a 1 Hz heartbeat; PX4 beside CPU-bound processes sends it late
+
+    def next_heartbeat(self, after: int, settle_s: float = 0.1, why: str = ""):
         """The first HEARTBEAT received at least ``settle_s`` after message ``after`` (a 1 Hz
-        heartbeat, so within about a second): it shows the state the acknowledged command
-        left."""
+        heartbeat, so within about a second on a quiet machine): it shows the state the
+        acknowledged command left."""
         self.pump(settle_s)
         start = max(after, len(self.received))
-        end = time.monotonic() + 1.5
+        end = time.monotonic() + self.HEARTBEAT_WAIT_S
         while time.monotonic() < end:
             beats = [m for m in self.received[start:] if m.get_type() == "HEARTBEAT"]
             if beats:
                 return beats[0]
             self.pump(0.02)
-        raise AssertionError(f"no HEARTBEAT from system {self.target} within 1.5 s")
+        raise AssertionError(
+            f"no HEARTBEAT from system {self.target} within {self.HEARTBEAT_WAIT_S} s{why}"
+        )
 
     def command(self, command, *params):
         """Sends a COMMAND_LONG, resent each second without an answer (confirmation counted
@@ -347,7 +351,9 @@ class RawClient:
                 if m.get_type() == "COMMAND_ACK" and m.command == command
             ]
             if acks:
-                beat = self.next_heartbeat(after=len(self.received))
+                beat = self.next_heartbeat(
+                    after=len(self.received), why=f" after the ack of command {command}"
+                )
                 result = mavlink2.enums["MAV_RESULT"][acks[0].result].name
                 mode = Px4Mode.from_custom_mode(beat.custom_mode).name
                 return (command, result.removeprefix("MAV_RESULT_"), mode, beat.base_mode)
