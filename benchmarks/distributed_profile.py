@@ -6,7 +6,8 @@ Flies the scenario's first ``--steps`` control steps (safe preset, kinematic pla
 timer around each part of the compiled path (the agents' batched solves, the team's views of
 its pairs, the IPOPT finishes and the building of their problems, the neighbour search, the
 predictions) and prints each part's total, its share of the steps' time and its calls; then the
-run's median step and peak resident memory (getrusage maxrss).
+run's median step and peak resident memory (getrusage maxrss), and its outcome: arrivals, flight
+time, minimum separation, relaxed steps, IPOPT hand-overs and the largest pitch.
 """
 
 from __future__ import annotations
@@ -17,6 +18,8 @@ import resource
 import sys
 import time
 from pathlib import Path
+
+import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -59,7 +62,9 @@ def main() -> None:
     req = runner.RunRequest(scenario.load(args.scenario), runner.ControllerKind.DISTRIBUTED)
     params, _ = req.parameters()
     req = runner.RunRequest(req.scenario, req.controller, t_max=args.steps * params.T_c)
-    summary = runner.execute(req, progress=False).summary()
+    run = runner.execute(req, progress=False)
+    summary = run.summary()
+    max_pitch = float(np.abs(run.recorder.arrays()["states"][..., 4]).max())
     steps = total["step (all of it)"]
     print(f"{args.scenario}, first {summary['steps']} steps: {steps:.1f} s in the steps")
     for _, _, label in PARTS:
@@ -68,6 +73,14 @@ def main() -> None:
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     median = summary["step_time_s"]["median"] * 1e3
     print(f"median step {median:.1f} ms; peak resident memory {rss:.0f} MiB")
+    flight = summary["flight_time_s"]
+    print(
+        f"{summary['outcome']}: {sum(t is not None for t in summary['arrival_times_s'])} of "
+        f"{summary['n']} arrived, flight {'-' if flight is None else f'{flight:.2f} s'}, "
+        f"min separation {summary['min_separation_m']:.4f} m, "
+        f"{summary['relaxed_steps']} relaxed steps, {summary['reference_solves']} IPOPT "
+        f"hand-overs; largest |pitch| {np.degrees(max_pitch):.2f} deg"
+    )
 
 
 if __name__ == "__main__":

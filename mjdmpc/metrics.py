@@ -63,11 +63,23 @@ def overshoot(fine_t: np.ndarray, dist: np.ndarray, r_goal: float = R_GOAL) -> f
     return worst
 
 
+SAMPLES_PER_BLOCK = 256
+"""Samples whose differences :func:`_to_later` forms at once: a (256, n, 3) temporary, not an
+(M, n, 3) one (55 MiB for swap-1000's 2290 samples, on top of the run's own arrays)."""
+
+
 def _to_later(fine_positions: np.ndarray):
     """(i, (M, n - i - 1) distances of UAV i to UAVs i+1..n-1) for each i: all pairs, one UAV
-    at a time, so memory stays O(M n)."""
-    for i in range(fine_positions.shape[1] - 1):
-        yield i, np.linalg.norm(fine_positions[:, i + 1 :] - fine_positions[:, i : i + 1], axis=-1)
+    at a time and a block of samples at a time, so memory stays O(M n)."""
+    m, n = fine_positions.shape[:2]
+    for i in range(n - 1):
+        d = np.empty((m, n - i - 1))
+        for s in range(0, m, SAMPLES_PER_BLOCK):
+            block = fine_positions[s : s + SAMPLES_PER_BLOCK]
+            d[s : s + SAMPLES_PER_BLOCK] = np.linalg.norm(
+                block[:, i + 1 :] - block[:, i : i + 1], axis=-1
+            )
+        yield i, d
 
 
 def tilt(states: np.ndarray) -> np.ndarray:

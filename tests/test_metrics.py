@@ -73,9 +73,11 @@ def test_time_stats():
 
 
 def test_min_separation_and_closest_distance_match_every_pair_by_brute_force():
+    """Over more samples than one block of metrics.SAMPLES_PER_BLOCK (the last one partial)."""
     rng = np.random.default_rng(0)
-    t = np.arange(200.0)
-    pos = rng.normal(size=(200, 12, 3)) * 5
+    m = 2 * metrics.SAMPLES_PER_BLOCK + 57
+    t = np.arange(float(m))
+    pos = rng.normal(size=(m, 12, 3)) * 5
     pairs, d = metrics.pairwise_distances(pos)
     k, p = np.unravel_index(np.argmin(d), d.shape)
     sep = metrics.min_separation(t, pos)

@@ -39,7 +39,7 @@ def test_native_solver_takes_the_python_solvers_iterates(preset, n_neighbours):
     same_verdict = 0
     for i in range(len(x0)):
         pv = python._parameter_vector(x0[i], goal[i], u_prev[i], others[i])
-        ref = python._fast.solve(u_prev[i], pv, lb[i], ub[i])
+        ref = python._solvers(x0[i]).fast.solve(u_prev[i], pv, lb[i], ub[i])
         np.testing.assert_allclose(sol.x[i], ref.x, atol=1e-8)
         same_verdict += ref.success == sol.success[i]
         f = python.cost(x0[i], goal[i], u_prev[i], others[i], sol.x[i])

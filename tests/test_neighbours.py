@@ -226,6 +226,32 @@ def test_a_team_holds_its_most_recent_problems_and_builds_a_given_up_one_the_sam
     assert cache.reference_solves == 2
 
 
+def test_a_problem_with_its_pitch_guard_built_counts_two_ipopt_solvers(monkeypatch):
+    """The safe preset's agent problem builds a second IPOPT solver (with the pitch guard) for
+    an agent near theta_max; the team's bound counts solvers, so it then holds one problem
+    fewer."""
+    import dataclasses
+
+    from controllers.mpc import distributed, safe_parameters
+    from controllers.solvers.nlp import Solver
+
+    monkeypatch.setattr(distributed, "PROBLEMS_KEPT", 3)
+    p = dataclasses.replace(presets.get("safe").mpc, separation=safe_parameters.Separation.PENALTY)
+    cache = distributed.ProblemCache(p, presets.get("safe").limits, 100, solver=Solver.IPOPT)
+    rng = np.random.default_rng(3)
+    x0, goal, u_prev, others = random_case(rng, p, 10)
+    level = cache.get(10)
+    level.solve(x0, goal, u_prev, others)
+    assert level.solvers_built == 1
+    steep = np.r_[x0[:4], p.theta_max - 0.01, x0[5]]
+    level.solve(steep, goal, u_prev, others)
+    assert level.solvers_built == 2
+    cache.get(20)
+    assert list(cache._built) == [16, 24]
+    cache.get(30)
+    assert list(cache._built) == [24, 32]
+
+
 def test_prepare_builds_every_slot_count_and_bounds_the_ipopt_hand_overs():
     """Before a run on the wall clock every problem a step can ask for is built, each IPOPT
     solve held to the given wall time; a hand-over out of time is a failed solve."""

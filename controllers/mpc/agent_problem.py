@@ -4,7 +4,8 @@ minimise   sum_k T_i + w_u ||Delta u_i||^2 + G_D      (eq. 18; G_D absent with n
 subject to |u| <= u_max, |Delta u| <= du_max
 
 With :class:`controllers.mpc.safe_parameters.SafeMPCParameters` the cost also carries the
-levelling terms (w_att on roll and pitch, w_omega on the body rates), and with half-plane
+levelling terms (w_att on roll and pitch, w_omega on the body rates) and the pitch guard
+(w_theta on a predicted |pitch| beyond theta_max), and with half-plane
 separation G_D is joined by the hard constraints n_jk' X_k >= b_jk, each with a slack
 s >= 0 priced w_slack per metre (an exact penalty: used only where no input meets them).
 
@@ -15,6 +16,7 @@ neighbours shared (held fixed during the solve).
 from __future__ import annotations
 
 import dataclasses
+import functools
 from dataclasses import dataclass
 
 import casadi as ca
@@ -25,6 +27,41 @@ from controllers.mpc import formulation, safe_parameters
 from controllers.parameters import MPCParameters, VehicleLimits
 from controllers.solvers.gauss_newton import BoxGaussNewton
 from controllers.solvers.nlp import NlpSolver, SolveOutcome, Solver
+
+
+@dataclass(frozen=True)
+class _Solvers:
+    """The solvers of one cost: the Python Gauss-Newton (or None), the objective, IPOPT."""
+
+    fast: BoxGaussNewton | None
+    objective: ca.Function
+    reference: NlpSolver
+
+
+def _build_solvers(
+    w: ca.SX,
+    p: ca.SX,
+    xs: ca.SX,
+    g: ca.SX | None,
+    slack_cost: ca.SX | None,
+    fast: bool,
+    options: dict | None,
+    *residuals: ca.SX,
+) -> _Solvers:
+    """The solvers of the cost ||r||^2 (r: the residuals stacked), plus the slacks' price."""
+    r = ca.vertcat(*residuals)
+    f = ca.sumsqr(r) if slack_cost is None else ca.sumsqr(r) + slack_cost
+    return _Solvers(
+        BoxGaussNewton("agent", w, p, r) if fast else None,
+        ca.Function("objective", [w, p], [ca.sumsqr(r)]),
+        NlpSolver("agent", xs, p, f, g, options),
+    )
+
+
+def _pitch_reach(params: MPCParameters, limits: VehicleLimits) -> float:
+    """The most the pitch can change over the look-ahead [rad]: theta' = Q cos(phi) - R sin(phi)
+    is at most sqrt(2) omega_max, over H steps of T_c (each RK4 stage within that bound)."""
+    return float(np.sqrt(2.0) * limits.omega_max * params.horizon * params.T_c)
 
 
 @dataclass(frozen=True)
@@ -91,6 +128,12 @@ class AgentProblem:
             plane_rows = ca.horzcat(*[others[:, 7 * k + 3 : 7 * k + 7] for k in range(nd)])
         if nk:
             r.append(formulation.collision_residual(states, seen, active, params))
+        theta_max, w_theta = safe_parameters.pitch_guard(params)
+        guard = formulation.pitch_guard_residual(states, theta_max, w_theta) if w_theta else None
+        # The guard is zero over the whole look-ahead for an agent whose pitch cannot reach
+        # theta_max within it; such an agent solves the problem without it (the same problem,
+        # and the same arithmetic as without the guard), the others the one with it.
+        self._guard_from = theta_max - _pitch_reach(params, limits)
         r = ca.vertcat(*r)
         g = formulation.rate_constraints(moves)
         p = ca.vertcat(x0, goal, u_prev, ca.vec(others), active, sqrt_w_R)
@@ -110,29 +153,44 @@ class AgentProblem:
             solver = Solver.GAUSS_NEWTON if params.N_c == 1 else Solver.IPOPT
         if solver is Solver.GAUSS_NEWTON and self.n_slack:
             solver = Solver.IPOPT  # the Python Gauss-Newton takes box bounds only
-        if solver is Solver.GAUSS_NEWTON:
-            if g:
-                raise ValueError(
-                    "the Gauss-Newton solver takes box bounds only: N_c must be 1, got "
-                    f"{params.N_c!r} (use the IPOPT solver)"
-                )
-            self._fast = BoxGaussNewton("agent", w, p, r)
-        else:
-            self._fast = None
-        self._objective = ca.Function("objective", [w, p], [ca.sumsqr(r)])
+        if solver is Solver.GAUSS_NEWTON and g:
+            raise ValueError(
+                "the Gauss-Newton solver takes box bounds only: N_c must be 1, got "
+                f"{params.N_c!r} (use the IPOPT solver)"
+            )
         g = ca.vertcat(*g) if g else None
-        f = ca.sumsqr(r)
-        if self.n_slack:
-            f = f + params.w_slack * ca.sum1(slack)
         xs = ca.vertcat(w, slack)
-        self._reference = NlpSolver("agent", xs, p, f, g, solver_options)
+
+        slack_cost = params.w_slack * ca.sum1(slack) if self.n_slack else None
+        fast = solver is Solver.GAUSS_NEWTON
+        build = functools.partial(_build_solvers, w, p, xs, g, slack_cost, fast, solver_options)
+        self._plain = build(r)
+        # Not a closure over self: a problem given up by its team must not live on in a
+        # reference cycle (its IPOPT solvers are 20 to 50 MiB each).
+        self._guarded_build = None if guard is None else functools.partial(build, r, guard)
+        self._guarded: _Solvers | None = None
         self.solver = solver
         self.reference_solves = 0
         """Solves where the fast solver did not converge and IPOPT took over."""
 
     def build(self) -> None:
-        """Builds its IPOPT solver now rather than at its first solve."""
-        self._reference.build()
+        """Builds its IPOPT solver now rather than at its first solve (the one without the
+        pitch guard: the guarded one is built when an agent first comes near theta_max)."""
+        self._plain.reference.build()
+
+    @property
+    def solvers_built(self) -> int:
+        """IPOPT solvers built (0 to 2: without the pitch guard and with it)."""
+        return sum(v is not None and v.reference.built for v in (self._plain, self._guarded))
+
+    def _solvers(self, x0: np.ndarray) -> _Solvers:
+        """The solvers for an agent at state x0: with the pitch guard where its pitch can
+        reach theta_max within the look-ahead."""
+        if self._guarded_build is None or abs(x0[4]) < self._guard_from:
+            return self._plain
+        if self._guarded is None:
+            self._guarded = self._guarded_build()
+        return self._guarded
 
     def _parameter_vector(
         self, x0, goal, u_prev, neighbours, active=None, yaw_weight=None
@@ -161,7 +219,7 @@ class AgentProblem:
     ) -> float:
         """The objective ||r||^2 at the given (N_c, 6) moves (arguments as in :meth:`solve`)."""
         pv = self._parameter_vector(x0, goal, u_prev, neighbours)
-        return float(self._objective(np.ravel(moves), pv))
+        return float(self._solvers(x0).objective(np.ravel(moves), pv))
 
     def solve(
         self,
@@ -192,10 +250,11 @@ class AgentProblem:
         lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
         guess = np.tile(u_prev, p.N_c) if warm is None else np.ravel(warm)
         guess = np.clip(guess, lbx, ubx)
-        if self._fast is None:
-            out = self._solve_reference(guess, pv, lbx, ubx)
+        solvers = self._solvers(x0)
+        if solvers.fast is None:
+            out = self._solve_reference(solvers.reference, guess, pv, lbx, ubx)
             return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
-        out = self._fast.solve(guess, pv, lbx, ubx)
+        out = solvers.fast.solve(guess, pv, lbx, ubx)
         if out.success:
             return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
         return self.refine(
@@ -220,19 +279,19 @@ class AgentProblem:
         lbx, ubx = formulation.move_bounds(u_prev, p, self.limits)
         self.reference_solves += 1
         start = np.clip(np.ravel(start), lbx, ubx)
-        out = self._solve_reference(start, pv, lbx, ubx)
+        out = self._solve_reference(self._solvers(x0).reference, start, pv, lbx, ubx)
         out = dataclasses.replace(out, time_s=out.time_s + spent_s)
         return AgentSolution(moves=out.x.reshape(p.N_c, 6), outcome=out)
 
-    def _solve_reference(self, guess, pv, lbx, ubx):
+    def _solve_reference(self, reference: NlpSolver, guess, pv, lbx, ubx):
         """IPOPT on the problem (with its slacks, started at the least that makes the guess
         feasible); the outcome's x holds the moves only, its violation the largest slack."""
         if not self.n_slack:
-            return self._reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
+            return reference.solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
         c = np.asarray(self._separation(guess, pv)).ravel()
         s0 = np.maximum(0.0, -c)
         lbs, ubs = np.zeros(self.n_slack), np.full(self.n_slack, np.inf)
-        out = self._reference.solve(
+        out = reference.solve(
             np.concatenate([guess, s0]),
             pv,
             np.concatenate([lbx, lbs]),

@@ -32,7 +32,7 @@ import numpy as np
 from controllers.mpc import formulation, neighbours, safe_parameters
 from controllers.mpc.agent_problem import AgentProblem, AgentSolution
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solvers import gauss_newton_native
+from controllers.solvers import gauss_newton_native, nlp
 from controllers.solvers.nlp import Solver
 from controllers.step import ControllerStep
 
@@ -56,7 +56,8 @@ give it only as many slots as neighbours within the pruning radius (at least SLO
 up to a multiple of SLOT_STEP, so that few problems are built)."""
 SLOT_STEP = 8
 PROBLEMS_KEPT = 12
-"""Agent problems (slot counts) a team holds at once (:class:`ProblemCache`)."""
+"""IPOPT solvers of agent problems a team holds at once (:class:`ProblemCache`): one per slot
+count, two where the pitch guard's problem is built too."""
 REALTIME_SOLVE_SHARE = 0.25
 """On the wall clock, the share of T_c one IPOPT hand-over may take (DistributedMPC.prepare)."""
 RELAXED_M = 1e-4
@@ -66,10 +67,11 @@ RELAXED_M = 1e-4
 
 class ProblemCache:
     """The agent problems of one team, built once per slot count and shared by its agents
-    (each still solves only its own instance). At most PROBLEMS_KEPT are held, the least
-    recently used given up first: each holds an IPOPT solver of 20 to 50 MiB, and a crowd of
-    1000 UAVs asks for dozens of slot counts. A problem given up is built again when it is
-    next asked for, the same problem (its solves are the same bit for bit)."""
+    (each still solves only its own instance). They hold at most PROBLEMS_KEPT IPOPT solvers,
+    the least recently used problem given up first: each solver takes 20 to 50 MiB, and a
+    crowd of 1000 UAVs asks for dozens of slot counts, near theta_max with the pitch guard too.
+    A problem given up is built again when it is next asked for, the same problem (its solves
+    are the same bit for bit)."""
 
     def __init__(
         self,
@@ -102,9 +104,16 @@ class ProblemCache:
                 self.params, self.limits, slots, self._options, self._solver
             )
             self.builds += 1
-            while len(self._built) > PROBLEMS_KEPT:
-                _, oldest = self._built.popitem(last=False)
-                self._given_up_solves += oldest.reference_solves
+        held = sum(max(1, p.solvers_built) for p in self._built.values())
+        given_up = False
+        while held > PROBLEMS_KEPT and len(self._built) > 1:
+            _, oldest = self._built.popitem(last=False)
+            held -= max(1, oldest.solvers_built)
+            self._given_up_solves += oldest.reference_solves
+            given_up = True
+        if given_up:
+            del oldest  # its IPOPT solvers freed before the heap is trimmed
+            nlp.release_freed_memory()
         return self._built[slots]
 
     @property

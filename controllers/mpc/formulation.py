@@ -81,6 +81,13 @@ def attitude_residual(states: list[Any], w_att: float, params: MPCParameters) ->
     return ca.vertcat(*[np.sqrt(w_att) * x[3:5] for x in states[: params.N_p]])
 
 
+def pitch_guard_residual(states: list[Any], theta_max: float, w_theta: float) -> Any:
+    """r_G with ||r_G||^2 = w_theta sum_{k <= H} max(0, |theta_k| - theta_max)^2: keeps the
+    predicted pitch off the Euler singularity (zero, and zero gradient, below theta_max)."""
+    sw = np.sqrt(w_theta)
+    return ca.vertcat(*[sw * ca.fmax(0.0, ca.fabs(x[4]) - theta_max) for x in states])
+
+
 def rate_residual(moves: list[Any], w_omega: float, sqrt_w_R: Any) -> Any:
     """r_W with ||r_W||^2 = sum_j w_omega (P_j^2 + Q_j^2) + w_R R_j^2: stops the body rates
     (``sqrt_w_R`` may be a CasADi parameter: the yaw weight is the agent's own, per step)."""

@@ -6,6 +6,8 @@ controller, scenario override and run record takes it where it takes Table I's),
 * ``w_att`` and ``w_omega``: costs on the predicted roll and pitch and on the body rates. The
   paper's cost penalises input changes only; at the goal, at zero speed, the position no longer
   depends on the body rates, so a UAV that arrives turning keeps turning. These terms level it.
+* ``theta_max`` and ``w_theta``: the pitch guard, a steep price on a predicted pitch beyond
+  theta_max, which keeps the model's Euler angles away from their singularity at +-90 deg.
 * ``separation = Separation.HALF_PLANE``: beside the paper's soft collision term G_D, every
   agent keeps, at each look-ahead step, to its side of the plane that halves the segment
   between its own and each neighbour's shared predictions (buffered Voronoi cells, Zhou et al.
@@ -19,6 +21,8 @@ from __future__ import annotations
 
 import enum
 from dataclasses import dataclass
+
+import numpy as np
 
 from controllers.parameters import MPCParameters
 
@@ -63,9 +67,24 @@ class SafeMPCParameters(MPCParameters):
     w_slack: float = 1e6
     """Price of one metre of half-plane violation (exact l1 penalty) [cost units/m]: the slack
     is used only where no input meets the constraints."""
+    theta_max: float = 1.4
+    """Pitch guard [rad]: the predicted |theta_k| above it is priced ``w_theta`` at every
+    look-ahead step. The model's Euler rates are singular at +-90 deg, and in a dense crowd the
+    tracking term can tilt a UAV there (the body-velocity box lets a tilted UAV climb faster):
+    swap-500 peaks at 1.27 rad, swap-1000 reached 1.5704 rad without the guard. Over the
+    look-ahead H = 8 steps the guard is seen 1.6 s ahead, where braking the pitch rate from
+    omega_max at domega_max per step takes 0.11 rad (docs/safety.md, "The pitch guard")."""
+    w_theta: float = 1e6
+    """Weight on max(0, |theta_k| - theta_max)^2 [1/rad^2]: a wall, not a preference (0.01 rad
+    over costs 100 a step, what 3.2 m of tracking error costs at w_x = 10)."""
 
     def __post_init__(self) -> None:
         super().__post_init__()
+        if not 0.0 < self.theta_max < 1.5:
+            raise ValueError(
+                f"SafeMPCParameters.theta_max must be in (0, 1.5) rad, below the pitch "
+                f"singularity at pi/2 with room to brake, got {self.theta_max!r}"
+            )
         if not isinstance(self.separation, Separation):
             raise ValueError(
                 f"SafeMPCParameters.separation must be one of "
@@ -76,6 +95,12 @@ class SafeMPCParameters(MPCParameters):
 def attitude_weight(params: MPCParameters) -> float:
     """w_att of ``params`` (0 for Table I's parameters)."""
     return getattr(params, "w_att", 0.0)
+
+
+def pitch_guard(params: MPCParameters) -> tuple[float, float]:
+    """(theta_max [rad], w_theta [1/rad^2]) of ``params``; w_theta 0 (no guard) for Table I's
+    parameters."""
+    return getattr(params, "theta_max", np.pi / 2), getattr(params, "w_theta", 0.0)
 
 
 def rate_weight(params: MPCParameters) -> float:

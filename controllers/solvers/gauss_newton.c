@@ -10,6 +10,7 @@
      r_D = sqrt(w_ij) max(0, D_eff - ||X_k - X_j,k||),  k = 1..N_D     (collision, per neighbour)
      r_A = sqrt(w_att) [phi_k, theta_k],                k = 1..N_p     (levelling, safe preset)
      r_W = [sqrt(w_omega) P, sqrt(w_omega) Q, sqrt(w_R,i) R]           (body rates, safe preset)
+     r_G = sqrt(w_theta) max(0, |theta_k| - theta_max),  k = 1..H     (pitch guard, safe preset)
 
    With half_plane set (hard separation), each neighbour's row at step k also holds a plane
    (n, b), the constraint n'X_k >= b, with the augmented-Lagrangian hinge
@@ -39,6 +40,7 @@ typedef struct {
   int max_iter, max_cauchy_steps, finish_max_iter;
   int half_plane, al_max_iter;
   double sqrt_watt, sqrt_womega, w_slack, sep_tol, sqrt_rho;
+  double sqrt_wtheta, theta_max;
 } mjd_settings;
 
 #define ROW 7 /* numbers per neighbour and step: a position (x, y, z), then a plane (n, b) */
@@ -91,7 +93,8 @@ static void add_term(double r, const double *c, const double *dp_k, int rows, do
 /* f = ||r(u)||^2 from the predicted positions; with g and h non-NULL also J^T r and J^T J.
    With hinge non-NULL, every collision term k of every neighbour (active or not) is written
    there as 7 numbers, its pre-hinge residual a = sqrt(w_ij) (D_eff - d) and gradient b = da/du,
-   and g, h get the smooth terms only (tracking and smoothness); f is always the whole cost. */
+   and g, h get the other terms only (tracking, smoothness, levelling and the pitch guard where
+   it is active at u); f is always the whole cost. */
 static double assemble(mjd_work *wk, const double *u, double *g, double *h, double *hinge) {
   const mjd_settings *s = wk->s;
   const mjd_agent *a = wk->a;
@@ -132,6 +135,22 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
       f += r * r;
       if (!g) continue;
       for (int i = 0; i < NU; i++) jrow[i] = s->sqrt_watt * wk->datt[i * arows + row];
+      for (int i = 0; i < NU; i++) {
+        g[i] += jrow[i] * r;
+        for (int j = i; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
+      }
+    }
+  }
+  if (s->sqrt_wtheta > 0.0) { /* the pitch guard: zero (and skipped) below theta_max */
+    const int arows = 2 * s->horizon;
+    for (int k = 0; k < s->horizon; k++) {
+      const double theta = wk->att[2 * k + 1];
+      const double r = s->sqrt_wtheta * (fabs(theta) - s->theta_max);
+      if (r <= 0.0) continue;
+      f += r * r;
+      if (!g) continue;
+      const double sw = theta > 0.0 ? s->sqrt_wtheta : -s->sqrt_wtheta;
+      for (int i = 0; i < NU; i++) jrow[i] = sw * wk->datt[i * arows + 2 * k + 1];
       for (int i = 0; i < NU; i++) {
         g[i] += jrow[i] * r;
         for (int j = i; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];

@@ -80,6 +80,8 @@ class _Settings(ctypes.Structure):
         ("w_slack", ctypes.c_double),
         ("sep_tol", ctypes.c_double),
         ("sqrt_rho", ctypes.c_double),
+        ("sqrt_wtheta", ctypes.c_double),
+        ("theta_max", ctypes.c_double),
     ]
 
 
@@ -273,6 +275,8 @@ class NativeGaussNewton:
             getattr(params, "w_slack", 0.0),
             SEPARATION_TOL,
             np.sqrt(getattr(params, "rho", 0.0)),
+            np.sqrt(safe_parameters.pitch_guard(params)[1]),
+            safe_parameters.pitch_guard(params)[0],
         )
         self.half_planes = safe_parameters.half_planes(params)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
 import enum
 import time
 from dataclasses import dataclass
@@ -19,6 +21,27 @@ IPOPT_OPTIONS = {
 }
 """Quiet IPOPT; the tolerance is tight enough for inputs to agree to ~1e-6 across runs. The
 adaptive barrier update takes ~15 % fewer iterations on the centralized problem here."""
+
+
+def release_freed_memory() -> None:
+    """Hands the C heap's freed pages back to the system (glibc's ``malloc_trim``; nothing
+    where the C library has none). An IPOPT solver given up frees its 20 to 50 MiB into the
+    heap, where the next solvers' smaller blocks fragment it: a crowd that builds and gives up
+    dozens of them otherwise keeps hundreds of MiB it no longer uses."""
+    if _LIBC is not None:
+        _LIBC.malloc_trim(0)
+
+
+def _libc() -> ctypes.CDLL | None:
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.malloc_trim.argtypes, libc.malloc_trim.restype = [ctypes.c_size_t], ctypes.c_int
+    except (OSError, AttributeError):
+        return None
+    return libc
+
+
+_LIBC = _libc()
 
 
 class Solver(enum.Enum):
@@ -89,6 +112,11 @@ class NlpSolver:
         self.ng = 0 if g is None else g.numel()
         self._nlp, self._options = nlp, dict(IPOPT_OPTIONS, **(options or {}))
         self._solver: ca.Function | None = None
+
+    @property
+    def built(self) -> bool:
+        """Whether the CasADi solver (20 to 50 MiB for an agent problem) is built."""
+        return self._solver is not None
 
     def build(self) -> ca.Function:
         """The CasADi solver, built on the first call."""
