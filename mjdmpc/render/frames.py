@@ -27,6 +27,7 @@ from tqdm import tqdm
 
 from mjdmpc import palette
 from mjdmpc.render.camera import camera_path, metres_per_pixel, project, sees_sky
+from mjdmpc.render.decimate import MESH_TOLERANCE_PX, decimate_meshes
 from mjdmpc.render.gl import OffscreenRenderer, check_gl
 from mjdmpc.render.markers import (
     GOAL_HALF_M,
@@ -181,7 +182,14 @@ def frames(
     )
     radii = {sizes.body_radius_m} - {0.0} | ({play.D / 2.0} if request.spheres else set())
     meshes = _add_spheres(spec, radii, near_mpp)
-    model = spec.compile()
+    model = spec.copy().compile()  # a compiled spec keeps its meshes' loaded data: a copy
+    if near_mpp is not None:
+        prefixes = tuple(uav_prefix(i) for i in range(play.n))
+        if decimate_meshes(spec, model, prefixes, MESH_TOLERANCE_PX * near_mpp):
+            try:
+                model = spec.compile()
+            except ValueError as e:  # a vehicle's meshes MuJoCo will not take simplified
+                log.info("vehicle meshes drawn as the model has them: %s", e)
     option, camera = mujoco.MjvOption(), mujoco.MjvCamera()
     # the rotor sites are 5 mm spheres inside the motor hubs: unseen, but each costs a draw
     option.sitegroup[:] = 0
