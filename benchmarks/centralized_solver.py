@@ -3,8 +3,8 @@
 Each paper case n = 2..5 (and the --swap sizes of swap-N) flies its closed loop on the
 kinematic plant twice, once per solver, one after the other in this one process: the median
 step of each, their ratio, the outcomes (flight time, minimum separation), which should agree
-within one control step and 1 cm (the speed issue's criterion), and how many solves the
-compiled solver handed to IPOPT.
+within one control step and 1 cm (the compiled solver's acceptance criterion), and how many
+solves the compiled solver handed to IPOPT.
 
 --no-paper leaves the paper cases out; --t-max cuts each flight short (the medians then cover
 its first seconds; a flight cut short is "not reached").

@@ -137,8 +137,8 @@ def test_a_non_finite_evaluation_ends_the_solve_as_failed():
 @pytest.mark.parametrize("preset", ["paper", "safe"])
 @pytest.mark.parametrize("n", [2, 5])
 def test_the_compiled_solver_flies_ipopts_closed_loop(preset, n):
-    """The speed issue's criterion: the same flight time within one control step and the same
-    minimum separation within 1 cm as the IPOPT reference."""
+    """The compiled solver's acceptance criterion: the same flight time within one control step
+    and the same minimum separation within 1 cm as the IPOPT reference."""
     summaries = []
     for solver in (Solver.IPOPT, Solver.NATIVE):
         req = runner.RunRequest(

@@ -124,6 +124,28 @@ def test_docs_read_as_documentation(path: Path):
         assert word is None, f"{path.name}:{number}: work-log word {word.group(0)!r}: {line}"
 
 
+CODE_LOG = re.compile(
+    r"\b(today|yesterday|last session|this session|the issue|issue's)\b", re.IGNORECASE
+)
+"""The same words in the code's docstrings and comments ("now" is a word code needs)."""
+CODE = sorted(
+    p
+    for folder in ("mjdmpc", "controllers", "bridge", "benchmarks", "tests")
+    for p in (ROOT / folder).rglob("*")
+    if p.suffix in (".py", ".c") and p.name != "test_readme.py"
+)
+
+
+def test_code_reads_as_documentation():
+    found = [
+        f"{p.relative_to(ROOT)}:{number}: {line.strip()}"
+        for p in CODE
+        for number, line in enumerate(p.read_text().splitlines(), 1)
+        if CODE_LOG.search(line)
+    ]
+    assert not found, "work-log words:\n" + "\n".join(found)
+
+
 def test_readme_links_resolve():
     targets = re.findall(r"\]\(([^)#\s]+)(?:#[^)]*)?\)", readme_text())
     assert any(t.startswith("docs/") and t.endswith(".md") for t in targets)

@@ -47,8 +47,8 @@ size on, in units of n (6 N_c)^2 H, the per-UAV second-order work (n UAVs, N_c m
 predicted steps); below it the callback's fixed cost dominates. Measured (median step,
 kinematic closed loop): safe preset (N_c = 2, H = 7: size 1008 n) 1.1x faster on paper-2 to
 1.6x on paper-5; paper preset (N_c = 1, H = 3: size 108 n) 0.84-0.95x, i.e. slower, on
-paper-2, -3 and -5, and faster at n = 10 (size 1080; swap-10: 20.6 ms with CasADi's in an
-earlier bench today, 15.7-16.4 ms with the structured one in two later ones). A single UAV has
+paper-2, -3 and -5, and faster at n = 10 (size 1080; swap-10: 20.6 ms with CasADi's in one
+bench, 15.7-16.4 ms with the structured one in two others on the same machine). A single UAV has
 no pairs, and there CasADi's is faster (4.9 against 6.0 ms, safe preset, two A/B runs)."""
 
 

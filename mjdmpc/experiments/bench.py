@@ -41,7 +41,7 @@ from mjdmpc.runner import ControllerKind, RunRequest
 
 SWAP_SIZES = {"centralized": (2, 5, 10, 20, 50, 100),
               "distributed": (2, 5, 10, 20, 50, 100, 200, 500, 1000)}  # fmt: skip
-"""The issue's sizes of swap-N per controller."""
+"""The sizes of swap-N the bench flies, per controller."""
 WALL_SCALE_N = 100
 """A swap-N run with N above this gets N / WALL_SCALE_N times the wall limit: at the
 distributed step's near-linear growth, the same share of its flight."""
