@@ -7,6 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from controllers.mpc import neighbours
 from controllers.parameters import MPCParameters, VehicleLimits
 
 R_GOAL = 0.5
@@ -63,23 +64,86 @@ def overshoot(fine_t: np.ndarray, dist: np.ndarray, r_goal: float = R_GOAL) -> f
     return worst
 
 
-SAMPLES_PER_BLOCK = 256
-"""Samples whose differences :func:`_to_later` forms at once: a (256, n, 3) temporary, not an
-(M, n, 3) one (55 MiB for swap-1000's 2290 samples, on top of the run's own arrays)."""
+SAMPLES_PER_BLOCK = 16
+"""Samples a block of :func:`_closest_pairs` spans: the pairs that can be closest anywhere in a
+block are found from its first sample and how far each UAV moves within it."""
 
 
-def _to_later(fine_positions: np.ndarray):
-    """(i, (M, n - i - 1) distances of UAV i to UAVs i+1..n-1) for each i: all pairs, one UAV
-    at a time and a block of samples at a time, so memory stays O(M n)."""
+def _pairs_within(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j), i < j, of every pair of the (n, 3) points within ``radius`` (and maybe a few
+    beyond: the grid's test is on squared distances, so the radius is widened by its
+    rounding). The MPC's neighbour grid (compiled where a compiler works)."""
+    span = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
+    radius = max(radius * (1.0 + 1e-9) + 1e-12, 1e-6 * span)  # no cell finer than the span's
+    return neighbours.pairs_within(points, radius)
+
+
+def _closest_pairs(fine_positions: np.ndarray):
+    """Per block of samples: (first sample, (B, P) distances, (P,) i, (P,) j) of the pairs
+    i < j that can be the closest pair at some sample of the block, every other pair left out.
+
+    Exact pruning (triangle inequality): with d0 a pair's distance at the block's first
+    sample and m_i the farthest UAV i gets from its position there within the block, the pair's
+    distance stays within d0 +- (m_i + m_j) over the block; any pair's d0 + m_i + m_j bounds
+    the block's smallest distance, and a pair whose d0 - (m_i + m_j) exceeds that bound is never
+    the closest. The pairs are looked up in a grid around each UAV, and the distances kept are
+    computed as for all pairs (the same floats), so the results are those of every pair's."""
     m, n = fine_positions.shape[:2]
-    for i in range(n - 1):
-        d = np.empty((m, n - i - 1))
-        for s in range(0, m, SAMPLES_PER_BLOCK):
-            block = fine_positions[s : s + SAMPLES_PER_BLOCK]
-            d[s : s + SAMPLES_PER_BLOCK] = np.linalg.norm(
-                block[:, i + 1 :] - block[:, i : i + 1], axis=-1
-            )
-        yield i, d
+    radius = 1.0
+    for k0 in range(0, m, SAMPLES_PER_BLOCK):
+        block = fine_positions[k0 : k0 + SAMPLES_PER_BLOCK]
+        if not np.isfinite(block).all():  # a diverged plant's NaN: every pair, as it is
+            i, j = np.triu_indices(n, 1)
+            yield k0, np.linalg.norm(block[:, j] - block[:, i], axis=-1), i, j
+            continue
+        p0 = block[0]
+        moved = np.linalg.norm(block - p0, axis=-1).max(axis=0)  # (n,) m_i
+        while True:  # some pair within the radius, for a first bound
+            i, j = _pairs_within(p0, radius)
+            if len(i):
+                break
+            radius *= 2.0
+        d0 = np.linalg.norm(p0[j] - p0[i], axis=-1)
+        bound = np.min(d0 + moved[i] + moved[j]) * (1.0 + 1e-12) + 1e-12
+        radius = max(float(d0.min()), 1e-3)  # the next block's first try
+        i, j = _pairs_within(p0, bound + 2.0 * float(moved.max()))
+        d0 = np.linalg.norm(p0[j] - p0[i], axis=-1)
+        keep = d0 - (moved[i] + moved[j]) <= bound
+        i, j = i[keep], j[keep]
+        yield k0, np.linalg.norm(block[:, j] - block[:, i], axis=-1), i, j
+
+
+def min_separation(fine_t: np.ndarray, fine_positions: np.ndarray) -> Separation:
+    """The smallest pairwise distance at the plant's resolution (inf for one UAV); of equal
+    distances, the pair with the smaller first UAV, then the earlier sample, then the smaller
+    second UAV."""
+    best = Separation(float("inf"), (-1, -1), float("nan"))
+    if fine_positions.shape[1] < 2:
+        return best
+    key = None
+    for k0, d, i, j in _closest_pairs(fine_positions):
+        if np.isnan(d).all():
+            continue
+        value = np.nanmin(d)  # a diverged plant's NaN samples left out
+        if value > best.distance_m:
+            continue
+        k, p = np.nonzero(d == value)
+        order = np.lexsort((j[p], k, i[p]))[0]  # by i, then k, then j
+        candidate = (int(i[p[order]]), k0 + int(k[order]), int(j[p[order]]))
+        if value < best.distance_m or candidate < key:
+            key = candidate
+            best = Separation(float(value), (key[0], key[2]), float(fine_t[key[1]]))
+    return best
+
+
+def closest_distance(fine_positions: np.ndarray) -> np.ndarray:
+    """(M,) the smallest pairwise distance at each sample (inf for one UAV)."""
+    out = np.full(len(fine_positions), np.inf)
+    if fine_positions.shape[1] < 2:
+        return out
+    for k0, d, _, _ in _closest_pairs(fine_positions):
+        out[k0 : k0 + len(d)] = d.min(axis=1)
+    return out
 
 
 def tilt(states: np.ndarray) -> np.ndarray:
@@ -88,24 +152,6 @@ def tilt(states: np.ndarray) -> np.ndarray:
     states = np.asarray(states, dtype=float)
     c = np.cos(states[..., 3]) * np.cos(states[..., 4])
     return np.arccos(np.clip(c, -1.0, 1.0))
-
-
-def min_separation(fine_t: np.ndarray, fine_positions: np.ndarray) -> Separation:
-    """The smallest pairwise distance at the plant's resolution (inf for one UAV)."""
-    best = Separation(float("inf"), (-1, -1), float("nan"))
-    for i, d in _to_later(fine_positions):
-        k, j = np.unravel_index(int(np.argmin(d)), d.shape)
-        if d[k, j] < best.distance_m:
-            best = Separation(float(d[k, j]), (i, i + 1 + int(j)), float(fine_t[k]))
-    return best
-
-
-def closest_distance(fine_positions: np.ndarray) -> np.ndarray:
-    """(M,) the smallest pairwise distance at each sample (inf for one UAV)."""
-    out = np.full(len(fine_positions), np.inf)
-    for _, d in _to_later(fine_positions):
-        np.minimum(out, d.min(axis=1), out=out)
-    return out
 
 
 def pairwise_distances(fine_positions: np.ndarray) -> tuple[list[tuple[int, int]], np.ndarray]:

@@ -85,6 +85,43 @@ def test_min_separation_and_closest_distance_match_every_pair_by_brute_force():
     np.testing.assert_array_equal(metrics.closest_distance(pos), d.min(axis=1))
 
 
+def test_the_pruned_closest_pairs_give_every_pair_s_figures_on_continuous_flights():
+    """60 UAVs on smooth random paths, some blocks of samples apart from others: the pairs left
+    out by the triangle-inequality bound never held the minimum (the same floats as every
+    pair's distances)."""
+    rng = np.random.default_rng(4)
+    m, n = 3 * metrics.SAMPLES_PER_BLOCK + 11, 60
+    start = rng.uniform(-20, 20, (n, 3))
+    velocity = rng.normal(0, 1, (n, 3))
+    t = np.arange(m) * 0.02
+    pos = start[None] + t[:, None, None] * velocity[None] + 0.3 * np.sin(t)[:, None, None]
+    pairs, d = metrics.pairwise_distances(pos)
+    np.testing.assert_array_equal(metrics.closest_distance(pos), d.min(axis=1))
+    k, p = np.unravel_index(np.argmin(d), d.shape)
+    sep = metrics.min_separation(t, pos)
+    assert sep.distance_m == d[k, p] and sep.pair == pairs[p] and sep.time_s == t[k]
+
+
+def test_of_equal_closest_distances_the_smaller_first_uav_then_the_earlier_sample_wins():
+    t = np.arange(6.0)
+    pos = np.zeros((6, 4, 3))
+    pos[:, :, 0] = [0.0, 10.0, 20.0, 30.0]
+    pos[5, 1, 0] = 1.0  # UAVs 0 and 1 at 1 m at t = 5
+    pos[2, 3, 0] = 21.0  # UAVs 2 and 3 at 1 m at t = 2
+    sep = metrics.min_separation(t, pos)
+    assert (sep.distance_m, sep.pair, sep.time_s) == (1.0, (0, 1), 5.0)
+    pos[1, 1, 0] = 1.0  # and at t = 1 too: the earlier sample
+    assert metrics.min_separation(t, pos).time_s == 1.0
+
+
+def test_a_diverged_plant_s_nan_is_its_samples_closest_distance_and_left_out_of_the_minimum():
+    pos = np.stack([np.zeros((4, 3)), np.ones((4, 3)), 5 * np.ones((4, 3))], axis=1)
+    pos[2, 1] = np.nan
+    assert np.isnan(metrics.closest_distance(pos)[2])
+    sep = metrics.min_separation(np.arange(4.0), pos)
+    assert sep.distance_m == pytest.approx(np.sqrt(3.0)) and sep.pair == (0, 1)
+
+
 def test_plots_of_a_large_team_draw_the_closest_pair_not_every_pair(tmp_path):
     """500 UAVs: 124 750 pairs would be as many lines (and legend entries)."""
     from mjdmpc import plots

@@ -92,9 +92,35 @@ def neighbours_within(points: np.ndarray, radius: float) -> list[np.ndarray]:
     numpy one cell at a time: the same squared distances, the same lists.
     """
     points = np.ascontiguousarray(points, dtype=float)
+    found = _neighbour_arrays(points, radius)
+    if found is None:
+        return _neighbours_numpy(points, radius)
+    offsets, indices = found
+    return np.split(indices, offsets[1:-1])
+
+
+def pairs_within(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j), i < j, of every pair of the (n, 3) points within ``radius`` (the lists of
+    :func:`neighbours_within`, flat: no array per point)."""
+    points = np.ascontiguousarray(points, dtype=float)
+    found = _neighbour_arrays(points, radius)
+    if found is None:
+        lists = _neighbours_numpy(points, radius)
+        counts = np.array([len(x) for x in lists], dtype=int)
+        indices = np.concatenate(lists) if lists else np.zeros(0, dtype=int)
+    else:
+        offsets, indices = found
+        counts = np.diff(offsets)
+    i = np.repeat(np.arange(len(points)), counts)
+    ahead = indices > i
+    return i[ahead], indices[ahead]
+
+
+def _neighbour_arrays(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray] | None:
+    """The compiled search's (n + 1,) offsets and flat indices; None without a compiler."""
     lib = _screen_or_none()
     if lib is None or not len(points):
-        return _neighbours_numpy(points, radius)
+        return None
     n = len(points)
     offsets = np.empty(n + 1, dtype=np.int_)
     while True:
@@ -111,9 +137,8 @@ def neighbours_within(points: np.ndarray, radius: float) -> list[np.ndarray]:
         if total < 0:
             raise MemoryError(f"the neighbour search ran out of memory for {n} points")
         if total <= len(indices):
-            break
+            return offsets, indices[:total]
         _capacity[0] = int(total * 1.25)
-    return np.split(indices[:total], offsets[1:-1])
 
 
 _capacity = [4096]
