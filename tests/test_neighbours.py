@@ -289,3 +289,17 @@ def test_a_run_held_to_the_wall_clock_prepares_its_controller_and_no_other(monke
     assert calls == []
     runner.execute(req, progress=False, observers=[RealtimePacer(speed=100.0)])
     assert calls == [True]
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_pairs_within_are_every_pair_within_the_radius_once(compiled, monkeypatch):
+    """Against all pairs, compiled and in numpy (points on a lattice at the radius too)."""
+    if not compiled:
+        monkeypatch.setattr(neighbours, "_screen_or_none", lambda: None)
+    rng = np.random.default_rng(5)
+    points = np.concatenate([rng.uniform(0, 10, (200, 3)), np.arange(4.0)[:, None] * [1.5, 0, 0]])
+    i, j = neighbours.pairs_within(points, 1.5)
+    assert np.all(i < j)
+    d = np.linalg.norm(points[:, None] - points[None], axis=-1)
+    want = {(a, b) for a, b in zip(*np.nonzero(d <= 1.5), strict=True) if a < b}
+    assert set(zip(i.tolist(), j.tolist(), strict=True)) == want and len(i) == len(want)
