@@ -248,7 +248,7 @@ def test_markers_kept_between_frames_equal_markers_written_afresh():
     kept = markers.SceneMarkers(play, request, colors, sizes, feet_m=0.1)
     scene = mujoco.MjvScene(model, maxgeom=kept.budget)
     order = [*range(len(play.t)), 3, 8, 5, 10, 0]
-    assert any(d < play.D for d in kept.distances[5])  # frame 5 (t = 1 s) draws a close pair
+    assert kept.close_pairs[5] and kept.closest[5] < play.D  # frame 5 (t = 1 s): a close pair
     for j in order:
         got = fill(scene, kept, j)
         fresh = markers.SceneMarkers(play, request, colors, sizes, feet_m=0.1)

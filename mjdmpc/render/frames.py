@@ -207,7 +207,7 @@ def frames(
         feet_m=feet_m,
         sphere_meshes={r: model.mesh(name).id for r, name in meshes.items()},
     )
-    overlay = Overlay(play, markers.distances, request, colors, sizes.vehicle_scale)
+    overlay = Overlay(play, markers.closest, request, colors, sizes.vehicle_scale)
     drawn_radius = sizes.vehicle_scale * radius
     focal_px = request.height / (2.0 * math.tan(math.radians(fovy) / 2.0))
     with OffscreenRenderer(model, request.width, request.height) as renderer:

@@ -23,9 +23,19 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from mjdmpc.metrics import pairwise_distances
+from controllers.mpc import neighbours
+from mjdmpc.metrics import closest_distance
 from mjdmpc.render.replay import Playback
 from mjdmpc.render.video import VideoRequest
+
+
+def _closer_than(points: np.ndarray, distance: float) -> list[tuple[int, int]]:
+    """The pairs (i, j), i < j, of the (n, 3) points closer than ``distance``, in order: from
+    the neighbour grid (widened by the rounding of its squared test), then the exact test."""
+    i, j = neighbours.pairs_within(points, distance * (1.0 + 1e-9) + 1e-12)
+    close = np.linalg.norm(points[j] - points[i], axis=-1) < distance
+    return list(zip(i[close].tolist(), j[close].tolist(), strict=True))
+
 
 SPHERE_ALPHA = 0.1
 """Opacity of the D/2 sphere around each UAV (faint: the vehicle shows through)."""
@@ -222,7 +232,10 @@ class SceneMarkers:
         ground = play.starts - [0.0, 0.0, feet_m]
         self._rings = ground[:, None] + sizes.goal_half_m * circle  # (n, segments + 1, 3)
         self.colors = np.asarray(colors, dtype=np.float32)
-        self.pairs, self.distances = pairwise_distances(play.positions)
+        self.closest = closest_distance(play.positions)
+        """(J,) the smallest pairwise distance at each frame [m]."""
+        self.close_pairs = [_closer_than(p, play.D) for p in play.positions]
+        """Per frame, the pairs (i, j), i < j, closer than D, in order."""
         self._identity = np.eye(3).ravel()
         self._zero = np.zeros(3)
         self._translucent = self.colors.copy()
@@ -254,7 +267,8 @@ class SceneMarkers:
         """Most geoms added to one frame."""
         n = self.play.n
         dots = n * PREDICTION_DOTS if self.play.predictions is not None else 0
-        return self._fixed + self._per_uav * n + len(self._segments) + len(self.pairs) + dots
+        close = max((len(c) for c in self.close_pairs), default=0)
+        return self._fixed + self._per_uav * n + len(self._segments) + close + dots
 
     def _add(self, scene: mujoco.MjvScene, kind: int, rgba: np.ndarray) -> mujoco.MjvGeom:
         if scene.ngeom >= scene.maxgeom:
@@ -330,7 +344,7 @@ class SceneMarkers:
             self._write_fixed(scene)
             self._scene, self._base, self._valid = scene, base, 0
         geoms = scene.geoms
-        close = [p for p, d in zip(self.pairs, self.distances[j], strict=True) if d < play.D]
+        close = self.close_pairs[j]
         near = {i for p in close for i in p}
         g = base + self._fixed
         line = mujoco.mjtGeom.mjGEOM_LINE

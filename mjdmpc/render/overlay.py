@@ -160,7 +160,7 @@ class Overlay:
     def __init__(
         self,
         play: Playback,
-        distances: np.ndarray,
+        closest: np.ndarray,
         request: VideoRequest,
         colors: np.ndarray,
         vehicle_scale: float,
@@ -169,13 +169,13 @@ class Overlay:
 
         Args:
             play: The run at the frame times.
-            distances: Pairwise distances at each frame, (J, n (n - 1) / 2) (m).
+            closest: The smallest pairwise distance at each frame, (J,) (m; inf for one UAV).
             request: Frame size, rate, camera, what is drawn.
             colors: RGBA of each UAV, (n, 4), 0..1.
             vehicle_scale: How many times their size the vehicles are drawn.
         """
         self.play = play
-        self.distances = distances
+        self.closest = closest
         # enough decimals that successive frame times print differently (step >= 2 units)
         self.decimals = max(1, math.ceil(math.log10(2.0 * request.fps / request.speed)))
         self.lines = [play.title, ""]
@@ -226,7 +226,7 @@ class Overlay:
     def text(self, j: int) -> str:
         """Frame j's time and minimum-separation line."""
         play = self.play
-        d = self.distances[j].min() if self.distances.shape[1] else math.inf
+        d = float(self.closest[j])
         closest = f"{d:.2f} m" if math.isfinite(d) else "-"
         flag = "  < D" if d < play.D else ""
         return f"t = {play.t[j]:.{self.decimals}f} s   d_min = {closest} (D = {play.D:g} m){flag}"
