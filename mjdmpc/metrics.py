@@ -69,10 +69,11 @@ SAMPLES_PER_BLOCK = 16
 block are found from its first sample and how far each UAV moves within it."""
 
 
-def _pairs_within(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
-    """(i, j), i < j, of every pair of the (n, 3) points within ``radius`` (and maybe a few
-    beyond: the grid's test is on squared distances, so the radius is widened by its
-    rounding). The MPC's neighbour grid (compiled where a compiler works)."""
+def pairs_around(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """(i, j), i < j, of every pair of the (n, 3) points whose distance (as ``np.linalg.norm``
+    gives it) is within ``radius``, and maybe a few beyond: the grid's test is on squared
+    distances, so the radius is widened by its rounding. The MPC's neighbour grid (compiled
+    where a compiler works)."""
     span = float(np.ptp(points, axis=0).max()) if len(points) else 0.0
     radius = max(radius * (1.0 + 1e-9) + 1e-12, 1e-6 * span)  # no cell finer than the span's
     return neighbours.pairs_within(points, radius)
@@ -99,14 +100,14 @@ def _closest_pairs(fine_positions: np.ndarray):
         p0 = block[0]
         moved = np.linalg.norm(block - p0, axis=-1).max(axis=0)  # (n,) m_i
         while True:  # some pair within the radius, for a first bound
-            i, j = _pairs_within(p0, radius)
+            i, j = pairs_around(p0, radius)
             if len(i):
                 break
             radius *= 2.0
         d0 = np.linalg.norm(p0[j] - p0[i], axis=-1)
         bound = np.min(d0 + moved[i] + moved[j]) * (1.0 + 1e-12) + 1e-12
         radius = max(float(d0.min()), 1e-3)  # the next block's first try
-        i, j = _pairs_within(p0, bound + 2.0 * float(moved.max()))
+        i, j = pairs_around(p0, bound + 2.0 * float(moved.max()))
         d0 = np.linalg.norm(p0[j] - p0[i], axis=-1)
         keep = d0 - (moved[i] + moved[j]) <= bound
         i, j = i[keep], j[keep]

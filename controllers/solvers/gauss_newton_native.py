@@ -250,6 +250,7 @@ class NativeGaussNewton:
         self.adaptive_threads = adaptive_threads
         self._lib = _library(params.T_c, params.horizon)
         g = gauss_newton
+        theta_max, w_theta = safe_parameters.pitch_guard(params)
         self._settings = _Settings(
             params.N_p,
             params.N_D,
@@ -275,8 +276,8 @@ class NativeGaussNewton:
             getattr(params, "w_slack", 0.0),
             SEPARATION_TOL,
             np.sqrt(getattr(params, "rho", 0.0)),
-            np.sqrt(safe_parameters.pitch_guard(params)[1]),
-            safe_parameters.pitch_guard(params)[0],
+            np.sqrt(w_theta),
+            theta_max,
         )
         self.half_planes = safe_parameters.half_planes(params)
 

@@ -23,16 +23,15 @@ from dataclasses import dataclass
 import mujoco
 import numpy as np
 
-from controllers.mpc import neighbours
-from mjdmpc.metrics import closest_distance
+from mjdmpc.metrics import closest_distance, pairs_around
 from mjdmpc.render.replay import Playback
 from mjdmpc.render.video import VideoRequest
 
 
 def _closer_than(points: np.ndarray, distance: float) -> list[tuple[int, int]]:
     """The pairs (i, j), i < j, of the (n, 3) points closer than ``distance``, in order: from
-    the neighbour grid (widened by the rounding of its squared test), then the exact test."""
-    i, j = neighbours.pairs_within(points, distance * (1.0 + 1e-9) + 1e-12)
+    the neighbour grid, then the exact test."""
+    i, j = pairs_around(points, distance)
     close = np.linalg.norm(points[j] - points[i], axis=-1) < distance
     return list(zip(i[close].tolist(), j[close].tolist(), strict=True))
 
