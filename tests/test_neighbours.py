@@ -303,3 +303,29 @@ def test_pairs_within_are_every_pair_within_the_radius_once(compiled, monkeypatc
     d = np.linalg.norm(points[:, None] - points[None], axis=-1)
     want = {(a, b) for a, b in zip(*np.nonzero(d <= 1.5), strict=True) if a < b}
     assert set(zip(i.tolist(), j.tolist(), strict=True)) == want and len(i) == len(want)
+
+
+def test_a_given_up_problem_is_freed_at_once_and_the_heap_trimmed(monkeypatch):
+    """No reference cycle keeps a problem the team gave up (its IPOPT solvers are 20 to 50 MiB):
+    with the cycle collector off it is gone as the team lets it go, and the C heap's freed
+    pages are handed back then."""
+    import gc
+    import weakref
+
+    from controllers.mpc import distributed
+    from controllers.solvers import nlp
+
+    trims = []
+    monkeypatch.setattr(distributed, "PROBLEMS_KEPT", 1)
+    monkeypatch.setattr(nlp, "release_freed_memory", lambda: trims.append(1))
+    p, lim = presets.get("safe").params_for("distributed"), presets.get("safe").limits
+    cache = distributed.ProblemCache(p, lim, 100)
+    gc.collect()
+    gc.disable()
+    try:
+        first = weakref.ref(cache.get(10))
+        assert first() is not None and not trims
+        cache.get(30)
+        assert first() is None and trims == [1]
+    finally:
+        gc.enable()
