@@ -86,3 +86,22 @@ def test_a_simplified_frame_differs_from_the_full_one_in_few_pixels(monkeypatch)
     monkeypatch.setattr(frames, "decimate_meshes", lambda *args: 0)
     full = all_frames(arrays, summary, fps=1.0)[-1].astype(int)
     assert (np.abs(simplified - full).max(axis=2) > 16).mean() < 0.005
+
+
+def test_a_textured_mesh_is_left_as_the_model_has_it():
+    """Texture coordinates belong to the vertices that clustering would merge (a published
+    vehicle's textured OBJ): such a mesh is drawn as it is; the same mesh untextured is not."""
+    vertices, faces = sphere_mesh(0.2, 48)
+    textured = mujoco.MjSpec()
+    for name, uv in (("plain", None), ("textured", vertices[:, :2] + 0.5)):
+        mesh = textured.add_mesh(
+            name=name, uservert=vertices.ravel().tolist(), userface=faces.ravel().tolist()
+        )
+        if uv is not None:
+            mesh.usertexcoord = uv.ravel().tolist()
+        body = textured.worldbody.add_body(name=name)
+        body.add_geom(type=mujoco.mjtGeom.mjGEOM_MESH, meshname=name)
+    model = textured.copy().compile()
+    assert model.mesh_texcoordnum[1] and not model.mesh_texcoordnum[0]
+    assert decimate.decimate_meshes(textured, model, ("plain", "textured"), 0.05) == 1
+    assert textured.meshes[1].file == "" and len(textured.meshes[1].uservert) == vertices.size
