@@ -1,12 +1,12 @@
 """Vehicle meshes simplified for the view: no finer than the frame shows.
 
-Software GL pays for every triangle: in a 640x480 overview of 50 quadrotors each vehicle is a few
-dozen pixels across, yet its meshes carry 3600 triangles (the shell alone 1280), and they were
-the largest part of a frame's drawing time. :func:`cluster` merges the vertices that share a cell
-of a grid (vertex clustering, Rossignac and Borrel 1993): each vertex moves by at most the
-cell's diagonal, so a cell of :data:`MESH_TOLERANCE_PX` of a pixel at the nearest distance the
-camera sees the vehicles from keeps every outline within half a pixel of the model's own; the
-faces whose corners fall into fewer than three cells are left out.
+Software GL pays for every triangle: in a 640x480 overview of 50 quadrotors half a pixel is
+2.9 cm at the nearest vehicle, yet each quadrotor's meshes carry 3600 triangles (the shell alone
+1280). :func:`cluster` merges the vertices that share a cell of a grid (vertex clustering,
+Rossignac and Borrel 1993): each vertex moves by at most the cell's diagonal, so a cell of
+:data:`MESH_TOLERANCE_PX` of a pixel at the nearest distance the camera sees the vehicles from
+keeps every outline within 0.87 px of the model's own; the faces whose corners fall into fewer
+than three cells are left out.
 
 Only the render model is changed (it is never simulated), only the vehicles' meshes without
 texture coordinates, and only where clustering leaves out at least a fifth of the faces.
@@ -23,8 +23,9 @@ log = logging.getLogger(__name__)
 
 MESH_TOLERANCE_PX = 0.5
 """Grid cell of the clustering, in pixels at the nearest distance the camera sees the vehicles
-from: a vertex moves by at most sqrt(3) / 2 of it, 0.43 px. (A quarter pixel, the round shapes'
-outline tolerance, left the 1280-triangle shell of a quadrotor 7 px across as it was.)"""
+from: a vertex moves to its cell's mean, so by at most the cell's diagonal, 0.87 px. (A quarter
+pixel, the round shapes' outline tolerance, left the quadrotor's 1280-triangle shell as it was
+in swap-50's overview.)"""
 MIN_SAVING = 0.2
 """A mesh is replaced only where clustering leaves out at least this share of its faces."""
 
