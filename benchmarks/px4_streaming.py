@@ -10,7 +10,8 @@ lags behind the run in time (``tests.px4_fixtures.time_lags``: vehicles that lag
 run's separations, the difference of their lags moves them off them), then per case the median
 and the range.
 
-Usage: ``.venv/bin/python benchmarks/px4_streaming.py [--rounds 2] [--cases plain,max-lag-3,...]``
+Usage: ``.venv/bin/python benchmarks/px4_streaming.py [--rounds 2] [--cases plain,max-lag-3,...]
+[--load K]`` (K CPU-bound processes beside each flight, as ``mjdmpc bench --load``)
 """
 
 from __future__ import annotations
@@ -28,6 +29,7 @@ import numpy as np  # noqa: E402
 
 from bridge import SetpointMode  # noqa: E402
 from mjdmpc import scenario  # noqa: E402
+from mjdmpc.experiments.bench import busy_processes  # noqa: E402
 from mjdmpc.mavlink.stream import FOLLOW_M, StreamSettings  # noqa: E402
 from tests.px4_fixtures import PX4_SITL, fly_streamed, px4_instances  # noqa: E402
 
@@ -38,6 +40,7 @@ CASES = {
     f"max-lag-{FOLLOW_M:g}": (FOLLOW_M, 0.6),
     "plain+margin-0.8": (None, 0.8),
     f"max-lag-{FOLLOW_M:g}+margin-0.8": (FOLLOW_M, 0.8),
+    f"max-lag-{FOLLOW_M:g}+margin-1.0": (FOLLOW_M, 1.0),
 }
 
 
@@ -45,6 +48,9 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--rounds", type=int, default=2, help="flights per case (default 2)")
     ap.add_argument("--cases", default=",".join(CASES), help="comma-separated case names")
+    ap.add_argument(
+        "--load", type=int, default=0, help="CPU-bound processes beside the flights (default 0)"
+    )
     args = ap.parse_args()
     if not PX4_SITL.is_file():
         sys.exit(f"no PX4 SITL at {PX4_SITL}")
@@ -55,7 +61,10 @@ def main() -> None:
     logging.basicConfig(level=logging.WARNING)
     starts = scenario.load("paper-2").starts
     results: dict[str, list[float]] = {n: [] for n in names}
-    print("paper-2 kinematic run streamed to 2 PX4 SIH instances, position + velocity, takeover")
+    print(
+        "paper-2 kinematic run streamed to 2 PX4 SIH instances, position + velocity, takeover; "
+        f"{args.load} CPU-bound processes beside"
+    )
     for r in range(args.rounds):
         for name in names:
             follow, margin = CASES[name]
@@ -64,7 +73,11 @@ def main() -> None:
                 realtime=True,
                 follow_m=follow,
             )
-            with tempfile.TemporaryDirectory() as tmp, px4_instances(Path(tmp), starts):
+            with (
+                tempfile.TemporaryDirectory() as tmp,
+                px4_instances(Path(tmp), starts),
+                busy_processes(args.load),
+            ):
                 flight = fly_streamed(settings, margin)
             run, f = flight["run"], flight["summary"]["follow"]
             held = "-" if f is None else f"{f['held_steps']} steps, {f['held_s']:.1f} s"
