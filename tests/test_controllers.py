@@ -125,10 +125,12 @@ def test_distributed_agent_is_pushed_away_by_a_neighbour_message(solver):
 @pytest.mark.parametrize("cls", ALL)
 def test_solver_failure_applies_the_safe_fallback(cls, monkeypatch):
     """Gauss-Newton (the centralized MPC: its interior-point method) stopped after one
-    iteration (and no finishing stage) hands over to IPOPT, stopped after one too."""
+    iteration (and neither the finishing nor the second-order stage) hands over to IPOPT,
+    stopped after one too."""
     monkeypatch.setattr(gauss_newton, "MAX_ITER", 1)
     monkeypatch.setattr(centralized, "INTERIOR_POINT", InteriorPointSettings(max_iter=1))
     monkeypatch.setattr(gauss_newton_native, "FINISH_MAX_ITER", 0)
+    monkeypatch.setattr(gauss_newton_native, "SECOND_MAX_ITER", 0)
     starts, goals = far_apart(n=2, spacing=30)
     ctrl = cls(goals, solver_options={"ipopt.max_iter": 1})
     lim, p = VehicleLimits(), MPCParameters()
@@ -185,8 +187,10 @@ def test_the_distributed_mpc_flies_as_before_its_speed_ups(
     name, preset, flight_s, separation_m, relaxed
 ):
     """The figures these closed loops had before the compiled pair screen, the compiled
-    neighbour grid, the team's conclusion in numpy and the solver's leaner C (each keeps the
-    arithmetic: the same applied inputs bit for bit), on the kinematic plant."""
+    neighbour grid, the team's conclusion in numpy, the solver's leaner C and its screened
+    neighbour terms (each keeps the arithmetic: the same applied inputs bit for bit), and
+    before its second-order stage (which finishes swap-20's two solves that went to IPOPT,
+    moving their inputs by IPOPT's tolerance), on the kinematic plant."""
     from mjdmpc import runner, scenario
 
     req = runner.RunRequest(scenario.load(name), runner.ControllerKind.DISTRIBUTED, preset)

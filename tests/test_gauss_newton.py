@@ -133,11 +133,15 @@ def test_fast_and_reference_paths_fly_the_same_closed_loop(preset, n):
         assert abs(out[0]["min_separation_m"] - fast["min_separation_m"]) <= 0.01
 
 
-def test_the_run_summary_counts_the_agents_solves_handed_to_ipopt():
+def test_the_run_summary_counts_the_agents_solves_handed_to_ipopt(monkeypatch):
     """The distributed MPC's summary counts its agents' hand-overs (its problem cache's count):
-    on MuJoCo's paper-5 a few agents' Gauss-Newton solves stall and IPOPT finishes them."""
+    on MuJoCo's paper-5, without the compiled solver's second-order stage, a few agents' solves
+    stall and IPOPT finishes them."""
+    from controllers.solvers import gauss_newton_native
     from mjdmpc import runner
     from mjdmpc.scenario import paper_scenario
+
+    monkeypatch.setattr(gauss_newton_native, "SECOND_MAX_ITER", 0)
 
     req = runner.RunRequest(paper_scenario(5), plant="mujoco", t_max=40.0)
     handed = runner.execute(req, progress=False).summary()["reference_solves"]

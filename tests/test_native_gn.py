@@ -34,7 +34,7 @@ def test_native_solver_takes_the_python_solvers_iterates(preset, n_neighbours):
     p = box_problem_params(preset)
     python = AgentProblem(p, LIMITS, n_neighbours, solver=Solver.GAUSS_NEWTON)
     x0, goal, u_prev, lb, ub, others = batch(p, n_neighbours, 100, seed=12)
-    solver = NativeGaussNewton(p, finish_max_iter=0)
+    solver = NativeGaussNewton(p, finish_max_iter=0, second_max_iter=0)
     sol = solver.solve(x0, goal, u_prev, lb, ub, u_prev, others)
     same_verdict = 0
     for i in range(len(x0)):
@@ -72,7 +72,8 @@ def test_the_finishing_stage_reaches_ipopts_point_where_gauss_newton_stops_short
     a local minimum; where Gauss-Newton converged it changes nothing."""
     p = box_problem_params(preset)
     x0, goal, u_prev, lb, ub, others = batch(p, 4, 1000, seed=21)
-    plain = NativeGaussNewton(p, finish_max_iter=0).solve(x0, goal, u_prev, lb, ub, u_prev, others)
+    plain = NativeGaussNewton(p, finish_max_iter=0, second_max_iter=0)
+    plain = plain.solve(x0, goal, u_prev, lb, ub, u_prev, others)
     full = NativeGaussNewton(p).solve(x0, goal, u_prev, lb, ub, u_prev, others)
     assert np.array_equal(full.x[plain.success], plain.x[plain.success])
     ref = AgentProblem(p, LIMITS, 4, solver=Solver.IPOPT)
@@ -85,6 +86,73 @@ def test_the_finishing_stage_reaches_ipopts_point_where_gauss_newton_stops_short
         b = ref.refine(x0[i], goal[i], u_prev[i], others[i], plain.x[i])
         np.testing.assert_allclose(full.x[i], b.moves[0], atol=1e-5)
         assert_local_minimum(ref, x0[i], goal[i], u_prev[i], others[i], full.x[i], rng)
+
+
+def test_the_second_order_stage_finishes_what_the_finishing_stage_leaves_to_ipopt(monkeypatch):
+    """The solves Gauss-Newton and the finishing stage leave unconverged in a flight (MuJoCo's
+    paper-5, the safe preset: large tracking residuals, where Gauss-Newton steps to and fro
+    across the minimum): the second-order stage converges on each, at the point IPOPT reaches
+    from the same iterate (1e-5); the flight, without a hand-over to IPOPT then, keeps its
+    flight time and its closest approach (1e-6 m)."""
+    from mjdmpc import runner
+    from mjdmpc.scenario import paper_scenario
+
+    stalled = []
+    solve = NativeGaussNewton.solve
+
+    def capturing(self, x0, goal, u_prev, lb, ub, guess, rows, yaw=None):
+        out = solve(self, x0, goal, u_prev, lb, ub, guess, rows, yaw)
+        at = np.concatenate([[0], np.cumsum(rows.counts)])
+        for i in np.flatnonzero(~out.success):
+            problem = (x0[i], goal[i], u_prev[i], lb[i], ub[i], guess[i])
+            stalled.append((*problem, rows.rows[at[i] : at[i + 1]].copy(), yaw[i], out.x[i]))
+        return out
+
+    req = runner.RunRequest(paper_scenario(5), plant="mujoco", t_max=40.0)
+    with monkeypatch.context() as m:
+        m.setattr(gauss_newton_native, "SECOND_MAX_ITER", 0)
+        m.setattr(NativeGaussNewton, "solve", capturing)
+        before = runner.execute(req, progress=False).summary()
+    assert len(stalled) == before["reference_solves"] >= 3
+    params, limits = req.parameters()
+    solver = NativeGaussNewton(params)
+    for x0, goal, u_prev, lb, ub, guess, rows, yaw, last in stalled:
+        one = [a[None] for a in (x0, goal, u_prev, lb, ub, guess)]
+        sol = solver.solve(*one, [rows], np.array([yaw]))
+        assert sol.success[0]
+        ref = AgentProblem(params, limits, len(rows), solver=Solver.IPOPT)
+        b = ref.refine(x0, goal, u_prev, rows, last, yaw_weight=yaw)
+        assert b.outcome.success
+        np.testing.assert_allclose(sol.x[0], b.moves[0], atol=1e-5)
+    after = runner.execute(req, progress=False).summary()
+    assert after["reference_solves"] == 0
+    assert after["flight_time_s"] == pytest.approx(before["flight_time_s"], abs=1e-9)
+    assert after["min_separation_m"] == pytest.approx(before["min_separation_m"], abs=1e-6)
+
+
+def test_screening_the_neighbour_terms_keeps_the_arithmetic():
+    """The solver evaluates only the neighbour terms that can be non-zero near where it listed
+    them: on 300 problems of 12 neighbours each, with half-planes (rows as the team builds
+    them) and without, every result is the same bit for bit as with every term evaluated
+    (screen_radius 0), over several radii."""
+    safe = presets.get("safe").mpc
+    for p, planes in ((box_problem_params("safe"), False), (safe, True)):
+        x0, goal, u_prev, lb, ub, others = batch(p, 12, 300, seed=31)
+        if planes:
+            own = formulation.predict_positions(x0, u_prev, p)
+            others = [
+                np.concatenate([o[:, : p.N_D], formulation.separation_planes(a, o, p)], axis=-1)
+                for a, o in zip(own, others, strict=True)
+            ]
+        full = NativeGaussNewton(p, screen_radius=0.0).solve(
+            x0, goal, u_prev, lb, ub, u_prev, others
+        )
+        for radius in (0.01, 0.2, 1.0):
+            sol = NativeGaussNewton(p, screen_radius=radius).solve(
+                x0, goal, u_prev, lb, ub, u_prev, others
+            )
+            for name in ("x", "success", "iterations", "cost", "violation"):
+                assert np.array_equal(getattr(sol, name), getattr(full, name)), (radius, name)
 
 
 def test_a_batch_of_mixed_neighbour_counts_equals_each_problem_alone():

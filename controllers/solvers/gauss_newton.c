@@ -22,10 +22,14 @@
    the iteration (free set, projected Newton step, Armijo backtracking on the projection arc,
    Cauchy fallback, stopping tests) is line for line the one of BoxGaussNewton.solve, with the
    same constants, passed in from Python. Where it stops unconverged, the Python path hands
-   over to IPOPT; here a finishing stage (semismooth Gauss-Newton, see finish()) runs first
-   and IPOPT is left only what that stage cannot finish. Agents are independent: they are
+   over to IPOPT; here a finishing stage (semismooth Gauss-Newton, see finish()) runs first,
+   then a second-order stage (Newton steps with the prediction's second derivatives, see
+   second_order()), and IPOPT is left only what those cannot finish. In a crowd most neighbour
+   terms are zero wherever a solve goes: assemble() evaluates only those that may not be (the
+   others contribute nothing, so the numbers are the same). Agents are independent: they are
    solved in parallel with OpenMP when more than one thread is asked for. */
 
+#include <float.h>
 #include <math.h>
 #include <stdlib.h>
 #include <string.h>
@@ -41,6 +45,8 @@ typedef struct {
   int half_plane, al_max_iter;
   double sqrt_watt, sqrt_womega, w_slack, sep_tol, sqrt_rho;
   double sqrt_wtheta, theta_max;
+  int second_max_iter;
+  double screen_radius;
 } mjd_settings;
 
 #define ROW 7 /* numbers per neighbour and step: a position (x, y, z), then a plane (n, b) */
@@ -56,12 +62,19 @@ typedef struct {
 typedef struct {
   const mjd_settings *s;
   const mjd_agent *a;
-  const double *arg[2];
+  const double *arg[3];
   double *res[4];
   casadi_int *iw;
   double *w;
   double *pos, *dpos; /* (3 H,), (3 H x 6) column-major */
   double *att, *datt; /* (2 H,) roll and pitch, (2 H x 6) column-major */
+  double *gx;   /* (5 H,) where set, J^T r in the positions, then the attitudes, is kept there */
+  double *gbuf; /* (5 H,) the second-order stage's gx */
+  /* The neighbour terms screened (assemble): the pairs (j N_D + k) that may be non-zero while
+     every predicted position stays within screen_radius of ref (3 N_D,), the positions where
+     they were listed; n_cand < 0: no list (each solve_inner starts without). */
+  double *ref;
+  int *cand, n_cand, cand_cap;
 } mjd_work;
 
 static double now_s(void) {
@@ -75,7 +88,7 @@ static double now_s(void) {
    the row into the finishing stage's 7 numbers t. dp_k: dX_k/du (3 rows of a column-major
    (rows x 6) matrix). */
 static void add_term(double r, const double *c, const double *dp_k, int rows, double *g,
-                     double *h, double *t) {
+                     double *h, double *t, double *gx_k) {
   double jrow[NU];
   for (int i = 0; i < NU; i++)
     jrow[i] = c[0] * dp_k[i * rows] + c[1] * dp_k[i * rows + 1] + c[2] * dp_k[i * rows + 2];
@@ -88,6 +101,58 @@ static void add_term(double r, const double *c, const double *dp_k, int rows, do
     g[i] += jrow[i] * r;
     for (int jj = i; jj < NU; jj++) h[i * NU + jj] += jrow[i] * jrow[jj];
   }
+  if (gx_k)
+    for (int i = 0; i < 3; i++) gx_k[i] += r * c[i];
+}
+
+/* Far from a term's kink: the slack of a collision or plane term at the reference point beyond
+   which it stays zero while every predicted position stays within screen_radius of its own
+   there (the rounding of the term's value is far below it). */
+#define SCREEN_MARGIN 1e-9
+
+/* The collision term (and with half-planes the plane term) of neighbour j at step k into f, g,
+   h (and with hinge non-NULL the finishing stage's 7 numbers at t), as assemble() describes;
+   returns f. With far non-NULL, *far says whether both terms are zero, and stay zero, wherever
+   each predicted position is within screen_radius of this one (SCREEN_MARGIN). */
+static double pair_terms(mjd_work *wk, int j, int k, double f, double *g, double *h, double *t,
+                         double *gx, int *far) {
+  const mjd_settings *s = wk->s;
+  const mjd_agent *a = wk->a;
+  const int rows = 3 * s->horizon;
+  const double *o = a->others + ROW * (j * s->n_d + k);
+  const double *pk = wk->pos + 3 * k, *dp = wk->dpos + 3 * k;
+  /* Beyond this squared distance a collision term is zero (d >= D_eff after rounding, the
+     margin covers sqrt's): its square root is skipped where the term's value is all it needs. */
+  const double far2 = s->d_eff * s->d_eff * (1.0 + 1e-12);
+  const double dx = pk[0] - o[0], dy = pk[1] - o[1], dz = pk[2] - o[2];
+  const double d2 = dx * dx + dy * dy + dz * dz + s->distance_eps;
+  if (t || d2 <= far2) { /* the collision term */
+    const double d = sqrt(d2);
+    const double r = s->sqrt_wij * (s->d_eff - d);
+    if (r > 0.0) f += r * r;
+    if (g && (r > 0.0 || t)) {
+      const double c[3] = {-s->sqrt_wij * dx / d, -s->sqrt_wij * dy / d, -s->sqrt_wij * dz / d};
+      add_term(r, c, dp, rows, g, h, t, gx ? gx + 3 * k : NULL);
+    }
+  }
+  if (far) {
+    const double clear = s->d_eff + s->screen_radius + SCREEN_MARGIN;
+    *far = d2 >= clear * clear;
+  }
+  if (s->half_plane) { /* the plane o[3..6] */
+    const double r = s->sqrt_rho * (o[6] + a->mu[j * s->n_d + k] - o[3] * pk[0] -
+                                     o[4] * pk[1] - o[5] * pk[2]);
+    if (r > 0.0) f += r * r;
+    if (g && (r > 0.0 || t)) {
+      const double c[3] = {-s->sqrt_rho * o[3], -s->sqrt_rho * o[4], -s->sqrt_rho * o[5]};
+      add_term(r, c, dp, rows, g, h, t ? t + 7 : NULL, gx ? gx + 3 * k : NULL);
+    }
+    if (far && *far) { /* n'X - b - mu >= |n| screen_radius: held wherever X is that near */
+      const double v = o[3] * pk[0] + o[4] * pk[1] + o[5] * pk[2] - o[6] - a->mu[j * s->n_d + k];
+      *far = v >= sqrt(o[3] * o[3] + o[4] * o[4] + o[5] * o[5]) * s->screen_radius + SCREEN_MARGIN;
+    }
+  }
+  return f;
 }
 
 /* f = ||r(u)||^2 from the predicted positions; with g and h non-NULL also J^T r and J^T J.
@@ -100,14 +165,13 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
   const mjd_agent *a = wk->a;
   const int rows = 3 * s->horizon;
   const double *pos = wk->pos, *dp = wk->dpos;
-  /* Beyond this squared distance a collision term is zero (d >= D_eff after rounding, the
-     margin covers sqrt's): its square root is skipped where the term's value is all it needs. */
-  const double far2 = s->d_eff * s->d_eff * (1.0 + 1e-12);
   double f = 0.0, jrow[NU];
+  double *gx = g ? wk->gx : NULL, *ga = gx ? gx + rows : NULL;
   if (g) {
     memset(g, 0, NU * sizeof(double));
     memset(h, 0, NU * NU * sizeof(double));
   }
+  if (gx) memset(gx, 0, 5 * (size_t)s->horizon * sizeof(double));
   for (int k = 0; k < s->n_p; k++) {
     for (int c = 0; c < 3; c++) {
       const int row = 3 * k + c;
@@ -119,6 +183,7 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
         g[i] += jrow[i] * r;
         for (int j = i; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
       }
+      if (gx) gx[row] += r * s->sqrt_w[c];
     }
   }
   for (int i = 0; i < NU; i++) {
@@ -139,6 +204,7 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
         g[i] += jrow[i] * r;
         for (int j = i; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
       }
+      if (ga) ga[row] += r * s->sqrt_watt;
     }
   }
   if (s->sqrt_wtheta > 0.0) { /* the pitch guard: zero (and skipped) below theta_max */
@@ -155,6 +221,7 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
         g[i] += jrow[i] * r;
         for (int j = i; j < NU; j++) h[i * NU + j] += jrow[i] * jrow[j];
       }
+      if (ga) ga[2 * k + 1] += r * sw;
     }
   }
   for (int i = 3; i < NU; i++) {
@@ -167,31 +234,32 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
     h[i * NU + i] += sw * sw;
   }
   const int terms = s->half_plane ? 2 : 1; /* per neighbour and step */
-  for (int j = 0; j < a->n_others; j++) {
+  const double *ref = wk->ref;
+  int listed = 0; /* the candidates hold: every step within screen_radius of the reference */
+  if (!hinge && wk->n_cand >= 0) {
+    double worst = 0.0;
     for (int k = 0; k < s->n_d; k++) {
-      const double *o = a->others + ROW * (j * s->n_d + k);
-      const double *pk = pos + 3 * k;
-      double *t = hinge ? hinge + 7 * (terms * (j * s->n_d + k)) : NULL;
-      const double dx = pk[0] - o[0], dy = pk[1] - o[1], dz = pk[2] - o[2];
-      const double d2 = dx * dx + dy * dy + dz * dz + s->distance_eps;
-      if (hinge || d2 <= far2) { /* the collision term */
-        const double d = sqrt(d2);
-        const double r = s->sqrt_wij * (s->d_eff - d);
-        if (r > 0.0) f += r * r;
-        if (g && (r > 0.0 || hinge)) {
-          const double c[3] = {-s->sqrt_wij * dx / d, -s->sqrt_wij * dy / d,
-                               -s->sqrt_wij * dz / d};
-          add_term(r, c, dp + 3 * k, rows, g, h, t);
-        }
-      }
-      if (terms == 2) { /* the plane o[3..6] */
-        const double r = s->sqrt_rho * (o[6] + a->mu[j * s->n_d + k] - o[3] * pk[0] -
-                                         o[4] * pk[1] - o[5] * pk[2]);
-        if (r > 0.0) f += r * r;
-        if (g && (r > 0.0 || hinge)) {
-          const double c[3] = {-s->sqrt_rho * o[3], -s->sqrt_rho * o[4], -s->sqrt_rho * o[5]};
-          add_term(r, c, dp + 3 * k, rows, g, h, t ? t + 7 : NULL);
-        }
+      const double ex = pos[3 * k] - ref[3 * k], ey = pos[3 * k + 1] - ref[3 * k + 1];
+      const double ez = pos[3 * k + 2] - ref[3 * k + 2];
+      worst = fmax(worst, ex * ex + ey * ey + ez * ez);
+    }
+    listed = worst <= s->screen_radius * s->screen_radius;
+  }
+  if (listed) {
+    for (int q = 0; q < wk->n_cand; q++)
+      f = pair_terms(wk, wk->cand[q] / s->n_d, wk->cand[q] % s->n_d, f, g, h, NULL, gx, NULL);
+  } else {
+    const int screen = !hinge && wk->cand && s->screen_radius > 0.0;
+    if (screen) {
+      memcpy(wk->ref, pos, 3 * (size_t)s->n_d * sizeof(double));
+      wk->n_cand = 0;
+    }
+    for (int j = 0; j < a->n_others; j++) {
+      for (int k = 0; k < s->n_d; k++) {
+        double *t = hinge ? hinge + 7 * (terms * (j * s->n_d + k)) : NULL;
+        int far = 0;
+        f = pair_terms(wk, j, k, f, g, h, t, gx, screen ? &far : NULL);
+        if (screen && !far) wk->cand[wk->n_cand++] = j * s->n_d + k;
       }
     }
   }
@@ -399,12 +467,152 @@ static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
   return ok;
 }
 
+/* The step d minimising g'd + d'h d / 2 subject to lb <= x + d <= ub (x within them): a
+   primal active-set method from d = 0 with the bounds that x holds and g presses on held, each
+   round the minimiser on the free variables cut at the first bound it crosses (that bound then
+   held), or, where none is crossed, the held bound whose multiplier has the wrong sign let go.
+   1 when d solves it; 0 where h does not factorise on a round's free variables (the model is
+   not convex there) or the rounds run out. */
+static int box_step(const double *h, const double *g, const double *x, const double *lb,
+                    const double *ub, double *d) {
+  int held[NU], free_[NU]; /* held: -1 at lb, 1 at ub, 0 free */
+  double rhs[NU], z[NU];
+  for (int i = 0; i < NU; i++) {
+    d[i] = 0.0;
+    held[i] = (x[i] <= lb[i] && g[i] > 0.0) ? -1 : ((x[i] >= ub[i] && g[i] < 0.0) ? 1 : 0);
+  }
+  for (int round = 0; round < 8 * NU; round++) {
+    for (int i = 0; i < NU; i++) {
+      free_[i] = held[i] == 0;
+      rhs[i] = g[i];
+      for (int j = 0; j < NU; j++)
+        if (held[j]) rhs[i] += h[i * NU + j] * d[j];
+    }
+    if (!newton_step(h, rhs, free_, z)) return 0;
+    double alpha = 1.0;
+    int blocking = -1;
+    for (int i = 0; i < NU; i++) {
+      if (!free_[i]) continue;
+      const double p = z[i] - d[i], to = x[i] + z[i];
+      if (to < lb[i] && p < 0.0) {
+        const double a = (lb[i] - x[i] - d[i]) / p;
+        if (a < alpha) alpha = a, blocking = i;
+      } else if (to > ub[i] && p > 0.0) {
+        const double a = (ub[i] - x[i] - d[i]) / p;
+        if (a < alpha) alpha = a, blocking = i;
+      }
+    }
+    for (int i = 0; i < NU; i++)
+      if (free_[i]) d[i] += (alpha < 0.0 ? 0.0 : alpha) * (z[i] - d[i]);
+    if (blocking >= 0) {
+      held[blocking] = x[blocking] + z[blocking] < lb[blocking] ? -1 : 1;
+      d[blocking] = (held[blocking] < 0 ? lb[blocking] : ub[blocking]) - x[blocking];
+      continue;
+    }
+    /* The minimiser on the free variables: let go of the held bound whose multiplier is
+       most wrong (the model's gradient pointing into the box), or stop. */
+    int release = -1;
+    double worst = 0.0;
+    for (int i = 0; i < NU; i++) {
+      if (!held[i]) continue;
+      double q = g[i];
+      for (int j = 0; j < NU; j++) q += h[i * NU + j] * d[j];
+      const double wrong = held[i] < 0 ? -q : q; /* > 0: the model descends into the box */
+      if (wrong > worst) worst = wrong, release = i;
+    }
+    if (release < 0) return 1;
+    held[release] = 0;
+  }
+  return 0;
+}
+
+/* The second-order stage (C only): where the finishing stage stops unconverged, Newton steps
+   on the cost itself, with J^T J plus sum_i r_i d2r_i/du2: for the residuals of the predicted
+   positions and attitudes y(u), sum_m (J^T r in y)_m d2y_m/du2 (wk->gx, kept by evaluate) from
+   the prediction's second derivatives (mjd_pred_hess); a collision term's own curvature in the
+   position, -sqrt(w_ij) r (I - e e') / d, negative semi-definite, is left out. The step
+   minimises that quadratic model within the move box (box_step), a multiple of the identity
+   added to the Hessian until the model is convex where it needs to be; Armijo backtracking
+   along it; the stopping tests of Gauss-Newton, the finishing stage's where the step promises
+   less than FTOL of the cost, and convergence where no step length descends and the step
+   promises less than 16 rounding units of the cost (no decrease could show). Traced on the
+   solves the finishing stage left to IPOPT: Gauss-Newton, blind to the curvature the attitude
+   adds to the prediction, steps to and fro across the minimum where the tracking residuals are
+   large; these steps converge there in a few iterations. 1 when converged. */
+static int second_order(mjd_work *wk, double *x, int *iterations, double *cost) {
+  const mjd_settings *s = wk->s;
+  const double *lb = wk->a->lb, *ub = wk->a->ub;
+  double g[NU], h[NU * NU], hs[NU * NU], s2[NU * NU], dir[NU], xn[NU], trial[NU];
+  int ok = 0;
+  wk->gx = wk->gbuf;
+  double f = evaluate(wk, x, g, h, NULL);
+  for (int it = 0; it < s->second_max_iter; it++) {
+    (*iterations)++;
+    double proj = 0.0, diag = 0.0;
+    for (int i = 0; i < NU; i++) {
+      double t = x[i] - g[i];
+      t = t < lb[i] ? lb[i] : (t > ub[i] ? ub[i] : t);
+      proj = fmax(proj, fabs(x[i] - t));
+    }
+    if (proj <= s->tol * fmax(1.0, f)) {
+      ok = 1;
+      break;
+    }
+    const double *arg[3] = {wk->a->x0, x, wk->gx};
+    double *res[1] = {s2};
+    mjd_pred_hess(arg, res, wk->iw, wk->w, 0);
+    for (int i = 0; i < NU * NU; i++) s2[i] += h[i];
+    for (int i = 0; i < NU; i++) diag = fmax(diag, fabs(s2[i * NU + i]));
+    const double first = s->regularisation * fmax(1.0, diag), top = 1e3 * fmax(1.0, diag);
+    int factored = 0;
+    for (double shift = first; shift <= top && !factored; shift *= 100.0) {
+      memcpy(hs, s2, sizeof hs);
+      for (int i = 0; i < NU; i++) hs[i * NU + i] += shift;
+      factored = box_step(hs, g, x, lb, ub, dir);
+    }
+    if (!factored) break;
+    double promised = 0.0;
+    for (int i = 0; i < NU; i++) promised -= g[i] * dir[i];
+    if (promised <= s->ftol * fmax(1.0, f)) { /* nothing left to gain: rounding */
+      ok = 1;
+      break;
+    }
+    int found = 0;
+    double fn = f;
+    for (double step = 1.0; step >= s->cauchy_min_step && !found; step *= 0.5) {
+      for (int i = 0; i < NU; i++) trial[i] = x[i] + step * dir[i];
+      clip(trial, lb, ub, xn);
+      fn = evaluate(wk, xn, NULL, NULL, NULL);
+      double slope = 0.0;
+      for (int i = 0; i < NU; i++) slope += g[i] * (xn[i] - x[i]);
+      found = fn < f && fn <= f + 2.0 * s->armijo * slope;
+    }
+    if (!found) { /* converged where the step promises less than the cost's rounding shows */
+      ok = promised <= 16.0 * DBL_EPSILON * fmax(1.0, f);
+      break;
+    }
+    double moved = 0.0;
+    for (int i = 0; i < NU; i++) moved = fmax(moved, fabs(xn[i] - x[i]));
+    const double decrease = f - fn;
+    memcpy(x, xn, sizeof xn);
+    f = evaluate(wk, x, g, h, NULL);
+    if (moved <= s->tol || decrease <= s->ftol * fmax(1.0, f)) {
+      ok = 1;
+      break;
+    }
+  }
+  wk->gx = NULL;
+  *cost = f;
+  return ok;
+}
+
 static void solve_inner(mjd_work *wk, const double *guess, double *x, int *success,
                         int *iterations, double *cost) {
   const mjd_settings *s = wk->s;
   const double *lb = wk->a->lb, *ub = wk->a->ub;
   double g[NU], h[NU * NU], xn[NU], gn[NU], hn[NU * NU], dir[NU], fn;
   int free_[NU], it = 0, cauchy_steps = 0, ok = 0;
+  wk->n_cand = -1; /* the multipliers' shifts (and the agent) may have changed */
   clip(guess, lb, ub, x);
   double f = evaluate(wk, x, g, h, NULL);
   while (it < s->max_iter) {
@@ -459,6 +667,7 @@ static void solve_inner(mjd_work *wk, const double *guess, double *x, int *succe
   *iterations = it;
   *cost = f;
   if (!ok && s->finish_max_iter > 0) ok = finish(wk, x, iterations, cost);
+  if (!ok && s->second_max_iter > 0) ok = second_order(wk, x, iterations, cost);
   *success = ok;
 }
 
@@ -475,6 +684,11 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
   const mjd_settings *s = wk->s;
   const int nt = a->n_others * s->n_d;
   *violation = 0.0;
+  if (nt > wk->cand_cap) { /* without the room, no screening: every term is evaluated */
+    free(wk->cand);
+    wk->cand = malloc((size_t)nt * sizeof(int));
+    wk->cand_cap = wk->cand ? nt : 0;
+  }
   if (!s->half_plane || nt == 0) {
     a->mu = NULL;
     solve_inner(wk, guess, x, success, iterations, cost);
@@ -535,6 +749,9 @@ static int work_init(mjd_work *wk, const mjd_settings *s) {
   mjd_pred_work(&a2, &r2, &iw2, &w2);
   if (iw2 > sz_iw) sz_iw = iw2;
   if (w2 > sz_w) sz_w = w2;
+  mjd_pred_hess_work(&a2, &r2, &iw2, &w2);
+  if (iw2 > sz_iw) sz_iw = iw2;
+  if (w2 > sz_w) sz_w = w2;
   wk->s = s;
   wk->iw = malloc((size_t)(sz_iw + 1) * sizeof(casadi_int));
   wk->w = malloc((size_t)(sz_w + 1) * sizeof(double));
@@ -542,7 +759,13 @@ static int work_init(mjd_work *wk, const mjd_settings *s) {
   wk->dpos = malloc((size_t)(3 * s->horizon * NU) * sizeof(double));
   wk->att = malloc((size_t)(2 * s->horizon) * sizeof(double));
   wk->datt = malloc((size_t)(2 * s->horizon * NU) * sizeof(double));
-  return wk->iw && wk->w && wk->pos && wk->dpos && wk->att && wk->datt;
+  wk->gx = NULL;
+  wk->gbuf = malloc((size_t)(5 * s->horizon) * sizeof(double));
+  wk->ref = malloc((size_t)(3 * s->horizon) * sizeof(double));
+  wk->cand = NULL;
+  wk->n_cand = -1;
+  wk->cand_cap = 0;
+  return wk->iw && wk->w && wk->pos && wk->dpos && wk->att && wk->datt && wk->gbuf && wk->ref;
 }
 
 static void work_free(mjd_work *wk) {
@@ -552,6 +775,9 @@ static void work_free(mjd_work *wk) {
   free(wk->dpos);
   free(wk->att);
   free(wk->datt);
+  free(wk->gbuf);
+  free(wk->ref);
+  free(wk->cand);
 }
 
 /* Solves n agents' problems. Per agent i: x0, u_prev, lb, ub, guess (6 each), goal (3), its
@@ -561,8 +787,8 @@ static void work_free(mjd_work *wk) {
    and the solve's wall time [s]. Returns 0, or -1 when memory ran out. */
 int mjd_solve(int n, const mjd_settings *s, const double *x0, const double *goal,
               const double *u_prev, const double *lb, const double *ub, const double *guess,
-              const double *sqrt_wr, const int *offsets, const double *others, double *x, int *success,
-              int *iterations, double *cost, double *violation, double *time_s,
+              const double *sqrt_wr, const int *offsets, const double *others, double *x,
+              int *success, int *iterations, double *cost, double *violation, double *time_s,
               int threads) {
   int failed = 0;
 #pragma omp parallel num_threads(threads) if (threads > 1 && n > 1)

@@ -37,6 +37,15 @@ from controllers.solvers.nlp import SolveOutcome, Solver
 FINISH_MAX_ITER = 100
 """Iterations of the C-only finishing stage (semismooth Gauss-Newton, ``gauss_newton.c``)
 where Gauss-Newton stops unconverged; 0 leaves those solves to IPOPT, as the Python path."""
+SECOND_MAX_ITER = 30
+"""Iterations of the C-only second-order stage (Newton steps with the prediction's second
+derivatives, ``gauss_newton.c``) where the finishing stage stops unconverged; 0 leaves those
+solves to IPOPT."""
+SCREEN_RADIUS = 0.2
+"""[m] A solve lists the neighbour terms that can be non-zero while its predicted positions stay
+within this distance of where it listed them, and evaluates only those until they move
+further (``gauss_newton.c``, ``assemble``): the terms left out are zero there, so the
+arithmetic is the same."""
 AGENT_WORK = 1.0
 ROW_WORK = 0.3
 """A batch's work, in units of one agent's solve without neighbours (about 10 us here): each
@@ -82,6 +91,8 @@ class _Settings(ctypes.Structure):
         ("sqrt_rho", ctypes.c_double),
         ("sqrt_wtheta", ctypes.c_double),
         ("theta_max", ctypes.c_double),
+        ("second_max_iter", ctypes.c_int),
+        ("screen_radius", ctypes.c_double),
     ]
 
 
@@ -152,9 +163,12 @@ def _library(T_c: float, horizon: int) -> ctypes.CDLL:
     pos = ca.vertcat(*[s[0:3] for s in states])
     att = ca.vertcat(*[s[3:5] for s in states])
     sens = [ca.densify(ca.jacobian(pos, u)), att, ca.densify(ca.jacobian(att, u))]
+    weights = ca.SX.sym("weights", pos.numel() + att.numel())
+    hess, _ = ca.hessian(ca.dot(weights, ca.vertcat(pos, att)), u)
     functions = [
         ca.Function("mjd_pred", [x0, u], [pos, att]),
         ca.Function("mjd_pred_sens", [x0, u], [pos, *sens]),
+        ca.Function("mjd_pred_hess", [x0, u, weights], [ca.densify(hess)]),
     ]
     lib = native.load_generated(
         f"mjdmpc_gn_h{horizon}",
@@ -226,6 +240,11 @@ class NativeGaussNewton:
         threads: worker threads (default: the cores this process may use).
         finish_max_iter: iterations of the finishing stage (default FINISH_MAX_ITER; 0: none,
             exactly the Python solver's algorithm).
+        second_max_iter: iterations of the second-order stage (default SECOND_MAX_ITER; 0:
+            none, the solves the finishing stage leaves go to IPOPT).
+        screen_radius: how far [m] the predicted positions may move before the neighbour
+            terms are screened again (default SCREEN_RADIUS; 0: every term at every
+            evaluation, the same arithmetic).
         adaptive_threads: each batch on the threads that pay for its :meth:`work`
             (:func:`batch_threads`); False: every batch of two agents or more on ``threads``.
 
@@ -240,6 +259,8 @@ class NativeGaussNewton:
         threads: int | None = None,
         finish_max_iter: int | None = None,
         adaptive_threads: bool = True,
+        second_max_iter: int | None = None,
+        screen_radius: float | None = None,
     ):
         if params.N_c != 1:
             raise ValueError(
@@ -278,6 +299,8 @@ class NativeGaussNewton:
             np.sqrt(getattr(params, "rho", 0.0)),
             np.sqrt(w_theta),
             theta_max,
+            SECOND_MAX_ITER if second_max_iter is None else second_max_iter,
+            SCREEN_RADIUS if screen_radius is None else screen_radius,
         )
         self.half_planes = safe_parameters.half_planes(params)
 
