@@ -163,6 +163,34 @@ def test_the_compiled_pair_screen_equals_the_formulations_distance_change():
     assert near.any() and not near.all()
 
 
+@pytest.mark.parametrize("threads", [1, 2, 3])
+def test_the_pair_screen_and_rows_are_the_same_on_any_threads(threads, monkeypatch):
+    """The pairs shared among threads (and the rows written into a kept buffer, larger than
+    needed and holding an earlier call's rows): the same screen and the same rows, bit for bit,
+    in pair order, as on one thread into a fresh array."""
+    p = presets.get("safe").mpc
+    rng = np.random.default_rng(10)
+    n = 50
+    shared, shift = random_team(rng, n, p)
+    mine, theirs = all_pairs(n)
+    radius, reach = rng.uniform(1, 8, n), rng.uniform(0.5, 4, n)
+
+    def both():
+        change, near = neighbours.screen_pairs(shared, mine, theirs, radius, p)
+        rows, keep = neighbours.pair_rows(shared, mine, theirs, change, shift, reach, p, out)
+        return change, near, rows.copy(), keep
+
+    out = None
+    one = both()
+    monkeypatch.setattr(neighbours, "_pair_threads", lambda m, per_pair=0.0: threads)
+    out = np.full((len(mine) + 7, p.N_D, 7), np.nan)
+    neighbours.pair_rows(shared, mine[::-1], theirs[::-1], one[0][::-1], shift, reach, p, out)
+    many = both()
+    assert 0 < len(one[2]) < len(mine)
+    for a, b in zip(one, many, strict=True):
+        assert a.shape == b.shape and np.array_equal(a, b)
+
+
 @pytest.mark.parametrize("right_hand", [0.0, 0.2])
 def test_the_compiled_pair_rows_are_the_formulations_planes_bit_for_bit(right_hand):
     """Rows: the neighbour's positions with the agent's shift, then formulation.pair_planes,
@@ -185,13 +213,17 @@ def test_the_compiled_pair_rows_are_the_formulations_planes_bit_for_bit(right_ha
     assert np.array_equal(rows, expected[keep])
 
 
-def test_the_compiled_grid_search_equals_the_numpy_one():
+@pytest.mark.parametrize("spread_n", [300, 6000])
+def test_the_compiled_grid_search_equals_the_numpy_one(spread_n):
     """The same lists, pairs exactly at the radius included (a lattice of spacing radius),
-    crowds in one cell and points on both sides of the origin's cell boundaries."""
+    crowds in one cell and points on both sides of the origin's cell boundaries; with 6000
+    points spread wide the sparse points' lists are sorted by comparison, the crowd's through
+    the bitmap."""
     rng = np.random.default_rng(12)
     lattice = np.stack(np.meshgrid(*[np.arange(-3, 4) * 2.5] * 3), axis=-1).reshape(-1, 3)
     crowd = rng.normal(0, 0.5, (200, 3))
-    spread = rng.uniform(-40, 40, (300, 3))
+    spread = rng.uniform(-40, 40, (300, 3)) * (spread_n / 300) ** (1 / 3)
+    spread = np.concatenate([spread, rng.uniform(-40, 40, (spread_n - 300, 3)) * 20])
     points = np.concatenate([lattice, crowd, spread])
     for radius in (2.5, 7.0):
         compiled = neighbours.neighbours_within(points, radius)

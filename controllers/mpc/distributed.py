@@ -411,6 +411,8 @@ class DistributedMPC:
         """(n, H, 3) the team's last messages, as predicted in one batch (compiled path)."""
         self._reach = np.zeros(n)
         """(n,) each agent's ``neighbours.move_box_reach`` at its pitch this step [m]."""
+        self._rows_out = np.empty((0, params.N_D, 7))
+        """Where the team's pair rows are written (``neighbours.pair_rows``' ``out``)."""
 
     def _iterate_team(
         self, inbox: list[PredictionMessage], near: list[np.ndarray]
@@ -490,7 +492,11 @@ class DistributedMPC:
             return gauss_newton_native.PackedRows(rows, counts), yaw
         cand = np.flatnonzero(close)
         at = mine[cand]
-        rows, keep = neighbours.pair_rows(shared, at, theirs[cand], change[cand], shift, reach, p)
+        if len(self._rows_out) < len(cand):  # kept from iteration to iteration, grown as needed
+            self._rows_out = np.empty((int(1.25 * len(cand)), nd, 7))
+        rows, keep = neighbours.pair_rows(
+            shared, at, theirs[cand], change[cand], shift, reach, p, self._rows_out
+        )
         return gauss_newton_native.PackedRows(rows, np.bincount(at[keep], minlength=n)), yaw
 
     def _finish(self, r: AgentRequest, start: np.ndarray, spent_s: float) -> AgentSolution:

@@ -33,13 +33,14 @@ from __future__ import annotations
 import ctypes
 import functools
 import math
+import os
 from pathlib import Path
 
 import numpy as np
 
 from controllers.mpc import formulation, safe_parameters
 from controllers.parameters import MPCParameters, VehicleLimits
-from controllers.solvers import native
+from controllers.solvers import gauss_newton_native, native
 
 _SCREEN_SOURCE = Path(__file__).with_name("pair_screen.c")
 
@@ -186,11 +187,12 @@ def screen_library() -> ctypes.CDLL:
     bp = ctypes.POINTER(ctypes.c_byte)
     lib.mjd_screen_pairs.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, dp, lp, lp]
     lib.mjd_screen_pairs.argtypes += [ctypes.c_double, dp, bp, ctypes.POINTER(ctypes.c_ubyte)]
+    lib.mjd_screen_pairs.argtypes += [ctypes.c_int]
     lib.mjd_screen_pairs.restype = None
     cp, ub = ctypes.POINTER(ctypes.c_byte), ctypes.POINTER(ctypes.c_ubyte)
     lib.mjd_pair_rows.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, dp, lp, lp, dp, dp]
     lib.mjd_pair_rows.argtypes += [cp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
-    lib.mjd_pair_rows.argtypes += [dp, ub]
+    lib.mjd_pair_rows.argtypes += [dp, ub, ctypes.c_int]
     lib.mjd_pair_rows.restype = ctypes.c_long
     lib.mjd_neighbours.argtypes = [ctypes.c_long, dp, ctypes.c_double, ctypes.c_double, lp, lp]
     lib.mjd_neighbours.argtypes += [ctypes.c_long]
@@ -235,6 +237,7 @@ def screen_pairs(
         native.pointer(radius),
         native.pointer(change, ctypes.c_byte),
         native.pointer(near, ctypes.c_ubyte),
+        _pair_threads(m, SCREEN_WORK),
     )
     return change, near.view(bool)
 
@@ -247,6 +250,7 @@ def pair_rows(
     shift: np.ndarray,
     reach: np.ndarray,
     params: MPCParameters,
+    out: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
     """The half-plane rows of M pairs as an agent's problem takes them, and which can matter.
 
@@ -262,10 +266,13 @@ def pair_rows(
         change: (M,) :func:`screen_pairs`' change of each pair (-1: closing in).
         shift: (n, 3) each agent's right-hand shift [m].
         reach: (n,) each agent's ``move_box_reach`` [m].
+        out: a C-contiguous (>= M, N_D, 7) float array to write the rows into (a team keeps
+            one from iteration to iteration: a fresh one costs its pages every time), or None.
 
     Returns:
-        (K, N_D, 7) the rows of the K pairs that can matter, in pair order, and (M,) bool:
-        which those are.
+        (K, N_D, 7) the rows of the K pairs that can matter, in pair order (a view of ``out``
+        where given), and (M,) bool: which those are. The pairs are shared among the threads
+        their number pays for (``PAIR_WORK``), the rows the same on any.
     """
     nd = params.N_D
     shared = np.ascontiguousarray(shared, dtype=float)
@@ -276,7 +283,9 @@ def pair_rows(
     shift = np.ascontiguousarray(shift, dtype=float)
     reach = np.ascontiguousarray(reach, dtype=float)
     m = len(at)
-    rows, keep = np.empty((m, nd, 7)), np.empty(m, dtype=np.uint8)  # only kept rows touched
+    if out is None or len(out) < m or out.shape[1:] != (nd, 7) or not out.flags.c_contiguous:
+        out = np.empty((m, nd, 7))
+    rows, keep = out, np.empty(m, dtype=np.uint8)
     kept = screen_library().mjd_pair_rows(
         m,
         shared.shape[1],
@@ -293,5 +302,24 @@ def pair_rows(
         native.pointer(reach),
         native.pointer(rows),
         native.pointer(keep, ctypes.c_ubyte),
+        _pair_threads(m),
     )
     return rows[:kept], keep.view(bool)
+
+
+PAIR_WORK = 0.02
+"""One pair's rows (N_D = 8 steps) in units of ``gauss_newton_native.AGENT_WORK`` (one agent's
+solve without neighbours): about 0.3 us against 14 us."""
+SCREEN_WORK = 0.001
+"""One pair's screen (:func:`screen_pairs`) in the same units: about 10 ns."""
+
+
+def _pair_threads(m: int, per_pair: float = PAIR_WORK) -> int:
+    """The threads that M pairs of ``per_pair`` work each pay for
+    (``gauss_newton_native.batch_threads``)."""
+    work = per_pair * m
+    if work < gauss_newton_native.PARALLEL_MIN_WORK:
+        return 1  # without reading the machine's load
+    cores = gauss_newton_native.available_cores()
+    busy = gauss_newton_native.others_running()
+    return gauss_newton_native.batch_threads(work, cores, busy, os.cpu_count() or 1)

@@ -5,14 +5,17 @@
    the numpy version built (M, N_D, 3) arrays for M pairs, most of them left out at once.
 
    change: -1 where d(N_D) - d(1) < -band (closing in), +1 where > band (opening), else 0.
-   near:   1 where min_k ||X_i,k - X_j,k|| < radius[i], k = 1..N_D. */
+   near:   1 where min_k ||X_i,k - X_j,k|| < radius[i], k = 1..N_D.
+   Each pair on its own: the pairs are shared among `threads` threads. */
 
 #include <math.h>
 #include <stddef.h>
+#include <string.h>
 
 void mjd_screen_pairs(long m, int horizon, int n_d, const double *x, const long *mine,
                       const long *theirs, double band, const double *radius,
-                      signed char *change, unsigned char *near) {
+                      signed char *change, unsigned char *near, int threads) {
+#pragma omp parallel for num_threads(threads) schedule(static) if (threads > 1)
   for (long p = 0; p < m; p++) {
     const double *a = x + 3 * (size_t)horizon * mine[p];
     const double *b = x + 3 * (size_t)horizon * theirs[p];
@@ -39,47 +42,63 @@ void mjd_screen_pairs(long m, int horizon, int n_d, const double *x, const long 
      b = n'(X_i,k + X_j,k) / 2 + D_s / 2,
    and keep[p]: whether some move within reach[i] of i's path can enter the plane or the
    collision term at some step (distributed.py, _can_matter). The kept pairs' rows are written
-   one after the other from rows[0] (pair order kept); returns how many were kept, so memory
-   is touched only for them. */
+   one after the other from rows[0] (pair order kept; rows has room for all m); returns how
+   many were kept. On several threads each takes a contiguous share of the pairs, writes its
+   kept rows from its share's first row, and the shares are closed up after: the same rows. */
 long mjd_pair_rows(long m, int horizon, int n_d, const double *x, const long *at,
                    const long *theirs, const double *shift, const double *left,
                    const signed char *closes, double right_hand, double half_d_s, double d_eff,
-                   const double *reach, double *rows, unsigned char *keep) {
+                   const double *reach, double *rows, unsigned char *keep, int threads) {
   const double half_rh = 0.5 * right_hand;
-  long kept = 0;
-  for (long p = 0; p < m; p++) {
-    const long i = at[p], j = theirs[p];
-    const double *a = x + 3 * (size_t)horizon * i, *b = x + 3 * (size_t)horizon * j;
-    double bias[3] = {0.0, 0.0, 0.0};
-    const int tilt = right_hand > 0.0;
-    if (tilt)
-      for (int c = 0; c < 3; c++)
-        bias[c] = half_rh * (left[3 * j + c] - left[3 * i + c]) * (closes[p] < 0 ? 1.0 : 0.0);
-    int matters = 0;
-    for (int k = 0; k < n_d; k++) {
-      const double *xi = a + 3 * k, *xj = b + 3 * k;
-      double *row = rows + 7 * ((size_t)n_d * kept + k); /* overwritten unless kept */
-      double rel[3], n[3];
-      for (int c = 0; c < 3; c++) {
-        rel[c] = xi[c] - xj[c];
-        if (tilt) rel[c] = rel[c] + bias[c];
+  const size_t stride = 7 * (size_t)n_d; /* numbers per pair */
+  if (threads < 1) threads = 1;
+  if (threads > 64) threads = 64;
+  long kept_by[64] = {0}, from[65];
+  for (int t = 0; t <= threads; t++) from[t] = m * t / threads;
+#pragma omp parallel for num_threads(threads) schedule(static, 1) if (threads > 1)
+  for (int t = 0; t < threads; t++) {
+    long kept = from[t];
+    for (long p = from[t]; p < from[t + 1]; p++) {
+      const long i = at[p], j = theirs[p];
+      const double *a = x + 3 * (size_t)horizon * i, *b = x + 3 * (size_t)horizon * j;
+      double bias[3] = {0.0, 0.0, 0.0};
+      const int tilt = right_hand > 0.0;
+      if (tilt)
+        for (int c = 0; c < 3; c++)
+          bias[c] = half_rh * (left[3 * j + c] - left[3 * i + c]) * (closes[p] < 0 ? 1.0 : 0.0);
+      int matters = 0;
+      for (int k = 0; k < n_d; k++) {
+        const double *xi = a + 3 * k, *xj = b + 3 * k;
+        double *out = rows + stride * kept + 7 * k; /* overwritten unless kept */
+        double rel[3], n[3];
+        for (int c = 0; c < 3; c++) {
+          rel[c] = xi[c] - xj[c];
+          if (tilt) rel[c] = rel[c] + bias[c];
+        }
+        const double norm = sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]);
+        for (int c = 0; c < 3; c++)
+          n[c] = norm > 1e-9 ? rel[c] / (norm > 1e-9 ? norm : 1e-9) : (c == 2 ? 1.0 : 0.0);
+        double plane_b = 0.0;
+        for (int c = 0; c < 3; c++) plane_b += n[c] * (0.5 * (xi[c] + xj[c]));
+        plane_b = plane_b + half_d_s;
+        for (int c = 0; c < 3; c++) out[c] = xj[c] + shift[3 * i + c];
+        for (int c = 0; c < 3; c++) out[3 + c] = n[c];
+        out[6] = plane_b;
+        const double c_plane = n[0] * xi[0] + n[1] * xi[1] + n[2] * xi[2] - plane_b;
+        const double dx = out[0] - xi[0], dy = out[1] - xi[1], dz = out[2] - xi[2];
+        const double dist = sqrt(dx * dx + dy * dy + dz * dz);
+        if (c_plane < reach[i] || dist < d_eff + reach[i]) matters = 1;
       }
-      const double norm = sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]);
-      for (int c = 0; c < 3; c++)
-        n[c] = norm > 1e-9 ? rel[c] / (norm > 1e-9 ? norm : 1e-9) : (c == 2 ? 1.0 : 0.0);
-      double plane_b = 0.0;
-      for (int c = 0; c < 3; c++) plane_b += n[c] * (0.5 * (xi[c] + xj[c]));
-      plane_b = plane_b + half_d_s;
-      for (int c = 0; c < 3; c++) row[c] = xj[c] + shift[3 * i + c];
-      for (int c = 0; c < 3; c++) row[3 + c] = n[c];
-      row[6] = plane_b;
-      const double c_plane = n[0] * xi[0] + n[1] * xi[1] + n[2] * xi[2] - plane_b;
-      const double dx = row[0] - xi[0], dy = row[1] - xi[1], dz = row[2] - xi[2];
-      const double dist = sqrt(dx * dx + dy * dy + dz * dz);
-      if (c_plane < reach[i] || dist < d_eff + reach[i]) matters = 1;
+      keep[p] = matters;
+      kept += matters;
     }
-    keep[p] = matters;
-    kept += matters;
+    kept_by[t] = kept - from[t];
+  }
+  long kept = kept_by[0];
+  for (int t = 1; t < threads; t++) {
+    if (kept != from[t])
+      memmove(rows + stride * kept, rows + stride * from[t], stride * kept_by[t] * sizeof(double));
+    kept += kept_by[t];
   }
   return kept;
 }
@@ -113,10 +132,13 @@ long mjd_neighbours(long n, const double *points, double radius, double r2, long
   long *cell = malloc((size_t)(3 * n + 1) * sizeof(long));
   mjd_cell_entry *sorted = malloc((size_t)(n + 1) * sizeof(mjd_cell_entry));
   long *found = malloc((size_t)(n + 1) * sizeof(long));
+  const long words = (n + 63) / 64;
+  unsigned long long *bits = calloc((size_t)words + 1, sizeof *bits); /* NULL: qsort only */
   if (!cell || !sorted || !found) {
     free(cell);
     free(sorted);
     free(found);
+    free(bits);
     return -1;
   }
   long lo[3] = {0, 0, 0}, extent[3] = {1, 1, 1};
@@ -161,7 +183,23 @@ long mjd_neighbours(long n, const double *points, double radius, double r2, long
             if (ex * ex + ey * ey + ez * ez <= r2) found[count++] = j;
           }
         }
-    qsort(found, (size_t)count, sizeof *found, by_value);
+    if (bits && words <= 2 * count + 64) { /* sorted through a bitmap: O(n / 64 + count) */
+      long first = n, last = -1;
+      for (long k = 0; k < count; k++) {
+        bits[found[k] >> 6] |= 1ULL << (found[k] & 63);
+        if (found[k] < first) first = found[k];
+        if (found[k] > last) last = found[k];
+      }
+      long k = 0;
+      for (long w = first >> 6; count && w <= last >> 6; w++) {
+        while (bits[w]) {
+          found[k++] = 64 * w + __builtin_ctzll(bits[w]);
+          bits[w] &= bits[w] - 1;
+        }
+      }
+    } else {
+      qsort(found, (size_t)count, sizeof *found, by_value);
+    }
     for (long k = 0; k < count; k++)
       if (total + k < capacity) indices[total + k] = found[k];
     total += count;
@@ -170,5 +208,6 @@ long mjd_neighbours(long n, const double *points, double radius, double r2, long
   free(cell);
   free(sorted);
   free(found);
+  free(bits);
   return total;
 }
