@@ -289,6 +289,18 @@ static void clip(const double *x, const double *lb, const double *ub, double *ou
   for (int i = 0; i < NU; i++) out[i] = x[i] < lb[i] ? lb[i] : (x[i] > ub[i] ? ub[i] : x[i]);
 }
 
+/* max_i |x_i - clip(x_i - g_i)|: the projected gradient's size, the stopping test's. */
+static double projected_gradient(const double *x, const double *g, const double *lb,
+                                 const double *ub) {
+  double proj = 0.0;
+  for (int i = 0; i < NU; i++) {
+    double t = x[i] - g[i];
+    t = t < lb[i] ? lb[i] : (t > ub[i] ? ub[i] : t);
+    proj = fmax(proj, fabs(x[i] - t));
+  }
+  return proj;
+}
+
 /* Backtracking (Armijo) along the projection arc; 1 and (xn, fn, gn, hn) on success. */
 static int line_search(mjd_work *wk, const double *x, double f, const double *g,
                        const double *dir, double min_step, double *xn, double *fn, double *gn,
@@ -389,13 +401,9 @@ static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
         for (int i = 0; i < NU; i++) g[i] += a * hinge[7 * j + 1 + i];
       }
     }
-    double proj = 0.0;
-    for (int i = 0; i < NU; i++) {
-      double t = x[i] - g[i];
-      t = t < lb[i] ? lb[i] : (t > ub[i] ? ub[i] : t);
-      proj = fmax(proj, fabs(x[i] - t));
+    const double proj = projected_gradient(x, g, lb, ub);
+    for (int i = 0; i < NU; i++)
       free_[i] = !((x[i] <= lb[i] && g[i] > 0) || (x[i] >= ub[i] && g[i] < 0));
-    }
     if (proj <= s->tol * fmax(1.0, f)) {
       ok = 1;
       break;
@@ -548,12 +556,8 @@ static int second_order(mjd_work *wk, double *x, int *iterations, double *cost) 
   double f = evaluate(wk, x, g, h, NULL);
   for (int it = 0; it < s->second_max_iter; it++) {
     (*iterations)++;
-    double proj = 0.0, diag = 0.0;
-    for (int i = 0; i < NU; i++) {
-      double t = x[i] - g[i];
-      t = t < lb[i] ? lb[i] : (t > ub[i] ? ub[i] : t);
-      proj = fmax(proj, fabs(x[i] - t));
-    }
+    const double proj = projected_gradient(x, g, lb, ub);
+    double diag = 0.0;
     if (proj <= s->tol * fmax(1.0, f)) {
       ok = 1;
       break;
@@ -617,12 +621,8 @@ static void solve_inner(mjd_work *wk, const double *guess, double *x, int *succe
   double f = evaluate(wk, x, g, h, NULL);
   while (it < s->max_iter) {
     it++;
-    double proj = 0.0, diag = 0.0;
-    for (int i = 0; i < NU; i++) {
-      double t = x[i] - g[i];
-      t = t < lb[i] ? lb[i] : (t > ub[i] ? ub[i] : t);
-      proj = fmax(proj, fabs(x[i] - t));
-    }
+    const double proj = projected_gradient(x, g, lb, ub);
+    double diag = 0.0;
     if (proj <= s->tol * fmax(1.0, f)) {
       ok = 1;
       break;
