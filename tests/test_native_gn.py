@@ -1,5 +1,7 @@
 """The compiled Gauss-Newton solver against the Python one, the CasADi formulation and IPOPT."""
 
+import itertools
+
 import numpy as np
 import pytest
 
@@ -133,11 +135,14 @@ def test_the_second_order_stage_finishes_what_the_finishing_stage_leaves_to_ipop
 def test_screening_the_neighbour_terms_keeps_the_arithmetic():
     """The solver evaluates only the neighbour terms that can be non-zero near where it listed
     them: on 300 problems of 12 neighbours each, with half-planes (rows as the team builds
-    them) and without, every result is the same bit for bit as with every term evaluated
-    (screen_radius 0), over several radii."""
+    them) and without, near the origin and 5 km from it, every result is the same bit for bit
+    as with every term evaluated (screen_radius 0), over several radii."""
     safe = presets.get("safe").mpc
-    for p, planes in ((box_problem_params("safe"), False), (safe, True)):
+    for p, far in itertools.product((box_problem_params("safe"), safe), (0.0, 5e3)):
+        planes = p is safe
         x0, goal, u_prev, lb, ub, others = batch(p, 12, 300, seed=31)
+        x0, goal = x0 + [far, 0, 0, 0, 0, 0], goal + [far, 0, 0]
+        others = [o + [far, 0, 0] for o in others]
         if planes:
             own = formulation.predict_positions(x0, u_prev, p)
             others = [

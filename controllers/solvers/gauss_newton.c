@@ -105,9 +105,10 @@ static void add_term(double r, const double *c, const double *dp_k, int rows, do
     for (int i = 0; i < 3; i++) gx_k[i] += r * c[i];
 }
 
-/* Far from a term's kink: the slack of a collision or plane term at the reference point beyond
-   which it stays zero while every predicted position stays within screen_radius of its own
-   there (the rounding of the term's value is far below it). */
+/* Far from a term's kink: beyond screen_radius, the slack of a collision or plane term at the
+   reference point by which it stays zero while every predicted position stays within
+   screen_radius of its own there, relative to the coordinates' size (the rounding of the
+   term's value, about 1e-16 of them, is far below it). */
 #define SCREEN_MARGIN 1e-9
 
 /* The collision term (and with half-planes the plane term) of neighbour j at step k into f, g,
@@ -135,8 +136,9 @@ static double pair_terms(mjd_work *wk, int j, int k, double f, double *g, double
       add_term(r, c, dp, rows, g, h, t, gx ? gx + 3 * k : NULL);
     }
   }
+  const double margin = far ? SCREEN_MARGIN * (1.0 + fabs(pk[0]) + fabs(pk[1]) + fabs(pk[2])) : 0.0;
   if (far) {
-    const double clear = s->d_eff + s->screen_radius + SCREEN_MARGIN;
+    const double clear = s->d_eff + s->screen_radius + margin;
     *far = d2 >= clear * clear;
   }
   if (s->half_plane) { /* the plane o[3..6] */
@@ -149,7 +151,7 @@ static double pair_terms(mjd_work *wk, int j, int k, double f, double *g, double
     }
     if (far && *far) { /* n'X - b - mu >= |n| screen_radius: held wherever X is that near */
       const double v = o[3] * pk[0] + o[4] * pk[1] + o[5] * pk[2] - o[6] - a->mu[j * s->n_d + k];
-      *far = v >= sqrt(o[3] * o[3] + o[4] * o[4] + o[5] * o[5]) * s->screen_radius + SCREEN_MARGIN;
+      *far = v >= sqrt(o[3] * o[3] + o[4] * o[4] + o[5] * o[5]) * s->screen_radius + margin;
     }
   }
   return f;
