@@ -465,7 +465,9 @@ class DistributedMPC:
             near: each agent's neighbours.
 
         Returns:
-            Every agent's rows, packed agent after agent, and (n,) the yaw-rate weights w_R,i.
+            Every agent's rows, packed agent after agent (with half-planes a view of the team's
+            buffer, overwritten by the next iteration's views: copy what must outlive it), and
+            (n,) the yaw-rate weights w_R,i.
         """
         p, n = self.params, len(self.agents)
         nd = p.N_D

@@ -283,7 +283,8 @@ def pair_rows(
     shift = np.ascontiguousarray(shift, dtype=float)
     reach = np.ascontiguousarray(reach, dtype=float)
     m = len(at)
-    if out is None or len(out) < m or out.shape[1:] != (nd, 7) or not out.flags.c_contiguous:
+    fits = out is not None and len(out) >= m and out.shape[1:] == (nd, 7)
+    if not (fits and out.dtype == np.float64 and out.flags.c_contiguous and out.flags.writeable):
         out = np.empty((m, nd, 7))
     rows, keep = out, np.empty(m, dtype=np.uint8)
     kept = screen_library().mjd_pair_rows(

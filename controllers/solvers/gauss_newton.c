@@ -570,17 +570,21 @@ static int second_order(mjd_work *wk, double *x, int *iterations, double *cost) 
     for (int i = 0; i < NU * NU; i++) s2[i] += h[i];
     for (int i = 0; i < NU; i++) diag = fmax(diag, fabs(s2[i * NU + i]));
     const double first = s->regularisation * fmax(1.0, diag), top = 1e3 * fmax(1.0, diag);
-    int factored = 0;
+    int factored = 0, tries = 0;
     for (double shift = first; shift <= top && !factored; shift *= 100.0) {
       memcpy(hs, s2, sizeof hs);
       for (int i = 0; i < NU; i++) hs[i * NU + i] += shift;
       factored = box_step(hs, g, x, lb, ub, dir);
+      tries++;
     }
     if (!factored) break;
+    /* The rounding exits below hold only for the Newton step itself: a step shortened by a
+       larger shift promises little without the point being stationary. */
+    const int newton = tries == 1;
     double promised = 0.0;
     for (int i = 0; i < NU; i++) promised -= g[i] * dir[i];
     if (promised <= s->ftol * fmax(1.0, f)) { /* nothing left to gain: rounding */
-      ok = 1;
+      ok = newton;
       break;
     }
     int found = 0;
@@ -594,7 +598,7 @@ static int second_order(mjd_work *wk, double *x, int *iterations, double *cost) 
       found = fn < f && fn <= f + 2.0 * s->armijo * slope;
     }
     if (!found) { /* converged where the step promises less than the cost's rounding shows */
-      ok = promised <= 16.0 * DBL_EPSILON * fmax(1.0, f);
+      ok = newton && promised <= 16.0 * DBL_EPSILON * fmax(1.0, f);
       break;
     }
     double moved = 0.0;
@@ -796,21 +800,27 @@ int mjd_solve(int n, const mjd_settings *s, const double *x0, const double *goal
 #pragma omp parallel num_threads(threads) if (threads > 1 && n > 1)
   {
     mjd_work wk;
-    if (!work_init(&wk, s)) {
+    const int ready = work_init(&wk, s);
+    if (!ready) {
 #pragma omp atomic write
       failed = 1;
-    } else {
+    }
+    /* Every thread of the team reaches the loop (OpenMP's rule for a shared loop); one
+       without its work space solves nothing, and the call fails. */
 #pragma omp for schedule(dynamic, 1)
-      for (int i = 0; i < n; i++) {
-        const double t0 = now_s();
-        mjd_agent a = {x0 + NU * i, goal + 3 * i, u_prev + NU * i, lb + NU * i, ub + NU * i,
-                       others + ROW * (size_t)s->n_d * offsets[i], offsets[i + 1] - offsets[i],
-                       NULL, sqrt_wr[i]};
-        wk.a = &a;
-        solve_one(&wk, &a, guess + NU * i, x + NU * i, success + i, iterations + i, cost + i,
-                  violation + i);
-        time_s[i] = now_s() - t0;
+    for (int i = 0; i < n; i++) {
+      if (!ready) {
+        success[i] = 0;
+        continue;
       }
+      const double t0 = now_s();
+      mjd_agent a = {x0 + NU * i, goal + 3 * i, u_prev + NU * i, lb + NU * i, ub + NU * i,
+                     others + ROW * (size_t)s->n_d * offsets[i], offsets[i + 1] - offsets[i],
+                     NULL, sqrt_wr[i]};
+      wk.a = &a;
+      solve_one(&wk, &a, guess + NU * i, x + NU * i, success + i, iterations + i, cost + i,
+                violation + i);
+      time_s[i] = now_s() - t0;
     }
     work_free(&wk);
   }

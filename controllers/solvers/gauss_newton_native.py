@@ -36,11 +36,12 @@ from controllers.solvers.nlp import SolveOutcome, Solver
 
 FINISH_MAX_ITER = 100
 """Iterations of the C-only finishing stage (semismooth Gauss-Newton, ``gauss_newton.c``)
-where Gauss-Newton stops unconverged; 0 leaves those solves to IPOPT, as the Python path."""
+where Gauss-Newton stops unconverged; 0 leaves those solves to the second-order stage (and
+with SECOND_MAX_ITER 0 too, to IPOPT, as the Python path)."""
 SECOND_MAX_ITER = 30
 """Iterations of the C-only second-order stage (Newton steps with the prediction's second
-derivatives, ``gauss_newton.c``) where the finishing stage stops unconverged; 0 leaves those
-solves to IPOPT."""
+derivatives, ``gauss_newton.c``) where Gauss-Newton and the finishing stage stop
+unconverged; 0 leaves those solves to IPOPT."""
 SCREEN_RADIUS = 0.2
 """[m] A solve lists the neighbour terms that can be non-zero while its predicted positions stay
 within this distance of where it listed them, and evaluates only those until they move
@@ -238,8 +239,8 @@ class NativeGaussNewton:
     Args:
         params: the agents' MPC parameters (N_c must be 1).
         threads: worker threads (default: the cores this process may use).
-        finish_max_iter: iterations of the finishing stage (default FINISH_MAX_ITER; 0: none,
-            exactly the Python solver's algorithm).
+        finish_max_iter: iterations of the finishing stage (default FINISH_MAX_ITER; 0: none;
+            with ``second_max_iter`` 0 too, exactly the Python solver's algorithm).
         second_max_iter: iterations of the second-order stage (default SECOND_MAX_ITER; 0:
             none, the solves the finishing stage leaves go to IPOPT).
         screen_radius: how far [m] the predicted positions may move before the neighbour
