@@ -128,11 +128,11 @@ def _neighbour_arrays(points: np.ndarray, radius: float) -> tuple[np.ndarray, np
         indices = np.empty(max(1, _capacity[0]), dtype=np.int_)
         total = lib.mjd_neighbours(
             n,
-            native.pointer(points),
+            native.address(points),
             float(radius),
             float(radius) * float(radius),
-            native.pointer(offsets, ctypes.c_long),
-            native.pointer(indices, ctypes.c_long),
+            native.address(offsets),
+            native.address(indices),
             len(indices),
         )
         if total < 0:
@@ -183,19 +183,19 @@ def _screen_or_none() -> ctypes.CDLL | None:
 def screen_library() -> ctypes.CDLL:
     """The compiled pair screen (built once, cached; raises ``native.CompilerError``)."""
     lib = native.load("mjdmpc_pair_screen", _SCREEN_SOURCE.read_text())
-    dp, lp = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_long)
-    bp = ctypes.POINTER(ctypes.c_byte)
-    lib.mjd_screen_pairs.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, dp, lp, lp]
-    lib.mjd_screen_pairs.argtypes += [ctypes.c_double, dp, bp, ctypes.POINTER(ctypes.c_ubyte)]
-    lib.mjd_screen_pairs.argtypes += [ctypes.c_int]
+    vp, d = ctypes.c_void_p, ctypes.c_double  # arrays as native.address; their types below
+    # (n, x: double, mine/theirs: long, band: double, radius: double, change: signed char,
+    # near: unsigned char)
+    lib.mjd_screen_pairs.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, vp, vp, vp]
+    lib.mjd_screen_pairs.argtypes += [d, vp, vp, vp, ctypes.c_int]
     lib.mjd_screen_pairs.restype = None
-    cp, ub = ctypes.POINTER(ctypes.c_byte), ctypes.POINTER(ctypes.c_ubyte)
-    lib.mjd_pair_rows.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, dp, lp, lp, dp, dp]
-    lib.mjd_pair_rows.argtypes += [cp, ctypes.c_double, ctypes.c_double, ctypes.c_double, dp]
-    lib.mjd_pair_rows.argtypes += [dp, ub, ctypes.c_int]
+    # (x: double, at/theirs: long, shift/left: double, closes: signed char, three doubles,
+    # reach/rows: double, keep: unsigned char)
+    lib.mjd_pair_rows.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, vp, vp, vp, vp, vp]
+    lib.mjd_pair_rows.argtypes += [vp, d, d, d, vp, vp, vp, ctypes.c_int]
     lib.mjd_pair_rows.restype = ctypes.c_long
-    lib.mjd_neighbours.argtypes = [ctypes.c_long, dp, ctypes.c_double, ctypes.c_double, lp, lp]
-    lib.mjd_neighbours.argtypes += [ctypes.c_long]
+    # (points: double, radius and its square, offsets/indices: long)
+    lib.mjd_neighbours.argtypes = [ctypes.c_long, vp, d, d, vp, vp, ctypes.c_long]
     lib.mjd_neighbours.restype = ctypes.c_long
     return lib
 
@@ -230,13 +230,13 @@ def screen_pairs(
         m,
         shared.shape[1],
         params.N_D,
-        native.pointer(shared),
-        native.pointer(mine, ctypes.c_long),
-        native.pointer(theirs, ctypes.c_long),
+        native.address(shared),
+        native.address(mine),
+        native.address(theirs),
         band,
-        native.pointer(radius),
-        native.pointer(change, ctypes.c_byte),
-        native.pointer(near, ctypes.c_ubyte),
+        native.address(radius),
+        native.address(change),
+        native.address(near),
         _pair_threads(m, SCREEN_WORK),
     )
     return change, near.view(bool)
@@ -291,18 +291,18 @@ def pair_rows(
         m,
         shared.shape[1],
         nd,
-        native.pointer(shared),
-        native.pointer(at, ctypes.c_long),
-        native.pointer(theirs, ctypes.c_long),
-        native.pointer(shift),
-        native.pointer(left),
-        native.pointer(change, ctypes.c_byte),
+        native.address(shared),
+        native.address(at),
+        native.address(theirs),
+        native.address(shift),
+        native.address(left),
+        native.address(change),
         params.right_hand,
         0.5 * safe_parameters.separation_distance(params),
         params.D_eff,
-        native.pointer(reach),
-        native.pointer(rows),
-        native.pointer(keep, ctypes.c_ubyte),
+        native.address(reach),
+        native.address(rows),
+        native.address(keep),
         _pair_threads(m),
     )
     return rows[:kept], keep.view(bool)

@@ -178,17 +178,21 @@ def _library(T_c: float, horizon: int) -> ctypes.CDLL:
         generator="mjd_pred",
         preamble="#define _POSIX_C_SOURCE 199309L /* clock_gettime */\n",
     )
-    dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
-    lib.mjd_solve.argtypes = [ctypes.c_int, ctypes.POINTER(_Settings)] + [dp] * 7 + [ip, dp]
-    lib.mjd_solve.argtypes += [dp, ip, ip, dp, dp, dp, ctypes.c_int]
+    vp = ctypes.c_void_p  # arrays, passed as native.address: doubles, but int for 3 of them
+    lib.mjd_solve.argtypes = [ctypes.c_int, ctypes.POINTER(_Settings)] + [vp] * 9
+    lib.mjd_solve.argtypes += [vp] * 6 + [ctypes.c_int]
     lib.mjd_solve.restype = ctypes.c_int
-    lib.mjd_predict.argtypes = [ctypes.c_int, ctypes.c_int, dp, dp, dp]
+    lib.mjd_predict.argtypes = [ctypes.c_int, ctypes.c_int, vp, vp, vp]
     lib.mjd_predict.restype = ctypes.c_int
     return lib
 
 
 def _c_array(a, shape: tuple[int, ...]) -> np.ndarray:
-    return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=float), shape))
+    """``a`` as a C-contiguous float array of ``shape`` (broadcast where it is smaller)."""
+    a = np.asarray(a, dtype=float)
+    if a.shape == shape and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(np.broadcast_to(a, shape))
 
 
 def others_running() -> int | None:
@@ -358,21 +362,21 @@ class NativeGaussNewton:
         rc = self._lib.mjd_solve(
             n,
             ctypes.byref(self._settings),
-            native.pointer(x0),
-            native.pointer(goal),
-            native.pointer(u_prev),
-            native.pointer(lb),
-            native.pointer(ub),
-            native.pointer(guess),
-            native.pointer(sqrt_wr),
-            native.pointer(offsets, ctypes.c_int),
-            native.pointer(others),
-            native.pointer(x),
-            native.pointer(success, ctypes.c_int),
-            native.pointer(iterations, ctypes.c_int),
-            native.pointer(cost),
-            native.pointer(violation),
-            native.pointer(time_s),
+            native.address(x0),
+            native.address(goal),
+            native.address(u_prev),
+            native.address(lb),
+            native.address(ub),
+            native.address(guess),
+            native.address(sqrt_wr),
+            native.address(offsets),
+            native.address(others),
+            native.address(x),
+            native.address(success),
+            native.address(iterations),
+            native.address(cost),
+            native.address(violation),
+            native.address(time_s),
             threads,
         )
         if rc != 0:
@@ -403,7 +407,7 @@ class NativeGaussNewton:
         x0, u = _c_array(x0, (n, 6)), _c_array(u, (n, 6))
         out = np.empty((n, h, 3))
         if (
-            self._lib.mjd_predict(n, h, native.pointer(x0), native.pointer(u), native.pointer(out))
+            self._lib.mjd_predict(n, h, native.address(x0), native.address(u), native.address(out))
             != 0
         ):
             raise MemoryError(f"the native prediction ran out of memory for {n} agents")

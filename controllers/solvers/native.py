@@ -84,6 +84,13 @@ def pointer(array, kind=ctypes.c_double):
     return array.ctypes.data_as(ctypes.POINTER(kind))
 
 
+def address(array) -> int:
+    """The address of a contiguous numpy array's data, for an argument declared
+    ``ctypes.c_void_p`` (the array must outlive the call, and have the C side's type). Half the
+    cost of :func:`pointer`: the calls made every Jacobi iteration take it."""
+    return array.ctypes.data
+
+
 def load(name: str, source: str) -> ctypes.CDLL:
     """The shared library built from the C ``source`` (compiled once, then cached).
 
