@@ -18,6 +18,7 @@ import time
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync, ActionError
@@ -34,6 +35,9 @@ from tests import px4_fixtures
 
 CLIMB_M_S = 1.0
 """Commanded climb rate (m/s): NED down = -1."""
+
+CLIMB_SAMPLES = 31
+"""Positions read 0.1 s apart to measure the climb rate by a least-squares line (3 s)."""
 
 PX4_CLIMB_TOLERANCE_M_S = 0.15
 """The same for the real PX4, whose SIH on this shared machine measured 0.91-1.0 m/s."""
@@ -131,13 +135,15 @@ async def _fly(url: str, settle_s: float = 1.0, body_settle_s: float = 2.0) -> d
         await _until(lambda: _eq(telemetry.flight_mode(), FlightMode.OFFBOARD), 3.0, "OFFBOARD")
         await asyncio.sleep(settle_s)  # the velocity loop settles (PX4: spool-up, takeoff)
         samples = []
-        for _ in range(16):
+        for _ in range(CLIMB_SAMPLES):
             pv = await telemetry.position_velocity_ned()
             samples.append((time.monotonic(), pv.position.down_m, pv.velocity.down_m_s))
             await asyncio.sleep(0.1)
-        (t0, z0, _), (t1, z1, _) = samples[0], samples[-1]
-        climb = -(z1 - z0) / (t1 - t0)  # over wall-clock time
-        climb_reported = -sum(v for _, _, v in samples) / len(samples)  # the vehicle's own
+        t, z, vz = (np.array(c) for c in zip(*samples, strict=True))
+        # the slope of a line through every sample, over wall-clock time: a position that
+        # arrives late at either end (telemetry on a busy machine) moves it little
+        climb = -float(np.polyfit(t - t[0], z, 1)[0])
+        climb_reported = -float(vz.mean())  # the vehicle's own
         mode_in_offboard = await telemetry.flight_mode()
         in_air = await telemetry.landed_state()
 
