@@ -63,6 +63,9 @@ def main() -> None:
     ap.add_argument("--every", type=int, default=25)
     ap.add_argument("--rounds", type=int, default=5)
     args = ap.parse_args()
+    for flag in ("steps", "every", "rounds"):
+        if getattr(args, flag) < 1:
+            ap.error(f"--{flag} must be at least 1, got {getattr(args, flag)}")
     batches, params = capture(args.scenario, args.steps, args.every)
     if not batches:
         raise SystemExit(f"no batch kept: fly more than {args.steps} steps or keep more often")

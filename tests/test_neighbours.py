@@ -191,6 +191,29 @@ def test_the_pair_screen_and_rows_are_the_same_on_any_threads(threads, monkeypat
         assert a.shape == b.shape and np.array_equal(a, b)
 
 
+def test_pair_rows_write_only_into_a_buffer_that_fits():
+    """A buffer too short, of another dtype or read-only is left as it is and the rows come in
+    a fresh array, the same rows as without a buffer."""
+    p = presets.get("safe").mpc
+    rng = np.random.default_rng(11)
+    shared, shift = random_team(rng, 20, p)
+    mine, theirs = all_pairs(20)
+    change = formulation.distance_change(shared[mine, : p.N_D], shared[theirs, : p.N_D], p)
+    reach = rng.uniform(0.5, 4, 20)
+    expected, keep = neighbours.pair_rows(shared, mine, theirs, change, shift, reach, p)
+    frozen = np.zeros((len(mine), p.N_D, 7))
+    frozen.flags.writeable = False
+    for out in (
+        np.zeros((len(mine) - 1, p.N_D, 7)),
+        np.zeros((len(mine), p.N_D, 7), dtype=np.float32),
+        frozen,
+    ):
+        before = out.copy()
+        rows, k = neighbours.pair_rows(shared, mine, theirs, change, shift, reach, p, out)
+        assert np.array_equal(rows, expected) and np.array_equal(k, keep)
+        assert np.array_equal(out, before) and not np.shares_memory(rows, out)
+
+
 @pytest.mark.parametrize("right_hand", [0.0, 0.2])
 def test_the_compiled_pair_rows_are_the_formulations_planes_bit_for_bit(right_hand):
     """Rows: the neighbour's positions with the agent's shift, then formulation.pair_planes,

@@ -72,8 +72,9 @@ class SafeMPCParameters(MPCParameters):
     look-ahead step. The model's Euler rates are singular at +-90 deg, and in a dense crowd the
     tracking term can tilt a UAV there (the body-velocity box lets a tilted UAV climb faster):
     swap-500 peaks at 1.27 rad, swap-1000 reached 1.5704 rad without the guard. Over the
-    look-ahead H = 8 steps the guard is seen 1.6 s ahead, where braking the pitch rate from
-    omega_max at domega_max per step takes 0.11 rad (docs/safety.md, "The pitch guard")."""
+    look-ahead H = 8 steps the guard is seen 1.6 s ahead: braking a pitch rate of sqrt(2)
+    omega_max at sqrt(2) domega_max a step takes 0.16 rad, and the look-ahead sees 0.17 rad
+    (docs/safety.md, "The pitch guard")."""
     w_theta: float = 1e6
     """Weight on max(0, |theta_k| - theta_max)^2 [1/rad^2]: a wall, not a preference (0.01 rad
     over costs 100 a step, what 3.2 m of tracking error costs at w_x = 10)."""

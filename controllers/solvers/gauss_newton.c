@@ -552,7 +552,7 @@ static int box_step(const double *h, const double *g, const double *x, const dou
 static int second_order(mjd_work *wk, double *x, int *iterations, double *cost) {
   const mjd_settings *s = wk->s;
   const double *lb = wk->a->lb, *ub = wk->a->ub;
-  double g[NU], h[NU * NU], hs[NU * NU], s2[NU * NU], dir[NU], xn[NU], trial[NU];
+  double g[NU], h[NU * NU], hs[NU * NU], s2[NU * NU], dir[NU], xn[NU], gn[NU], hn[NU * NU];
   int ok = 0;
   wk->gx = wk->gbuf;
   double f = evaluate(wk, x, g, h, NULL);
@@ -587,17 +587,9 @@ static int second_order(mjd_work *wk, double *x, int *iterations, double *cost) 
       ok = newton;
       break;
     }
-    int found = 0;
-    double fn = f;
-    for (double step = 1.0; step >= s->cauchy_min_step && !found; step *= 0.5) {
-      for (int i = 0; i < NU; i++) trial[i] = x[i] + step * dir[i];
-      clip(trial, lb, ub, xn);
-      fn = evaluate(wk, xn, NULL, NULL, NULL);
-      double slope = 0.0;
-      for (int i = 0; i < NU; i++) slope += g[i] * (xn[i] - x[i]);
-      found = fn < f && fn <= f + 2.0 * s->armijo * slope;
-    }
-    if (!found) { /* converged where the step promises less than the cost's rounding shows */
+    double fn;
+    if (!line_search(wk, x, f, g, dir, s->cauchy_min_step, xn, &fn, gn, hn)) {
+      /* converged where the step promises less than the cost's rounding shows */
       ok = newton && promised <= 16.0 * DBL_EPSILON * fmax(1.0, f);
       break;
     }
@@ -605,7 +597,9 @@ static int second_order(mjd_work *wk, double *x, int *iterations, double *cost) 
     for (int i = 0; i < NU; i++) moved = fmax(moved, fabs(xn[i] - x[i]));
     const double decrease = f - fn;
     memcpy(x, xn, sizeof xn);
-    f = evaluate(wk, x, g, h, NULL);
+    memcpy(g, gn, sizeof gn);
+    memcpy(h, hn, sizeof hn);
+    f = fn;
     if (moved <= s->tol || decrease <= s->ftol * fmax(1.0, f)) {
       ok = 1;
       break;
