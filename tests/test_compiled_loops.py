@@ -92,3 +92,52 @@ def test_the_compiled_command_is_the_numpy_command_bit_for_bit(n):
         np.testing.assert_array_equal(command.v_cmd, v_cmd.T)
         np.testing.assert_array_equal(command.psi_dot, psi_dot)
         np.testing.assert_array_equal(angles[:2], plant._virtual.T)
+
+
+@pytest.mark.parametrize("n", [1, 5, 20])
+def test_the_compiled_force_turn_and_bounds_check_equal_numpy(n):
+    """turn_forces writes actuation.world_force bit for bit; within_bounds answers as the
+    fleet's numpy test (speeds, positions, tilt), also at a bound exactly and on a NaN."""
+    from mjdmpc.sim.actuation import world_force
+
+    rng = np.random.default_rng(n)
+    qpos, qvel, qfrc = np.zeros((n, 7)), np.zeros((n, 6)), np.zeros((n, 6))
+    xmat, body = np.zeros((n, 3, 3)), np.zeros((n, 6))
+    v_max, w_max, p_max, tilt_max = 20.0, 30.0, 1000.0, 1.3
+    bounds = np.array([v_max**2, w_max**2, p_max, np.cos(tilt_max)])
+    checks = compiled_loops.CompiledFleetChecks(qpos, qvel, qfrc, xmat, body, bounds)
+
+    def numpy_within() -> bool:
+        sq = qvel * qvel
+        within = np.add.reduce(sq.reshape(-1, 2, 3), axis=2) <= bounds[:2]
+        return bool(
+            np.logical_and.reduce(within, axis=None)
+            and np.maximum.reduce(np.abs(qpos[:, :3]), axis=None) <= p_max
+            and np.minimum.reduce(xmat[:, 2, 2]) >= bounds[3]
+        )
+
+    answers = set()
+    for trial in range(200):
+        xmat[:] = kinematics.rotation_matrix(*rng.uniform(-0.8, 0.8, (3, n)))
+        body[:] = rng.normal(0.0, 5.0, (n, 6))
+        qfrc[:, 3:] = body[:, 3:]
+        checks.turn_forces()
+        np.testing.assert_array_equal(qfrc[:, :3], world_force(xmat, body[:, :3]))
+        np.testing.assert_array_equal(qfrc[:, 3:], body[:, 3:])  # the torques untouched
+        qpos[:, :3] = rng.uniform(-900.0, 900.0, (n, 3))
+        qvel[:] = rng.normal(0.0, 7.0, (n, 6))
+        i = rng.integers(n)
+        kind = trial % 6
+        if kind == 1:
+            qpos[i, rng.integers(3)] = rng.choice([p_max, -p_max, p_max * (1 + 1e-15), np.nan])
+        elif kind == 2:
+            qvel[i, :3] = [v_max, 0.0, 0.0] if trial % 12 < 6 else [np.nan, 0.0, 0.0]
+        elif kind == 3:
+            qvel[i, 3:] = [0.0, 0.0, w_max * rng.choice([1.0, 1.0 + 1e-15])]
+        elif kind == 4:
+            xmat[i, 2, 2] = rng.choice([bounds[3], np.nextafter(bounds[3], 0.0), np.nan])
+        elif kind == 5:
+            qvel[i, 4] = np.inf
+        assert checks.within_bounds() == numpy_within()
+        answers.add(checks.within_bounds())
+    assert answers == {False, True}

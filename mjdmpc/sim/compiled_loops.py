@@ -179,6 +179,42 @@ int stage_allocate(int n, int k, const double *A, const double *torque, const do
         }
     return fits;
 }
+
+/* The physics step's applied force (actuation.world_force): each vehicle's body force turned
+   to the world by its attitude, summed left to right as numpy's add.reduce sums it.
+   xmat (n, 3, 3); body (n, 6) [force, torque]; qfrc (n, 6): its force part written */
+void turn_forces(int n, const double *xmat, const double *body, double *qfrc) {
+    for (int i = 0; i < n; i++) {
+        const double *R = xmat + 9 * i, *f = body + 6 * i;
+        for (int r = 0; r < 3; r++) {
+            double s = R[3 * r] * f[0];
+            s += R[3 * r + 1] * f[1];
+            s += R[3 * r + 2] * f[2];
+            qfrc[6 * i + r] = s;
+        }
+    }
+}
+
+/* 1 where every vehicle is within the bounds B = [v_max^2, omega_max^2, p_max, cos(tilt_max)]:
+   speed^2 and angular speed^2 (summed left to right), each |position| coordinate, the tilt's
+   R_22; a NaN fails every test, as it fails numpy's comparisons.
+   qpos (n, 7) position then quaternion; xmat (n, 3, 3); qvel (n, 6) linear then angular */
+int within_bounds(int n, const double *qpos, const double *xmat, const double *qvel,
+                  const double *B) {
+    for (int i = 0; i < n; i++) {
+        const double *p = qpos + 7 * i, *w = qvel + 6 * i;
+        for (int h = 0; h < 2; h++) {
+            double s = w[3 * h] * w[3 * h];
+            s += w[3 * h + 1] * w[3 * h + 1];
+            s += w[3 * h + 2] * w[3 * h + 2];
+            if (!(s <= B[h])) return 0;
+        }
+        for (int c = 0; c < 3; c++)
+            if (!(fabs(p[c]) <= B[2])) return 0;
+        if (!(xmat[9 * i + 8] >= B[3])) return 0;
+    }
+    return 1;
+}
 """
 
 
@@ -192,6 +228,8 @@ def _library() -> ctypes.CDLL:
         "stage_rates": ([i] + [p] * 4, None),
         "stage_torque": ([i] + [p] * 6, None),
         "stage_allocate": ([i, i] + [p] * 5, ctypes.c_int),
+        "turn_forces": ([i] + [p] * 3, None),
+        "within_bounds": ([i] + [p] * 4, ctypes.c_int),
     }
     for name, (args, result) in signatures.items():
         getattr(lib, name).argtypes = args
@@ -300,6 +338,54 @@ class CompiledLoops:
             accel_limited=self._limited != 0.0,
             allocation=allocation,
         )
+
+
+class CompiledFleetChecks:
+    """The plant's per-step force turn and per-period bounds check, in C, on MuJoCo's buffers.
+
+    Both read and write the fleet's views of ``data`` (bound once; the views must outlive
+    this): :meth:`turn_forces` is :func:`mjdmpc.sim.actuation.world_force` into
+    ``qfrc_applied``, bit for bit; :meth:`within_bounds` is the test of the fleet's stability
+    check (speeds, positions, tilt; NaN fails), without MuJoCo's warnings.
+
+    Args:
+        qpos: ``qpos`` as (n, 7); qvel: ``qvel`` as (n, 6); qfrc: ``qfrc_applied`` as (n, 6);
+            xmat: the root bodies' ``xmat`` as (n, 3, 3) (views, C-contiguous).
+        body: The body wrenches [force, torque] the turn reads, (n, 6) (N, N m).
+        bounds: [v_max^2, omega_max^2, p_max, cos(tilt_max)] (m^2/s^2, rad^2/s^2, m, -).
+
+    Raises:
+        controllers.solvers.native.CompilerError: no C compiler, or the build failed.
+    """
+
+    def __init__(
+        self,
+        qpos: np.ndarray,
+        qvel: np.ndarray,
+        qfrc: np.ndarray,
+        xmat: np.ndarray,
+        body: np.ndarray,
+        bounds: np.ndarray,
+    ) -> None:
+        lib, n = _library(), len(qpos)
+        for name, array, shape in (
+            ("qpos", qpos, (n, 7)),
+            ("qvel", qvel, (n, 6)),
+            ("qfrc", qfrc, (n, 6)),
+            ("xmat", xmat, (n, 3, 3)),
+            ("body", body, (n, 6)),
+            ("bounds", bounds, (4,)),
+        ):
+            if array.shape != shape or array.dtype != float or not array.flags.c_contiguous:
+                raise ValueError(f"{name} must be a C-contiguous float array {shape}")
+        self._keep = (qpos, qvel, qfrc, xmat, body, bounds)
+        self.turn_forces = functools.partial(lib.turn_forces, n, *_pointers(xmat, body, qfrc))
+        """Write each body force turned to the world into ``qfrc``'s force columns."""
+        self._within = functools.partial(lib.within_bounds, n, *_pointers(qpos, xmat, qvel, bounds))
+
+    def within_bounds(self) -> bool:
+        """Whether every vehicle's speed, angular speed, position and tilt are within bounds."""
+        return self._within() != 0
 
 
 def _pointers(*arrays: np.ndarray) -> tuple[int, ...]:

@@ -244,6 +244,18 @@ class MujocoVehicles:
         self._turned = np.empty((self.n, 3, 3))
         b = self.bounds
         self._sq_bounds = np.array([b.v_max**2, b.omega_max**2])
+        self._checks = None  # the compiled force turn and bounds check, where they build
+        views = self._views
+        bound = all(getattr(views, f.name) is not None for f in dataclasses.fields(views))
+        if compiled and bound and compiled_loops.available():
+            self._checks = compiled_loops.CompiledFleetChecks(
+                views.qpos,
+                views.qvel,
+                views.qfrc,
+                views.xmat,
+                self._body,
+                np.array([*self._sq_bounds, b.p_max, self._cos_tilt_bound]),
+            )
         uav_of_root = np.full(m.nbody, -1)
         uav_of_root[roots] = np.arange(self.n)
         self._geom_uav = uav_of_root[m.body_rootid[m.geom_bodyid]]
@@ -448,13 +460,20 @@ class MujocoVehicles:
         m, d, qfrc, xmat = self.model, self.data, self._views.qfrc, self._views.xmat
         body = self._body
         if single is not None:
-            body = single.body_wrench()
+            body[:] = single.body_wrench()
         else:
             for g in self.groups:
                 body[g.uavs] = g.actuation.body_wrench()
         qfrc[:, 3:] = body[:, 3:]
-        force, turned, world = body[:, None, :3], self._turned, qfrc[:, :3]
         step1, step2 = mujoco.mj_step1, mujoco.mj_step2
+        if self._checks is not None:
+            turn = self._checks.turn_forces
+            for _ in range(self.rates.n_physics):
+                turn()
+                step2(m, d)
+                step1(m, d)
+            return
+        force, turned, world = body[:, None, :3], self._turned, qfrc[:, :3]
         for _ in range(self.rates.n_physics):
             np.multiply(xmat, force, out=turned)  # world_force's product, summed in place
             np.add.reduce(turned, axis=2, out=world)
@@ -487,17 +506,21 @@ class MujocoVehicles:
     def _check_stable(self, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> None:
         """Raise :class:`SimulationUnstableError` on a MuJoCo warning, NaN or a runaway."""
         b, warnings = self.bounds, self._warnings
+        if self._checks is not None:  # the same test on data's own arrays, in C
+            if self._checks.within_bounds() and not np.logical_or.reduce(warnings):
+                return
         sq = twist * twist
-        # [speed^2, angular speed^2] of each vehicle against their bounds; NaN compares False.
-        # (ufunc reductions: the array methods' Python wrappers cost more than these sums.)
-        within = np.add.reduce(sq.reshape(-1, 2, 3), axis=2) <= self._sq_bounds
-        if (
-            np.logical_and.reduce(within, axis=None)
-            and np.maximum.reduce(np.abs(p), axis=None) <= b.p_max
-            and np.minimum.reduce(R[:, 2, 2]) >= self._cos_tilt_bound
-            and not np.logical_or.reduce(warnings)
-        ):
-            return
+        if self._checks is None:
+            # [speed^2, angular speed^2] of each vehicle against their bounds; NaN compares
+            # False. (ufunc reductions: the array methods' wrappers cost more than the sums.)
+            within = np.add.reduce(sq.reshape(-1, 2, 3), axis=2) <= self._sq_bounds
+            if (
+                np.logical_and.reduce(within, axis=None)
+                and np.maximum.reduce(np.abs(p), axis=None) <= b.p_max
+                and np.minimum.reduce(R[:, 2, 2]) >= self._cos_tilt_bound
+                and not np.logical_or.reduce(warnings)
+            ):
+                return
         v_sq, w_sq = sq[:, :3].sum(axis=1), sq[:, 3:].sum(axis=1)
         at = f"at t = {self.t:.3f} s"
         for kind in np.flatnonzero(warnings):
