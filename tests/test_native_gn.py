@@ -134,9 +134,10 @@ def test_the_second_order_stage_finishes_what_the_finishing_stage_leaves_to_ipop
 
 def test_screening_the_neighbour_terms_keeps_the_arithmetic():
     """The solver evaluates only the neighbour terms that can be non-zero near where it listed
-    them: on 300 problems of 12 neighbours each, with half-planes (rows as the team builds
-    them) and without, near the origin and 5 km from it, every result is the same bit for bit
-    as with every term evaluated (screen_radius 0), over several radii."""
+    them (two lists: within the radius, and within SCREEN_WIDE times it, kept through the
+    multiplier updates): on 300 problems of 12 neighbours each, with half-planes (rows as the
+    team builds them) and without, near the origin and 5 km from it, every result is the same
+    bit for bit as with every term evaluated (screen_radius 0), over several radii."""
     safe = presets.get("safe").mpc
     for p, far in itertools.product((box_problem_params("safe"), safe), (0.0, 5e3)):
         planes = p is safe

@@ -72,9 +72,11 @@ typedef struct {
   double *gbuf; /* (5 H,) the second-order stage's gx */
   /* The neighbour terms screened (assemble): the pairs (j N_D + k) that may be non-zero while
      every predicted position stays within screen_radius of ref (3 N_D,), the positions where
-     they were listed; n_cand < 0: no list (each solve_inner starts without). */
+     they were listed, and (wide) those that may be while they stay within SCREEN_WIDE times
+     that; n_cand < 0: no lists (each agent's solve starts without; the lists outlive the
+     multiplier updates, see solve_one). */
   double *ref;
-  int *cand, n_cand, cand_cap;
+  int *cand, *wide, n_cand, n_wide, cand_cap;
 } mjd_work;
 
 static double now_s(void) {
@@ -111,10 +113,16 @@ static void add_term(double r, const double *c, const double *dp_k, int rows, do
    term's value, about 1e-16 of them, is far below it). */
 #define SCREEN_MARGIN 1e-9
 
+/* The wide list's radius over screen_radius: a line search's trial moves the predictions
+   further than the accepted steps do, and is screened by the wide list there instead of
+   evaluating every term. */
+#define SCREEN_WIDE 5.0
+
 /* The collision term (and with half-planes the plane term) of neighbour j at step k into f, g,
    h (and with hinge non-NULL the finishing stage's 7 numbers at t), as assemble() describes;
-   returns f. With far non-NULL, *far says whether both terms are zero, and stay zero, wherever
-   each predicted position is within screen_radius of this one (SCREEN_MARGIN). */
+   returns f. With far non-NULL, *far says how far both terms are from being non-zero: 2 where
+   they are zero, and stay zero, wherever each predicted position is within SCREEN_WIDE *
+   screen_radius of this one, 1 where within screen_radius only, else 0 (SCREEN_MARGIN). */
 static double pair_terms(mjd_work *wk, int j, int k, double f, double *g, double *h, double *t,
                          double *gx, int *far) {
   const mjd_settings *s = wk->s;
@@ -139,7 +147,8 @@ static double pair_terms(mjd_work *wk, int j, int k, double f, double *g, double
   const double margin = far ? SCREEN_MARGIN * (1.0 + fabs(pk[0]) + fabs(pk[1]) + fabs(pk[2])) : 0.0;
   if (far) {
     const double clear = s->d_eff + s->screen_radius + margin;
-    *far = d2 >= clear * clear;
+    const double wide = s->d_eff + SCREEN_WIDE * s->screen_radius + margin;
+    *far = d2 >= wide * wide ? 2 : d2 >= clear * clear;
   }
   if (s->half_plane) { /* the plane o[3..6] */
     const double r = s->sqrt_rho * (o[6] + a->mu[j * s->n_d + k] - o[3] * pk[0] -
@@ -149,12 +158,30 @@ static double pair_terms(mjd_work *wk, int j, int k, double f, double *g, double
       const double c[3] = {-s->sqrt_rho * o[3], -s->sqrt_rho * o[4], -s->sqrt_rho * o[5]};
       add_term(r, c, dp, rows, g, h, t ? t + 7 : NULL, gx ? gx + 3 * k : NULL);
     }
-    if (far && *far) { /* n'X - b - mu >= |n| screen_radius: held wherever X is that near */
+    if (far && *far) { /* n'X - b - mu >= |n| radius: held wherever X is that near */
       const double v = o[3] * pk[0] + o[4] * pk[1] + o[5] * pk[2] - o[6] - a->mu[j * s->n_d + k];
-      *far = v >= sqrt(o[3] * o[3] + o[4] * o[4] + o[5] * o[5]) * s->screen_radius + margin;
+      const double nr = sqrt(o[3] * o[3] + o[4] * o[4] + o[5] * o[5]) * s->screen_radius;
+      const int level = v >= SCREEN_WIDE * nr + margin ? 2 : v >= nr + margin;
+      if (level < *far) *far = level;
     }
   }
   return f;
+}
+
+/* Which of the screened lists holds at the predicted positions: 1 the candidates (every step
+   within screen_radius of where they were listed), 2 the wide list (within SCREEN_WIDE times
+   that), 0 neither (or no lists). */
+static int screened(const mjd_work *wk) {
+  const mjd_settings *s = wk->s;
+  if (wk->n_cand < 0) return 0;
+  double worst = 0.0;
+  for (int k = 0; k < s->n_d; k++) {
+    const double ex = wk->pos[3 * k] - wk->ref[3 * k], ey = wk->pos[3 * k + 1] - wk->ref[3 * k + 1];
+    const double ez = wk->pos[3 * k + 2] - wk->ref[3 * k + 2];
+    worst = fmax(worst, ex * ex + ey * ey + ez * ez);
+  }
+  const double r = s->screen_radius;
+  return worst <= r * r ? 1 : (worst <= SCREEN_WIDE * SCREEN_WIDE * r * r ? 2 : 0);
 }
 
 /* f = ||r(u)||^2 from the predicted positions; with g and h non-NULL also J^T r and J^T J.
@@ -237,30 +264,26 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
   }
   const int terms = s->half_plane ? 2 : 1; /* per neighbour and step */
   const double *ref = wk->ref;
-  int listed = 0; /* the candidates hold: every step within screen_radius of the reference */
-  if (!hinge && wk->n_cand >= 0) {
-    double worst = 0.0;
-    for (int k = 0; k < s->n_d; k++) {
-      const double ex = pos[3 * k] - ref[3 * k], ey = pos[3 * k + 1] - ref[3 * k + 1];
-      const double ez = pos[3 * k + 2] - ref[3 * k + 2];
-      worst = fmax(worst, ex * ex + ey * ey + ez * ez);
-    }
-    listed = worst <= s->screen_radius * s->screen_radius;
-  }
+  /* which list holds: 1 the candidates (every step within screen_radius of the reference),
+     2 the wide list (within SCREEN_WIDE times that), 0 none */
+  const int listed = hinge ? 0 : screened(wk);
   if (listed) {
-    for (int q = 0; q < wk->n_cand; q++)
-      f = pair_terms(wk, wk->cand[q] / s->n_d, wk->cand[q] % s->n_d, f, g, h, NULL, gx, NULL);
+    const int *list = listed == 1 ? wk->cand : wk->wide;
+    const int n_list = listed == 1 ? wk->n_cand : wk->n_wide;
+    for (int q = 0; q < n_list; q++)
+      f = pair_terms(wk, list[q] / s->n_d, list[q] % s->n_d, f, g, h, NULL, gx, NULL);
   } else {
     const int screen = !hinge && wk->cand && s->screen_radius > 0.0;
     if (screen) {
       memcpy(wk->ref, pos, 3 * (size_t)s->n_d * sizeof(double));
-      wk->n_cand = 0;
+      wk->n_cand = wk->n_wide = 0;
     }
     for (int j = 0; j < a->n_others; j++) {
       for (int k = 0; k < s->n_d; k++) {
         double *t = hinge ? hinge + 7 * (terms * (j * s->n_d + k)) : NULL;
         int far = 0;
         f = pair_terms(wk, j, k, f, g, h, t, gx, screen ? &far : NULL);
+        if (screen && far < 2) wk->wide[wk->n_wide++] = j * s->n_d + k;
         if (screen && !far) wk->cand[wk->n_cand++] = j * s->n_d + k;
       }
     }
@@ -616,7 +639,6 @@ static void solve_inner(mjd_work *wk, const double *guess, double *x, int *succe
   const double *lb = wk->a->lb, *ub = wk->a->ub;
   double g[NU], h[NU * NU], xn[NU], gn[NU], hn[NU * NU], dir[NU], fn;
   int free_[NU], it = 0, cauchy_steps = 0, ok = 0;
-  wk->n_cand = -1; /* the multipliers' shifts (and the agent) may have changed */
   clip(guess, lb, ub, x);
   double f = evaluate(wk, x, g, h, NULL);
   while (it < s->max_iter) {
@@ -684,9 +706,11 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
   const mjd_settings *s = wk->s;
   const int nt = a->n_others * s->n_d;
   *violation = 0.0;
+  wk->n_cand = -1; /* another agent: no list yet */
   if (nt > wk->cand_cap) { /* without the room, no screening: every term is evaluated */
     free(wk->cand);
-    wk->cand = malloc((size_t)nt * sizeof(int));
+    wk->cand = malloc((size_t)(2 * nt) * sizeof(int));
+    wk->wide = wk->cand ? wk->cand + nt : NULL;
     wk->cand_cap = wk->cand ? nt : 0;
   }
   if (!s->half_plane || nt == 0) {
@@ -730,6 +754,11 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
       }
     }
     *violation = worst;
+    /* The screened lists hold on where the positions are within screen_radius of where they
+       were listed: a term either list leaves out is zero there, so c > 0 and its multiplier
+       can only fall (mu with it), which keeps the term zero (the rounding of b + mu - n'X is
+       monotone in mu). Further out, the next solve lists anew. */
+    if (screened(wk) != 1) wk->n_cand = -1;
     memcpy(start, x, sizeof start);
     if (moved <= two_rho * s->sep_tol) break;
   }
@@ -762,8 +791,8 @@ static int work_init(mjd_work *wk, const mjd_settings *s) {
   wk->gx = NULL;
   wk->gbuf = malloc((size_t)(5 * s->horizon) * sizeof(double));
   wk->ref = malloc((size_t)(3 * s->horizon) * sizeof(double));
-  wk->cand = NULL;
-  wk->n_cand = -1;
+  wk->cand = wk->wide = NULL;
+  wk->n_cand = wk->n_wide = -1;
   wk->cand_cap = 0;
   return wk->iw && wk->w && wk->pos && wk->dpos && wk->att && wk->datt && wk->gbuf && wk->ref;
 }
