@@ -380,16 +380,26 @@ static int newton_step(const double *h, const double *g, const int *free_, doubl
   return 1;
 }
 
+/* Whether |delta_i| <= reach for every i. */
+static int within_reach(const double *delta, double reach) {
+  for (int i = 0; i < NU; i++)
+    if (!(fabs(delta[i]) <= reach)) return 0;
+  return 1;
+}
+
 /* The Gauss-Newton model of the finishing stage at x + delta: the smooth terms' quadratic
-   f_s + 2 g_s.delta + delta' h_s delta plus every collision term as max(0, a + b.delta)^2. */
-static double model(const double *fs_gs_hs, const double *hinge, int nt, const double *delta) {
+   f_s + 2 g_s.delta + delta' h_s delta plus every collision term as max(0, a + b.delta)^2
+   (those of terms, nt of them, or with terms NULL the first nt). */
+static double model(const double *fs_gs_hs, const double *hinge, const int *terms, int nt,
+                    const double *delta) {
   const double *gs = fs_gs_hs + 1, *hs = fs_gs_hs + 1 + NU;
   double m = fs_gs_hs[0];
   for (int i = 0; i < NU; i++) {
     m += 2.0 * gs[i] * delta[i];
     for (int k = 0; k < NU; k++) m += delta[i] * hs[i * NU + k] * delta[k];
   }
-  for (int j = 0; j < nt; j++) {
+  for (int q = 0; q < nt; q++) {
+    const int j = terms ? terms[q] : q;
     double v = hinge[7 * j];
     for (int i = 0; i < NU; i++) v += hinge[7 * j + 1 + i] * delta[i];
     if (v > 0.0) m += v * v;
@@ -413,13 +423,33 @@ static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
   double *gs = quad + 1, *hs = quad + 1 + NU;
   int free_[NU], ok = 0;
   double *hinge = malloc((size_t)(7 * nt + 1) * sizeof(double));
-  if (!hinge) return 0;
+  int *near = malloc((size_t)(nt + 1) * sizeof(int));
+  if (!hinge || !near) {
+    free(hinge);
+    free(near);
+    return 0;
+  }
+  /* The terms a step of the model within reach (|delta|_inf <= reach, the move box's widest
+     side) can switch on: a + |b|_1 reach > 0, less a margin for the rounding of a + b'delta.
+     The others stay zero there and are left out of the model; a step beyond reach takes them
+     all (the same numbers either way). */
+  double reach = 0.0;
+  for (int i = 0; i < NU; i++) reach = fmax(reach, ub[i] - lb[i]);
+  int n_near = 0;
   double f = evaluate(wk, x, gs, hs, hinge);
   for (int it = 0; it < s->finish_max_iter; it++) {
     (*iterations)++;
+    n_near = 0;
+    for (int j = 0; j < nt; j++) {
+      double b1 = 0.0;
+      for (int i = 0; i < NU; i++) b1 += fabs(hinge[7 * j + 1 + i]);
+      const double a = hinge[7 * j], top = a + b1 * reach;
+      if (top > -1e-9 * (fabs(a) + b1 * reach)) near[n_near++] = j;
+    }
     quad[0] = f;
     memcpy(g, gs, NU * sizeof(double));
-    for (int j = 0; j < nt; j++) {
+    for (int q = 0; q < n_near; q++) {
+      const int j = near[q];
       const double a = hinge[7 * j];
       if (a > 0.0) {
         quad[0] -= a * a;
@@ -441,8 +471,9 @@ static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
       for (int i = 0; i < NU; i++) gm[i] = gs[i];
       for (int i = 0; i < NU; i++)
         for (int k = 0; k < NU; k++) gm[i] += hs[i * NU + k] * delta[k];
-      for (int j = 0; j < nt; j++) {
-        const double *t = hinge + 7 * j;
+      const int within = within_reach(delta, reach);
+      for (int q = 0; q < (within ? n_near : nt); q++) {
+        const double *t = hinge + 7 * (within ? near[q] : q);
         double v = t[0];
         for (int i = 0; i < NU; i++) v += t[1 + i] * delta[i];
         if (v <= 0.0) continue;
@@ -460,7 +491,8 @@ static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
       int moved = 0;
       for (double step = 1.0; step >= s->cauchy_min_step; step *= 0.5) {
         for (int i = 0; i < NU; i++) trial[i] = delta[i] + step * dn[i];
-        const double mt = model(quad, hinge, nt, trial);
+        const int close = within_reach(trial, reach);
+        const double mt = model(quad, hinge, close ? near : NULL, close ? n_near : nt, trial);
         if (mt <= m + s->armijo * step * slope) {
           memcpy(delta, trial, sizeof trial);
           m = mt;
@@ -497,6 +529,7 @@ static int finish(mjd_work *wk, double *x, int *iterations, double *cost) {
   }
   *cost = f;
   free(hinge);
+  free(near);
   return ok;
 }
 
