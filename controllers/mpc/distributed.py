@@ -369,6 +369,29 @@ def _can_matter(
     return ((plane < reach[:, None]) | near).any(axis=1)
 
 
+@dataclass
+class _Team:
+    """What the compiled path keeps of every agent through a step, as arrays over the team
+    (each agent's :class:`DistributedAgent` fields of the same names, written into it when
+    the step ends): the moves (n, N_c, 6), the warm starts (n, N_c, 6) where ``has_warm``
+    (n,), the compute time [s], failures, fallbacks and relaxed solves (n,) of the step."""
+
+    moves: np.ndarray
+    warm: np.ndarray
+    has_warm: np.ndarray
+    compute_time_s: np.ndarray
+    failures: np.ndarray
+    fell_back: np.ndarray
+    relaxed: np.ndarray
+
+    @classmethod
+    def start(cls, n: int, n_c: int) -> _Team:
+        """Before the first step: no warm start."""
+        flags = [np.zeros(n, dtype=bool) for _ in range(3)]
+        moves, warm = np.zeros((n, n_c, 6)), np.zeros((n, n_c, 6))
+        return cls(moves, warm, flags[0], np.zeros(n), np.zeros(n, int), flags[1], flags[2])
+
+
 class DistributedMPC:
     """Runs the agents' Jacobi iteration each control step.
 
@@ -411,45 +434,66 @@ class DistributedMPC:
         """(n, H, 3) the team's last messages, as predicted in one batch (compiled path)."""
         self._reach = np.zeros(n)
         """(n,) each agent's ``neighbours.move_box_reach`` at its pitch this step [m]."""
+        self._shift = np.zeros((n, 3))
+        """(n, 3) each agent's right-hand shift this step [m] (compiled path)."""
+        self._state_of_team = _Team.start(n, params.N_c)
+        """The agents' iterates and counts through a step (compiled path)."""
         self._rows_out = np.empty((0, params.N_D, 7))
         """Where the team's pair rows are written (``neighbours.pair_rows``' ``out``)."""
 
-    def _iterate_team(
-        self, inbox: list[PredictionMessage], near: list[np.ndarray]
-    ) -> tuple[np.ndarray, np.ndarray]:
+    def _iterate_team(self, offsets: np.ndarray, indices: np.ndarray) -> np.ndarray:
         """One Jacobi iteration of the whole team on the compiled path: every agent's problem
         in one batch (IPOPT finishing those that did not converge), then every agent's
         conclusion in numpy over the team (:meth:`DistributedAgent.conclude`'s arithmetic,
-        element by element: the same numbers), kept by each agent
-        (:meth:`DistributedAgent.settle`).
+        element by element: the same numbers), kept in the team's arrays (``_Team``) until
+        the step ends.
+
+        Args:
+            offsets, indices: the neighbour lists, flat: agent i's are
+                ``indices[offsets[i]:offsets[i + 1]]``.
 
         Returns:
             (n,) K_i and (n,) each agent's solve time [s].
         """
-        agents, p = self.agents, self.params
-        rows, yaw = self._team_views(self._positions, near)
-        guess = np.array([a.u_prev if a.warm is None else a.warm[0] for a in agents])
+        agents, p, team = self.agents, self.params, self._state_of_team
+        rows, yaw = self._team_views(self._positions, offsets, indices)
+        guess = np.where(team.has_warm[:, None], team.warm[:, 0], self._team[1])
         states, u_prev, lb, ub = self._team
         batch = self.native.solve(states, self._goals, u_prev, lb, ub, guess, rows, yaw)
         x, success = batch.x.copy(), batch.success.copy()
         time_s, violation = batch.time_s.copy(), batch.violation.copy()
         for i in np.flatnonzero(~batch.success):
-            request = agents[i].request([inbox[j] for j in near[i]])
-            sol = self._finish(request, batch.x[i], batch.time_s[i])
+            near = indices[offsets[i] : offsets[i + 1]]
+            self._share_with(agents[i])
+            inbox = [PredictionMessage(int(j), self._positions[j]) for j in near]
+            sol = self._finish(agents[i].request(inbox), batch.x[i], batch.time_s[i])
             x[i], success[i] = sol.moves[0], sol.outcome.success
             time_s[i], violation[i] = sol.outcome.time_s, sol.outcome.violation
         fallback = formulation.safe_fallback(u_prev, p, self.limits)
         star = np.where(success[:, None], x, fallback)[:, None, :]  # (n, N_c = 1, 6)
-        before = np.array([a.moves for a in agents])
+        before = team.moves
         after = p.w_i * star + (1.0 - p.w_i) * before
         k = np.max(np.abs(after - before), axis=(1, 2))
-        relaxed = success & (violation > RELAXED_M)
-        for i, a in enumerate(agents):
-            a.settle(after[i], star[i] if success[i] else None, time_s[i], bool(relaxed[i]))
+        team.compute_time_s += time_s
+        team.relaxed = success & (violation > RELAXED_M)
+        team.failures += ~success
+        team.fell_back |= ~success
+        team.warm, team.has_warm = star, success
+        team.moves = after
         return k, time_s
 
+    def _share_with(self, a: DistributedAgent) -> None:
+        """Writes what the team's arrays hold of agent ``a`` into it (its step so far: what
+        :meth:`DistributedAgent.begin_step` and :meth:`DistributedAgent.settle` keep)."""
+        team, i = self._state_of_team, a.index
+        a._state, a._shift, a._shared = self._team[0][i], self._shift[i], self._positions[i]
+        a._moves, a._warm = team.moves[i], team.warm[i] if team.has_warm[i] else None
+        a.compute_time_s = float(team.compute_time_s[i])
+        a.failures, a.fell_back = int(team.failures[i]), bool(team.fell_back[i])
+        a.relaxed = bool(team.relaxed[i])
+
     def _team_views(
-        self, shared: np.ndarray, near: list[np.ndarray]
+        self, shared: np.ndarray, offsets: np.ndarray, indices: np.ndarray
     ) -> tuple[gauss_newton_native.PackedRows, np.ndarray]:
         """Every agent's :meth:`DistributedAgent.view` in one pass over all its pairs (the
         same numbers). With half-plane separation an agent keeps only the planes some move of
@@ -462,7 +506,7 @@ class DistributedMPC:
 
         Args:
             shared: (n, H, 3) every agent's last message.
-            near: each agent's neighbours.
+            offsets, indices: each agent's neighbours, flat (:meth:`_iterate_team`).
 
         Returns:
             Every agent's rows, packed agent after agent (with half-planes a view of the team's
@@ -471,10 +515,10 @@ class DistributedMPC:
         """
         p, n = self.params, len(self.agents)
         nd = p.N_D
-        counts = np.array([len(k) for k in near])
+        counts = np.diff(offsets)
         mine = np.repeat(np.arange(n), counts)
-        theirs = np.concatenate(near).astype(int) if counts.sum() else np.zeros(0, dtype=int)
-        shift = np.array([a.shift for a in self.agents])
+        theirs = indices
+        shift = self._shift
         planes = safe_parameters.half_planes(p)
         # A plane can matter only if c = n'(X_i - X_j) / 2 - D_s / 2 >= |X_i - X_j| / 2 -
         # right_hand - D_s / 2 comes below the reach, the collision term only within
@@ -488,7 +532,11 @@ class DistributedMPC:
         holding = np.bincount(mine, weights=change == 0, minlength=n) > 0
         closes = np.bincount(mine, weights=change < 0, minlength=n) > 0
         formation = holding & ~closes
-        yaw = np.array([safe_parameters.yaw_weight(p, formation=bool(f)) for f in formation])
+        yaw = np.where(
+            formation,
+            safe_parameters.yaw_weight(p, formation=True),
+            safe_parameters.yaw_weight(p, formation=False),
+        )
         if not planes:
             rows = shared[theirs, :nd] + shift[mine][:, None, :]
             return gauss_newton_native.PackedRows(rows, counts), yaw
@@ -521,28 +569,55 @@ class DistributedMPC:
         yaw = r.yaw_weight if problem.levelling else None
         return problem.refine(r.state, r.goal, r.u_prev, rows, start, r.active, spent_s, yaw)
 
-    def _messages(self) -> list[PredictionMessage]:
-        if self.native is None:
-            return [a.message() for a in self.agents]
-        moves = np.array([a.moves[0] for a in self.agents])
-        self._positions = self.native.predict(self._team[0], moves)
-        return [a.message(self._positions[a.index]) for a in self.agents]
-
-    def _begin(self, state: np.ndarray) -> list[PredictionMessage]:
-        if self.native is None:
-            return [a.begin_step(state[a.index]) for a in self.agents]
+    def _begin_team(self, state: np.ndarray) -> None:
+        """The compiled path's start of a step: every agent's :meth:`DistributedAgent.
+        begin_step` in the team's arrays (the same numbers; written into the agents when the
+        step ends) and its iteration-0 messages predicted in one batch."""
+        p, n = self.params, len(self.agents)
         u_prev = np.array([a.u_prev for a in self.agents])
-        lb, ub = formulation.move_bounds(u_prev, self.params, self.limits)
+        lb, ub = formulation.move_bounds(u_prev, p, self.limits)
         self._team = (state, u_prev, lb, ub)  # what the batches of this step share
-        self._reach = np.array(
-            [neighbours.move_box_reach(self.params, self.limits, t) for t in state[:, 4]]
-        )
+        self._reach = np.array([neighbours.move_box_reach(p, self.limits, t) for t in state[:, 4]])
         self._positions = self.native.predict(state, u_prev)
-        shift = self.params.right_hand * formulation.left_unit(state[:, :3], self._goals)
-        return [
-            a.begin_step(state[a.index], self._positions[a.index], shift[a.index])
-            for a in self.agents
-        ]
+        self._shift = p.right_hand * formulation.left_unit(state[:, :3], self._goals)
+        team = self._state_of_team
+        team.moves = np.repeat(u_prev[:, None, :], p.N_c, axis=1)
+        team.compute_time_s = np.zeros(n)
+        team.failures = np.zeros(n, dtype=int)
+        team.fell_back = np.zeros(n, dtype=bool)
+        team.relaxed = np.zeros(n, dtype=bool)
+
+    def _step_team(self, state: np.ndarray, t0: float) -> ControllerStep:
+        """:meth:`step` on the compiled path: the team's arrays through the iterations, the
+        agents written once at the end."""
+        p = self.params
+        self._begin_team(state)
+        k = np.full(len(self.agents), p.K_i)
+        iteration = 0
+        solve_times = []
+        while np.max(k) > p.eps and iteration < p.P_max:
+            offsets, indices = neighbours.neighbour_arrays(self._positions[:, 0], self.radius)
+            k, times = self._iterate_team(offsets, indices)
+            solve_times.append(times)
+            self._positions = self.native.predict(state, self._state_of_team.moves[:, 0])
+            iteration += 1
+        team = self._state_of_team
+        for a in self.agents:
+            self._share_with(a)
+        u = np.array([a.commit() for a in self.agents])
+        return ControllerStep(
+            u=u,
+            predictions=self._positions,
+            solve_time_s=time.perf_counter() - t0,
+            agent_time_max_s=float(np.max(team.compute_time_s)),
+            iterations=iteration,
+            failures=int(np.sum(team.failures)),
+            fallback=team.fell_back.copy(),
+            relaxed=int(np.any(team.relaxed)),
+            agent_solve_median_s=float(np.median(np.concatenate(solve_times)))
+            if solve_times
+            else None,
+        )
 
     def prepare(self, realtime: bool = True) -> None:
         """Before a run on the wall clock (vehicles behind MAVLink): every agent problem and
@@ -561,24 +636,21 @@ class DistributedMPC:
     def step(self, state: np.ndarray) -> ControllerStep:
         """One control step from the measured (n, 6) states."""
         t0 = time.perf_counter()
+        state = np.asarray(state, dtype=float)
+        if self.native is not None:
+            return self._step_team(state, t0)
         p = self.params
-        inbox = self._begin(np.asarray(state, dtype=float))
+        inbox = [a.begin_step(state[a.index]) for a in self.agents]
         k = np.full(len(self.agents), p.K_i)
         iteration = 0
         solve_times = []
         while np.max(k) > p.eps and iteration < p.P_max:
             first = np.array([m.positions[0] for m in inbox])
             near = neighbours.neighbours_within(first, self.radius)
-            if self.native is None:
-                solutions = [
-                    a.solve(a.request([inbox[j] for j in near[a.index]])) for a in self.agents
-                ]
-                solve_times += [s.outcome.time_s for s in solutions]
-                k = np.array([a.conclude(s) for a, s in zip(self.agents, solutions, strict=True)])
-            else:
-                k, times = self._iterate_team(inbox, near)
-                solve_times += list(times)
-            inbox = self._messages()
+            solutions = [a.solve(a.request([inbox[j] for j in near[a.index]])) for a in self.agents]
+            solve_times += [s.outcome.time_s for s in solutions]
+            k = np.array([a.conclude(s) for a, s in zip(self.agents, solutions, strict=True)])
+            inbox = [a.message() for a in self.agents]
             iteration += 1
         u = np.array([a.commit() for a in self.agents])
         predictions = np.array([m.positions for m in inbox])

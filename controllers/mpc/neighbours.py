@@ -100,6 +100,20 @@ def neighbours_within(points: np.ndarray, radius: float) -> list[np.ndarray]:
     return np.split(indices, offsets[1:-1])
 
 
+def neighbour_arrays(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`neighbours_within`'s lists, flat: (n + 1,) offsets and the indices, point i's
+    ``indices[offsets[i]:offsets[i + 1]]`` (no array per point)."""
+    points = np.ascontiguousarray(points, dtype=float)
+    found = _neighbour_arrays(points, radius)
+    if found is not None:
+        return found
+    lists = _neighbours_numpy(points, radius)
+    offsets = np.zeros(len(lists) + 1, dtype=np.int_)
+    np.cumsum([len(x) for x in lists], out=offsets[1:])
+    indices = np.concatenate(lists).astype(np.int_) if lists else np.zeros(0, dtype=np.int_)
+    return offsets, indices
+
+
 def pairs_within(points: np.ndarray, radius: float) -> tuple[np.ndarray, np.ndarray]:
     """(i, j), i < j, of every pair of the (n, 3) points within ``radius`` (the lists of
     :func:`neighbours_within`, flat: no array per point)."""
