@@ -33,7 +33,7 @@ PARTS = (
     (distributed.DistributedMPC, "_team_views", "team views of the pairs"),
     (distributed.DistributedMPC, "_finish", "IPOPT finishes"),
     (distributed.ProblemCache, "get", "  of which building problems"),
-    (neighbours, "neighbours_within", "neighbour search"),
+    (neighbours, "neighbour_arrays", "neighbour search"),
     (gauss_newton_native.NativeGaussNewton, "predict", "predictions (C)"),
 )
 

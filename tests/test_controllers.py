@@ -215,3 +215,25 @@ def test_an_ipopt_solver_is_built_at_its_first_solve_and_solves_as_one_built_at_
     a, b = lazy.solve(*args), eager.solve(*args)
     assert lazy._solver is not None and a.success and b.success
     np.testing.assert_array_equal(a.x, b.x)
+
+
+def test_the_team_path_leaves_each_agent_as_its_own_bookkeeping_would():
+    """After a compiled team step every agent holds the step's outcome: its applied input, its
+    last message (the step's predictions), its moves, a warm start where it converged, and the
+    step's counts (the team keeps them in arrays through the step)."""
+    s = paper_scenario(5)
+    mpc = DistributedMPC(s.goals, presets.get("safe").mpc)
+    if mpc.native is None:
+        pytest.skip("no C compiler: the per-agent path runs")
+    state = s.initial_state()
+    for _ in range(3):
+        out = mpc.step(state)
+        state = state + 0.2 * np.concatenate([out.u[:, :3], np.zeros((5, 3))], axis=1)
+    for i, a in enumerate(mpc.agents):
+        np.testing.assert_array_equal(a.u_prev, out.u[i])
+        np.testing.assert_array_equal(a.moves[0], out.u[i])
+        np.testing.assert_array_equal(a.shared, out.predictions[i])
+        assert a.warm is not None and a.warm.shape == (1, 6)
+        assert not a.fell_back and a.failures == 0
+    assert max(a.compute_time_s for a in mpc.agents) == out.agent_time_max_s > 0.0
+    assert out.fallback.tolist() == [a.fell_back for a in mpc.agents]

@@ -384,3 +384,18 @@ def test_a_given_up_problem_is_freed_at_once_and_the_heap_trimmed(monkeypatch):
         assert first() is None and trims == [1]
     finally:
         gc.enable()
+
+
+@pytest.mark.parametrize("compiled", [True, False])
+def test_the_flat_neighbour_arrays_are_the_neighbour_lists(compiled, monkeypatch):
+    """neighbour_arrays' offsets and indices hold neighbours_within's lists, in order."""
+    if not compiled:
+        monkeypatch.setattr(neighbours, "_screen_or_none", lambda: None)
+    rng = np.random.default_rng(8)
+    points = np.concatenate([rng.uniform(0, 10, (150, 3)), [[50.0, 50.0, 50.0]]])  # one alone
+    offsets, indices = neighbours.neighbour_arrays(points, 1.7)
+    lists = neighbours.neighbours_within(points, 1.7)
+    assert offsets.shape == (len(points) + 1,) and offsets[0] == 0
+    for i, want in enumerate(lists):
+        np.testing.assert_array_equal(indices[offsets[i] : offsets[i + 1]], want)
+    assert offsets[-1] == len(indices) == sum(len(x) for x in lists)
