@@ -6,7 +6,9 @@ Flies the scenario's first ``--steps`` control steps (safe preset, kinematic pla
 timer around each part of the compiled path (the agents' batched solves, the team's views of
 its pairs, the IPOPT finishes and the building of their problems, the neighbour search, the
 predictions) and prints each part's total, its share of the steps' time and its calls; then the
-run's median step and peak resident memory (getrusage maxrss), and its outcome: arrivals, flight
+run's median step (and quartiles: where a crowd takes half of the steps, the median falls between
+the crowded steps and the others, and moves with either) and peak resident memory (getrusage
+maxrss), and its outcome: arrivals, flight
 time, minimum separation, relaxed steps, IPOPT hand-overs and the largest pitch.
 """
 
@@ -72,7 +74,11 @@ def main() -> None:
         print(f"  {label:30} {total[label]:8.2f} s  {share:6.1%}  {calls[label]:6d} calls")
     rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
     median = summary["step_time_s"]["median"] * 1e3
-    print(f"median step {median:.1f} ms; peak resident memory {rss:.0f} MiB")
+    q1, q3 = np.percentile(run.recorder.arrays()["step_time_s"], [25, 75]) * 1e3
+    print(
+        f"median step {median:.1f} ms (quartiles {q1:.1f} and {q3:.1f} ms); "
+        f"peak resident memory {rss:.0f} MiB"
+    )
     flight = summary["flight_time_s"]
     print(
         f"{summary['outcome']}: {sum(t is not None for t in summary['arrival_times_s'])} of "
