@@ -337,6 +337,28 @@ class DistributedAgent:
         self._warm = warm
         self._moves = moves
 
+    def keep(
+        self,
+        state: np.ndarray,
+        shift: np.ndarray,
+        shared: np.ndarray,
+        moves: np.ndarray,
+        warm: np.ndarray | None,
+        compute_time_s: float,
+        failures: int,
+        fell_back: bool,
+        relaxed: bool,
+    ) -> None:
+        """Takes the agent's step so far as a team computed it for all its agents at once:
+        what :meth:`begin_step` (the (6,) state, the (3,) right-hand shift), :meth:`message`
+        (the (H, 3) positions last shared) and :meth:`settle` (the (N_c, 6) iterate, the warm
+        start or None, the step's compute time [s], failures, fallback and relaxed solve)
+        would have kept."""
+        self._state, self._shift, self._shared = state, shift, shared
+        self._moves, self._warm = moves, warm
+        self.compute_time_s, self.failures = compute_time_s, failures
+        self.fell_back, self.relaxed = fell_back, relaxed
+
     def iterate(self, inbox: list[PredictionMessage]) -> float:
         """One Jacobi iteration on its own: request, solve, conclude; returns K_i."""
         return self.conclude(self.solve(self.request(inbox)))
@@ -370,7 +392,7 @@ def _can_matter(
 
 
 @dataclass
-class _Team:
+class _TeamIterates:
     """What the compiled path keeps of every agent through a step, as arrays over the team
     (each agent's :class:`DistributedAgent` fields of the same names, written into it when
     the step ends): the moves (n, N_c, 6), the warm starts (n, N_c, 6) where ``has_warm``
@@ -385,7 +407,7 @@ class _Team:
     relaxed: np.ndarray
 
     @classmethod
-    def start(cls, n: int, n_c: int) -> _Team:
+    def start(cls, n: int, n_c: int) -> _TeamIterates:
         """Before the first step: no warm start."""
         flags = [np.zeros(n, dtype=bool) for _ in range(3)]
         moves, warm = np.zeros((n, n_c, 6)), np.zeros((n, n_c, 6))
@@ -436,17 +458,19 @@ class DistributedMPC:
         """(n,) each agent's ``neighbours.move_box_reach`` at its pitch this step [m]."""
         self._shift = np.zeros((n, 3))
         """(n, 3) each agent's right-hand shift this step [m] (compiled path)."""
-        self._state_of_team = _Team.start(n, params.N_c)
+        self._iterates = _TeamIterates.start(n, params.N_c)
         """The agents' iterates and counts through a step (compiled path)."""
         self._rows_out = np.empty((0, params.N_D, 7))
         """Where the team's pair rows are written (``neighbours.pair_rows``' ``out``)."""
 
-    def _iterate_team(self, offsets: np.ndarray, indices: np.ndarray) -> np.ndarray:
+    def _iterate_team(
+        self, offsets: np.ndarray, indices: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
         """One Jacobi iteration of the whole team on the compiled path: every agent's problem
         in one batch (IPOPT finishing those that did not converge), then every agent's
         conclusion in numpy over the team (:meth:`DistributedAgent.conclude`'s arithmetic,
-        element by element: the same numbers), kept in the team's arrays (``_Team``) until
-        the step ends.
+        element by element: the same numbers), kept in the team's arrays
+        (:class:`_TeamIterates`) until the step ends.
 
         Args:
             offsets, indices: the neighbour lists, flat: agent i's are
@@ -455,7 +479,7 @@ class DistributedMPC:
         Returns:
             (n,) K_i and (n,) each agent's solve time [s].
         """
-        agents, p, team = self.agents, self.params, self._state_of_team
+        agents, p, team = self.agents, self.params, self._iterates
         rows, yaw = self._team_views(self._positions, offsets, indices)
         guess = np.where(team.has_warm[:, None], team.warm[:, 0], self._team[1])
         states, u_prev, lb, ub = self._team
@@ -483,14 +507,19 @@ class DistributedMPC:
         return k, time_s
 
     def _share_with(self, a: DistributedAgent) -> None:
-        """Writes what the team's arrays hold of agent ``a`` into it (its step so far: what
-        :meth:`DistributedAgent.begin_step` and :meth:`DistributedAgent.settle` keep)."""
-        team, i = self._state_of_team, a.index
-        a._state, a._shift, a._shared = self._team[0][i], self._shift[i], self._positions[i]
-        a._moves, a._warm = team.moves[i], team.warm[i] if team.has_warm[i] else None
-        a.compute_time_s = float(team.compute_time_s[i])
-        a.failures, a.fell_back = int(team.failures[i]), bool(team.fell_back[i])
-        a.relaxed = bool(team.relaxed[i])
+        """Writes what the team's arrays hold of agent ``a`` into it (its step so far)."""
+        it, i = self._iterates, a.index
+        a.keep(
+            self._team[0][i],
+            self._shift[i],
+            self._positions[i],
+            it.moves[i],
+            it.warm[i] if it.has_warm[i] else None,
+            float(it.compute_time_s[i]),
+            int(it.failures[i]),
+            bool(it.fell_back[i]),
+            bool(it.relaxed[i]),
+        )
 
     def _team_views(
         self, shared: np.ndarray, offsets: np.ndarray, indices: np.ndarray
@@ -580,7 +609,7 @@ class DistributedMPC:
         self._reach = np.array([neighbours.move_box_reach(p, self.limits, t) for t in state[:, 4]])
         self._positions = self.native.predict(state, u_prev)
         self._shift = p.right_hand * formulation.left_unit(state[:, :3], self._goals)
-        team = self._state_of_team
+        team = self._iterates
         team.moves = np.repeat(u_prev[:, None, :], p.N_c, axis=1)
         team.compute_time_s = np.zeros(n)
         team.failures = np.zeros(n, dtype=int)
@@ -599,9 +628,9 @@ class DistributedMPC:
             offsets, indices = neighbours.neighbour_arrays(self._positions[:, 0], self.radius)
             k, times = self._iterate_team(offsets, indices)
             solve_times.append(times)
-            self._positions = self.native.predict(state, self._state_of_team.moves[:, 0])
+            self._positions = self.native.predict(state, self._iterates.moves[:, 0])
             iteration += 1
-        team = self._state_of_team
+        team = self._iterates
         for a in self.agents:
             self._share_with(a)
         u = np.array([a.commit() for a in self.agents])
