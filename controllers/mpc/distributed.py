@@ -631,9 +631,10 @@ class DistributedMPC:
             self._positions = self.native.predict(state, self._iterates.moves[:, 0])
             iteration += 1
         team = self._iterates
+        u = np.empty((len(self.agents), 6))
         for a in self.agents:
             self._share_with(a)
-        u = np.array([a.commit() for a in self.agents])
+            u[a.index] = a.commit()
         return ControllerStep(
             u=u,
             predictions=self._positions,

@@ -346,6 +346,20 @@ static int line_search(mjd_work *wk, const double *x, double f, const double *g,
   return 0;
 }
 
+/* Moves the iterate (x, f, g, h) to the accepted point (xn, fn, gn, hn); 1 where the step
+   or the decrease it made is within the stopping tests (TOL, FTOL): converged. */
+static int take_step(const mjd_settings *s, double *x, double *f, double *g, double *h,
+                     const double *xn, double fn, const double *gn, const double *hn) {
+  double moved = 0.0;
+  for (int i = 0; i < NU; i++) moved = fmax(moved, fabs(xn[i] - x[i]));
+  const double decrease = *f - fn;
+  memcpy(x, xn, NU * sizeof(double));
+  memcpy(g, gn, NU * sizeof(double));
+  memcpy(h, hn, NU * NU * sizeof(double));
+  *f = fn;
+  return moved <= s->tol || decrease <= s->ftol * fmax(1.0, *f);
+}
+
 /* Solves h[free, free] z = -g[free] by Cholesky (h is J^T J plus a regularised diagonal). */
 static int newton_step(const double *h, const double *g, const int *free_, double *out) {
   int idx[NU], m = 0;
@@ -649,14 +663,7 @@ static int second_order(mjd_work *wk, double *x, int *iterations, double *cost) 
       ok = newton && promised <= 16.0 * DBL_EPSILON * fmax(1.0, f);
       break;
     }
-    double moved = 0.0;
-    for (int i = 0; i < NU; i++) moved = fmax(moved, fabs(xn[i] - x[i]));
-    const double decrease = f - fn;
-    memcpy(x, xn, sizeof xn);
-    memcpy(g, gn, sizeof gn);
-    memcpy(h, hn, sizeof hn);
-    f = fn;
-    if (moved <= s->tol || decrease <= s->ftol * fmax(1.0, f)) {
+    if (take_step(s, x, &f, g, h, xn, fn, gn, hn)) {
       ok = 1;
       break;
     }
@@ -707,14 +714,7 @@ static void solve_inner(mjd_work *wk, const double *guess, double *x, int *succe
       ok = 1;
       break;
     }
-    double moved = 0.0;
-    for (int i = 0; i < NU; i++) moved = fmax(moved, fabs(xn[i] - x[i]));
-    const double decrease = f - fn;
-    memcpy(x, xn, sizeof xn);
-    memcpy(g, gn, sizeof gn);
-    memcpy(h, hn, sizeof hn);
-    f = fn;
-    if (moved <= s->tol || decrease <= s->ftol * fmax(1.0, f)) {
+    if (take_step(s, x, &f, g, h, xn, fn, gn, hn)) {
       ok = 1;
       break;
     }

@@ -503,24 +503,27 @@ class MujocoVehicles:
             self._gust = rho * self._gust + dist.gust_std * math.sqrt(1.0 - rho * rho) * noise
         return self._wind + self._gust
 
+    def _within_bounds(self, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> bool:
+        """Whether every vehicle's speed, angular speed, position and tilt are within the
+        bounds (NaN fails): in C on ``data``'s own arrays where the checks are compiled."""
+        if self._checks is not None:
+            return self._checks.within_bounds()
+        sq = twist * twist
+        # [speed^2, angular speed^2] of each vehicle against their bounds; NaN compares False.
+        # (ufunc reductions: the array methods' Python wrappers cost more than these sums.)
+        within = np.add.reduce(sq.reshape(-1, 2, 3), axis=2) <= self._sq_bounds
+        return bool(
+            np.logical_and.reduce(within, axis=None)
+            and np.maximum.reduce(np.abs(p), axis=None) <= self.bounds.p_max
+            and np.minimum.reduce(R[:, 2, 2]) >= self._cos_tilt_bound
+        )
+
     def _check_stable(self, p: np.ndarray, R: np.ndarray, twist: np.ndarray) -> None:
         """Raise :class:`SimulationUnstableError` on a MuJoCo warning, NaN or a runaway."""
         b, warnings = self.bounds, self._warnings
-        if self._checks is not None:  # the same test on data's own arrays, in C
-            if self._checks.within_bounds() and not np.logical_or.reduce(warnings):
-                return
+        if self._within_bounds(p, R, twist) and not np.logical_or.reduce(warnings):
+            return
         sq = twist * twist
-        if self._checks is None:
-            # [speed^2, angular speed^2] of each vehicle against their bounds; NaN compares
-            # False. (ufunc reductions: the array methods' wrappers cost more than the sums.)
-            within = np.add.reduce(sq.reshape(-1, 2, 3), axis=2) <= self._sq_bounds
-            if (
-                np.logical_and.reduce(within, axis=None)
-                and np.maximum.reduce(np.abs(p), axis=None) <= b.p_max
-                and np.minimum.reduce(R[:, 2, 2]) >= self._cos_tilt_bound
-                and not np.logical_or.reduce(warnings)
-            ):
-                return
         v_sq, w_sq = sq[:, :3].sum(axis=1), sq[:, 3:].sum(axis=1)
         at = f"at t = {self.t:.3f} s"
         for kind in np.flatnonzero(warnings):
