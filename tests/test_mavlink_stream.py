@@ -173,14 +173,22 @@ def test_link_per_uav_and_other_modes(tmp_path, mode, realtime):
 
 
 def test_an_absent_consumer_does_not_slow_the_run(realtime):
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        nobody = f"udpout:127.0.0.1:{s.getsockname()[1]}"
-    _, bare = _run(t_max=10.0)
-    with MavlinkStreamObserver(nobody, 2) as observer:
-        run, streamed = _run([observer], t_max=10.0)
-        time.sleep(0.2)
-        stats = observer.stats()
+    # The port stays held (a socket closed at once could be bound again by a test running
+    # beside this one) by a socket that takes datagrams only from another peer: the kernel
+    # answers the stream's with port unreachable, as for a port nobody has.
+    with (
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as hold,
+        socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as peer,
+    ):
+        peer.bind(("127.0.0.1", 0))
+        hold.bind(("127.0.0.1", 0))
+        hold.connect(peer.getsockname())
+        nobody = f"udpout:127.0.0.1:{hold.getsockname()[1]}"
+        _, bare = _run(t_max=10.0)
+        with MavlinkStreamObserver(nobody, 2) as observer:
+            run, streamed = _run([observer], t_max=10.0)
+            time.sleep(0.2)
+            stats = observer.stats()
     print(f"as fast as possible: {bare:.2f} s bare, {streamed:.2f} s streamed to nobody")
     assert run.error is None and len(run.recorder.steps) > 40
     assert streamed < 1.5 * bare + 0.2
