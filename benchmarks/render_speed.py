@@ -19,8 +19,12 @@ outside MuJoCo's renderer calls (``mjr_render`` and ``mjr_readPixels``: posing, 
 overlay, waiting on the encoder, setup), the CPU time per frame of the rendering process (all its
 threads) and of ffmpeg's encoder (a child process), and the file size.
 
+``--antialias msaa,fxaa,none`` times the working tree in each antialiasing mode (in turn within
+a round, like the revisions).
+
 Usage: ``.venv/bin/python benchmarks/render_speed.py [--cases paper-5,swap-50-320x240]
-[--against REV] [--rounds 3] [--format mp4] [--camera overview]``
+[--against REV] [--antialias msaa,fxaa,none] [--rounds 3]
+[--format mp4] [--camera overview]``
 """
 
 from __future__ import annotations
@@ -81,7 +85,10 @@ def child(args: argparse.Namespace) -> None:
     mujoco.mjr_render = _timed(mujoco.mjr_render, spent, first)
     mujoco.mjr_readPixels = _timed(mujoco.mjr_readPixels, spent, [0.0])
     with tempfile.TemporaryDirectory() as folder:
-        extra = {} if args.antialias else {"antialias": False}
+        # False, not "none": a revision from before the antialiasing modes takes only a bool
+        extra = {"msaa": {}, "none": {"antialias": False}}.get(
+            args.child_antialias, {"antialias": args.child_antialias}
+        )
         request = VideoRequest(
             Path(folder) / f"bench.{args.format}",
             width,
@@ -141,7 +148,7 @@ def _tree_of(revision: str, folder: Path) -> Path:
 
 def _render(
     tree: Path,
-    antialias: bool,
+    antialias: str,
     npz: Path,
     size: str,
     fps: float,
@@ -151,7 +158,7 @@ def _render(
     command = [sys.executable, str(Path(__file__).resolve()), "--child", str(npz)]
     command += ["--dump", str(dump)] if dump else []
     command += ["--size", size, "--fps", str(fps), "--format", args.format]
-    command += ["--camera", args.camera] + ([] if antialias else ["--no-antialias"])
+    command += ["--camera", args.camera, "--child-antialias", antialias]
     env = dict(os.environ, PYTHONPATH=str(tree))
     done = subprocess.run(command, env=env, capture_output=True, text=True, check=False)
     if done.returncode != 0:
@@ -209,12 +216,19 @@ def main() -> None:
     )
     parser.add_argument("--rounds", type=int, default=3, help="renderings of each (default: 3)")
     parser.add_argument(
+        "--antialias",
+        default="msaa",
+        metavar="MODES",
+        help="comma-separated --antialias modes to time the working tree in: msaa, fxaa, none "
+        "(default: msaa; a revision of --against is timed with msaa)",
+    )
+    parser.add_argument(
         "--no-antialias",
-        dest="antialias",
-        action="store_false",
-        help="also time the working tree with --no-antialias",
+        action="store_true",
+        help="also time the working tree with --antialias none",
     )
     parser.add_argument("--child", type=Path, help=argparse.SUPPRESS)
+    parser.add_argument("--child-antialias", default="msaa", help=argparse.SUPPRESS)
     parser.add_argument("--dump", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.child is not None:
@@ -228,13 +242,19 @@ def main() -> None:
     for case in cases:
         if case != "paper-5" and case not in FLEET_SIZES:
             parser.error(f"--cases: unknown case {case!r}")
+    modes = [m.strip() for m in args.antialias.split(",") if m.strip()]
+    modes += ["none"] if args.no_antialias and "none" not in modes else []
+    for mode in modes:
+        if mode not in ("msaa", "fxaa", "none"):
+            parser.error(f"--antialias: unknown mode {mode!r} (expected msaa, fxaa or none)")
     with tempfile.TemporaryDirectory() as scratch:
         folder = Path(scratch)
-        trees = {"working tree": (REPO, True)}
+        trees = {
+            "working tree" if m == "msaa" else f"working tree, --antialias {m}": (REPO, m)
+            for m in modes
+        }
         if args.against:
-            trees = {args.against: (_tree_of(args.against, folder), True), **trees}
-        if not args.antialias:
-            trees["working tree, --no-antialias"] = (REPO, False)
+            trees = {args.against: (_tree_of(args.against, folder), "msaa"), **trees}
         runs = {}
         for case in cases:
             key = "paper-5" if case == "paper-5" else "swap-50"

@@ -15,10 +15,10 @@ from controllers.kinematics import rotation_entries
 from mjdmpc import palette, runner, scenario
 from mjdmpc.palette import QUALITATIVE as PALETTE
 from mjdmpc.render import camera as camera_module
-from mjdmpc.render import frames, gl, markers, overlay, replay, video
+from mjdmpc.render import frames, fxaa, gl, markers, overlay, replay, video
 from mjdmpc.render.camera import project
 from mjdmpc.render.replay import RunFileError
-from mjdmpc.render.video import Camera, VideoRequest, VideoRequestError
+from mjdmpc.render.video import Antialias, Camera, VideoRequest, VideoRequestError
 from mjdmpc.sim.mujoco_plant import quat_to_euler_zyx
 
 W, H = 128, 96
@@ -284,6 +284,32 @@ def test_frames_without_antialiasing_differ_only_at_edges():
     assert 0 < changed.mean() < 0.1
     for i in range(2):
         assert near(stepped, PALETTE[i]) >= 10
+
+
+@pytest.mark.skipif(not fxaa.available(), reason="no C compiler for the filter")
+def test_fxaa_frames_are_the_stepped_frames_filtered_before_the_overlay(monkeypatch):
+    arrays, summary = straight_run(n=2)
+    monkeypatch.setattr(overlay.Overlay, "draw", lambda *args: None)
+    smooth = all_frames(arrays, summary, fps=1.0, antialias="fxaa")[-1]
+    stepped = all_frames(arrays, summary, fps=1.0, antialias="none")[-1]
+    # the renderer filters GL's read, bottom row first, into the frame, top row first
+    assert np.array_equal(smooth, fxaa.Fxaa(W, H)(stepped[::-1], flip=True))
+    changed = np.abs(smooth.astype(int) - stepped).max(axis=2) > 16
+    assert 0 < changed.mean() < 0.1
+
+
+def test_fxaa_without_a_compiler_multisamples(monkeypatch, caplog):
+    arrays, summary = straight_run(n=2)
+    multisampled = all_frames(arrays, summary, fps=1.0)[-1]
+    monkeypatch.setattr(frames, "fxaa_available", lambda: False)
+    frames._fxaa_builds.cache_clear()
+    try:
+        with caplog.at_level("WARNING", logger=frames.log.name):
+            fallback = all_frames(arrays, summary, fps=1.0, antialias="fxaa")[-1]
+    finally:
+        frames._fxaa_builds.cache_clear()
+    assert np.array_equal(fallback, multisampled)
+    assert "--antialias fxaa needs a C compiler" in caplog.text
 
 
 # --- what frames show -------------------------------------------------------------------------
@@ -558,9 +584,27 @@ def test_video_options_are_checked_before_a_run(tmp_path):
     args = parser.parse_args(["--video", "v.mp4", "--follow", "2", "--no-spheres", "--predictions"])
     request = frames.video_request_from_args(args, 2)
     assert (request.follow, request.spheres, request.predictions) == (2, False, True)
-    assert request.antialias
-    args = parser.parse_args(["--video", "v.mp4", "--no-antialias"])
-    assert not frames.video_request_from_args(args, 2).antialias
+    assert request.antialias is Antialias.MULTISAMPLE
+    for argv, mode in (
+        (["--no-antialias"], Antialias.NONE),
+        (["--antialias"], Antialias.MULTISAMPLE),
+        (["--antialias", "fxaa"], Antialias.FXAA),
+        (["--antialias", "none"], Antialias.NONE),
+    ):
+        args = parser.parse_args(["--video", "v.mp4", *argv])
+        assert frames.video_request_from_args(args, 2).antialias is mode
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--video", "v.mp4", "--antialias", "blurry"])
+    with pytest.raises(SystemExit):
+        parser.parse_args(["--video", "v.mp4", "--antialias", "fxaa", "--no-antialias"])
+
+
+def test_a_request_takes_an_antialiasing_mode_by_name_or_as_a_bool():
+    assert VideoRequest("v.mp4", antialias=True).antialias is Antialias.MULTISAMPLE
+    assert VideoRequest("v.mp4", antialias=False).antialias is Antialias.NONE
+    assert VideoRequest("v.mp4", antialias="fxaa").antialias is Antialias.FXAA
+    with pytest.raises(VideoRequestError, match="^antialias: unknown antialiasing 'blurry'"):
+        VideoRequest("v.mp4", antialias="blurry")
 
 
 # --- what frames show: vehicles, numbers, legend, predictions ---------------------------------

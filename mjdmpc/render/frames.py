@@ -28,6 +28,7 @@ from tqdm import tqdm
 from mjdmpc import palette
 from mjdmpc.render.camera import camera_path, metres_per_pixel, project, sees_sky
 from mjdmpc.render.decimate import MESH_TOLERANCE_PX, decimate_meshes
+from mjdmpc.render.fxaa import available as fxaa_available
 from mjdmpc.render.gl import OffscreenRenderer, check_gl
 from mjdmpc.render.markers import (
     GOAL_HALF_M,
@@ -39,6 +40,7 @@ from mjdmpc.render.markers import (
 from mjdmpc.render.overlay import Overlay
 from mjdmpc.render.replay import check_run, load_run_file, playback
 from mjdmpc.render.video import (
+    Antialias,
     Camera,
     VideoRequest,
     VideoRequestError,
@@ -138,6 +140,15 @@ def _add_spheres(
     return names
 
 
+@functools.cache
+def _fxaa_builds() -> bool:
+    """Whether the FXAA filter builds here; warns (once a process) where it does not."""
+    if fxaa_available():
+        return True
+    log.warning("--antialias fxaa needs a C compiler; the frames are multisampled instead")
+    return False
+
+
 def frames(
     arrays: dict[str, np.ndarray],
     summary: dict[str, Any],
@@ -170,7 +181,8 @@ def frames(
         _scaled(spec, play.n, sizes.vehicle_scale)
     spec.visual.global_.offwidth = request.width
     spec.visual.global_.offheight = request.height
-    if not request.antialias:
+    fxaa = request.antialias is Antialias.FXAA and _fxaa_builds()
+    if request.antialias is Antialias.NONE or fxaa:
         spec.visual.quality.offsamples = 0
     # the overview and the orbit see everything from beyond the padded volume's half diagonal
     reach = 0.5 * float(np.linalg.norm(play.volume[1] - play.volume[0] + 2.0 * pad))
@@ -210,7 +222,7 @@ def frames(
     overlay = Overlay(play, markers.closest, request, colors, sizes.vehicle_scale)
     drawn_radius = sizes.vehicle_scale * radius
     focal_px = request.height / (2.0 * math.tan(math.radians(fovy) / 2.0))
-    with OffscreenRenderer(model, request.width, request.height) as renderer:
+    with OffscreenRenderer(model, request.width, request.height, fxaa) as renderer:
         scene = mujoco.MjvScene(model, maxgeom=model.ngeom + markers.budget)
         # a shadow pass draws unlit lines twice (doubling their colour); software GL pays for it
         scene.flags[mujoco.mjtRndFlag.mjRND_SHADOW] = False
@@ -311,7 +323,7 @@ _FLAGS = {
 
 def add_video_arguments(parser: argparse.ArgumentParser, *, required: bool = False) -> None:
     """Adds ``--video OUT --size WxH --fps --speed --camera --follow --spheres/--no-spheres
-    --predictions --antialias/--no-antialias`` to ``parser``."""
+    --predictions --antialias [msaa|fxaa|none]/--no-antialias`` to ``parser``."""
     parser.add_argument(
         "--video",
         type=Path,
@@ -360,12 +372,24 @@ def add_video_arguments(parser: argparse.ArgumentParser, *, required: bool = Fal
         action="store_true",
         help="draw each agent's shared predicted positions as a dotted path ahead of it",
     )
-    parser.add_argument(
+    smoothing = parser.add_mutually_exclusive_group()
+    smoothing.add_argument(
         "--antialias",
-        action=argparse.BooleanOptionalAction,
-        default=True,
-        help="smooth edges by multisampling; off, software GL renders about twice as fast, "
-        "with stepped edges (default: on)",
+        nargs="?",
+        choices=[a.value for a in Antialias],
+        const=Antialias.MULTISAMPLE.value,
+        default=Antialias.MULTISAMPLE.value,
+        metavar="{msaa,fxaa,none}",
+        help="smooth edges: msaa multisamples (the finest lines; software GL draws a frame in "
+        "about twice the time); fxaa filters the finished frame (a few ms a frame, lines "
+        "under a pixel left broken); none leaves stepped edges (default: msaa)",
+    )
+    smoothing.add_argument(
+        "--no-antialias",
+        dest="antialias",
+        action="store_const",
+        const=Antialias.NONE.value,
+        help="the same as --antialias none",
     )
 
 

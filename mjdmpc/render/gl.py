@@ -26,6 +26,8 @@ from types import TracebackType
 import mujoco
 import numpy as np
 
+from mjdmpc.render.fxaa import Fxaa
+
 log = logging.getLogger(__name__)
 
 DEFAULT_BACKENDS = ("egl", "osmesa")
@@ -115,7 +117,7 @@ class OffscreenRenderer:
     Use as a context manager; it frees both contexts on exit.
     """
 
-    def __init__(self, model: mujoco.MjModel, width: int, height: int) -> None:
+    def __init__(self, model: mujoco.MjModel, width: int, height: int, fxaa: bool = False) -> None:
         """Makes the contexts.
 
         Args:
@@ -123,10 +125,13 @@ class OffscreenRenderer:
                 (``model.vis.global_.offwidth/offheight``) must be at least the frame size.
             width: Frame width (pixels).
             height: Frame height (pixels).
+            fxaa: Antialias each frame after it is drawn (:mod:`mjdmpc.render.fxaa`; the
+                model's multisampling, ``offsamples``, is best set to 0 then).
 
         Raises:
             ValueError: the frame is larger than the model's off-screen buffer.
             RenderSetupError: no GL context can be made.
+            controllers.solvers.native.CompilerError: ``fxaa`` and the filter does not build.
         """
         buffer = (model.vis.global_.offwidth, model.vis.global_.offheight)
         if width > buffer[0] or height > buffer[1]:
@@ -134,6 +139,7 @@ class OffscreenRenderer:
                 f"frame {width}x{height} is larger than the model's off-screen buffer "
                 f"{buffer[0]}x{buffer[1]} (set spec.visual.global_.offwidth/offheight)"
             )
+        self._fxaa = Fxaa(width, height) if fxaa else None
         backend = check_gl()
         try:
             self._gl = importlib.import_module(f"mujoco.{backend}").GLContext(width, height)
@@ -152,6 +158,8 @@ class OffscreenRenderer:
         self._gl.make_current()
         mujoco.mjr_render(self._rect, scene, self._context)
         mujoco.mjr_readPixels(self._rgb, None, self._rect, self._context)
+        if self._fxaa is not None:
+            return self._fxaa(self._rgb, flip=True)
         return self._rgb[::-1].copy()
 
     def close(self) -> None:

@@ -64,6 +64,40 @@ class Camera(enum.Enum):
     """Circling the volume's centre, one revolution per 30 s of video."""
 
 
+class Antialias(enum.Enum):
+    """How a frame's edges are smoothed."""
+
+    MULTISAMPLE = "msaa"
+    """MuJoCo's multisampled buffer (the model's ``offsamples``, 4 by default): the finest
+    lines and outlines; software GL draws a frame in about twice the time of a plain one."""
+    FXAA = "fxaa"
+    """Fast approximate antialiasing of the finished image (:mod:`mjdmpc.render.fxaa`, needs a
+    C compiler): a few milliseconds a frame; stair steps smoothed, lines under a pixel wide
+    left broken. Without a compiler the frames are multisampled."""
+    NONE = "none"
+    """Neither: the fastest frames, with stepped edges."""
+
+    @classmethod
+    def of(cls, value: Antialias | str | bool) -> Antialias:
+        """``value`` as an :class:`Antialias`: a member, its name in ``--antialias`` (``msaa``,
+        ``fxaa``, ``none``), or True (multisampling) / False (none).
+
+        Raises:
+            VideoRequestError: anything else (the message names the field and the value).
+        """
+        if isinstance(value, cls):
+            return value
+        if isinstance(value, bool):
+            return cls.MULTISAMPLE if value else cls.NONE
+        try:
+            return cls(value)
+        except ValueError:
+            raise VideoRequestError(
+                f"antialias: unknown antialiasing {value!r} "
+                f"(expected one of {[a.value for a in cls]}, True or False)"
+            ) from None
+
+
 @dataclass(frozen=True)
 class VideoRequest:
     """One video of a run.
@@ -90,12 +124,13 @@ class VideoRequest:
     """Draw each UAV's D/2 sphere (faint; red when a pair is closer than D)."""
     predictions: bool = False
     """Draw each agent's shared predicted positions as a dotted path ahead of it."""
-    antialias: bool = True
-    """Smooth edges by multisampling (the model's ``offsamples``); off, software GL draws a
-    frame in about half the time, with stepped edges on lines and outlines."""
+    antialias: Antialias = Antialias.MULTISAMPLE
+    """How edges are smoothed (:class:`Antialias`; its ``--antialias`` name, True for
+    multisampling or False for none are converted on construction)."""
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "path", Path(self.path))
+        object.__setattr__(self, "antialias", Antialias.of(self.antialias))
         if not isinstance(self.camera, Camera):
             try:
                 object.__setattr__(self, "camera", Camera(self.camera))
@@ -134,7 +169,7 @@ class VideoRequest:
             raise VideoRequestError(f"follow: expected a UAV number (1..n), got {self.follow!r}")
         if self.follow < 1:
             raise VideoRequestError(f"follow: expected a UAV number from 1, got {self.follow}")
-        for name in ("spheres", "predictions", "antialias"):
+        for name in ("spheres", "predictions"):
             value = getattr(self, name)
             if not isinstance(value, bool):
                 raise VideoRequestError(f"{name}: expected True or False, got {value!r}")
