@@ -79,7 +79,7 @@ void fxaa(const uint8_t *rgb, uint8_t *out, v4 *img, float *luma, int w, int h, 
             img[i] = c;
             luma[i] = (0.299f * c[0] + 0.587f * c[1] + 0.114f * c[2]) * (1.0f / 255.0f);
         }
-        #pragma omp for schedule(static)
+        #pragma omp for schedule(dynamic, 8)
         for (int y = 0; y < h; y++) {
             const float *lu = luma + (long)(y > 0 ? y - 1 : 0) * w;
             const float *lm = luma + (long)y * w;
