@@ -163,6 +163,31 @@ def test_the_compiled_pair_screen_equals_the_formulations_distance_change():
     assert near.any() and not near.all()
 
 
+def test_the_gathered_pairs_are_numpys_counts_and_indices():
+    """Per agent: some pair holding (change 0), some closing in (-1); the near pairs in order,
+    with their agents, neighbours and changes; agents without pairs or without near ones too."""
+    rng = np.random.default_rng(12)
+    n = 40
+    counts = rng.integers(0, 9, n)
+    counts[[3, 17]] = 0
+    offsets = np.concatenate([[0], np.cumsum(counts)])
+    m = int(offsets[-1])
+    theirs = rng.integers(0, n, m)
+    change = rng.integers(-1, 2, m).astype(np.int8)
+    near = rng.uniform(size=m) < 0.4
+    near[offsets[5] : offsets[6]] = False
+    holding, closes, at, near_theirs, near_change = neighbours.gather_pairs(
+        offsets, theirs, change, near
+    )
+    mine = np.repeat(np.arange(n), counts)
+    np.testing.assert_array_equal(holding, np.bincount(mine, change == 0, minlength=n) > 0)
+    np.testing.assert_array_equal(closes, np.bincount(mine, change < 0, minlength=n) > 0)
+    picked = np.flatnonzero(near)
+    for got, expected in ((at, mine), (near_theirs, theirs), (near_change, change)):
+        np.testing.assert_array_equal(got, expected[picked])
+    assert holding.any() and not holding.all() and closes.any() and not closes.all()
+
+
 @pytest.mark.parametrize("threads", [1, 2, 3])
 def test_the_pair_screen_and_rows_are_the_same_on_any_threads(threads, monkeypatch):
     """The pairs shared among threads (and the rows written into a kept buffer, larger than

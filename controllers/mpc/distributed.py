@@ -528,8 +528,8 @@ class DistributedMPC:
         same numbers). With half-plane separation an agent keeps only the planes some move of
         its box can reach from its last shared path (``neighbours.move_box_reach``): the
         others hold for every move, so leaving them out changes nothing. The pairs are
-        screened, and the planes of those that pass built, in compiled C
-        (``neighbours.screen_pairs``, ``neighbours.pair_rows``): in a crowd most of the pairs
+        screened, gathered and the planes of those that pass built, in compiled C
+        (``neighbours.screen_pairs``, ``gather_pairs``, ``pair_rows``): in a crowd most of the pairs
         within the pruning radius are left out, and numpy's temporaries for all of them cost
         more than the agents' solves.
 
@@ -558,8 +558,9 @@ class DistributedMPC:
         change, close = neighbours.screen_pairs(
             shared, mine, theirs, radius if planes else np.full(n, np.inf), p
         )
-        holding = np.bincount(mine, weights=change == 0, minlength=n) > 0
-        closes = np.bincount(mine, weights=change < 0, minlength=n) > 0
+        holding, closes, at, near, near_change = neighbours.gather_pairs(
+            offsets, theirs, change, close
+        )
         formation = holding & ~closes
         yaw = np.where(
             formation,
@@ -569,12 +570,10 @@ class DistributedMPC:
         if not planes:
             rows = shared[theirs, :nd] + shift[mine][:, None, :]
             return gauss_newton_native.PackedRows(rows, counts), yaw
-        cand = np.flatnonzero(close)
-        at = mine[cand]
-        if len(self._rows_out) < len(cand):  # kept from iteration to iteration, grown as needed
-            self._rows_out = np.empty((int(1.25 * len(cand)), nd, 7))
+        if len(self._rows_out) < len(at):  # kept from iteration to iteration, grown as needed
+            self._rows_out = np.empty((int(1.25 * len(at)), nd, 7))
         rows, keep = neighbours.pair_rows(
-            shared, at, theirs[cand], change[cand], shift, reach, p, self._rows_out
+            shared, at, near, near_change, shift, reach, p, self._rows_out
         )
         return gauss_newton_native.PackedRows(rows, np.bincount(at[keep], minlength=n)), yaw
 

@@ -208,6 +208,10 @@ def screen_library() -> ctypes.CDLL:
     lib.mjd_pair_rows.argtypes = [ctypes.c_long, ctypes.c_int, ctypes.c_int, vp, vp, vp, vp, vp]
     lib.mjd_pair_rows.argtypes += [vp, d, d, d, vp, vp, vp, ctypes.c_int]
     lib.mjd_pair_rows.restype = ctypes.c_long
+    # (offsets/theirs: long, change: signed char, near/holding/closes: unsigned char,
+    # at/theirs_near: long, change_near: signed char)
+    lib.mjd_gather_pairs.argtypes = [ctypes.c_long] + [vp] * 9
+    lib.mjd_gather_pairs.restype = ctypes.c_long
     # (points: double, radius and its square, offsets/indices: long)
     lib.mjd_neighbours.argtypes = [ctypes.c_long, vp, d, d, vp, vp, ctypes.c_long]
     lib.mjd_neighbours.restype = ctypes.c_long
@@ -254,6 +258,39 @@ def screen_pairs(
         _pair_threads(m, SCREEN_WORK),
     )
     return change, near.view(bool)
+
+
+def gather_pairs(
+    offsets: np.ndarray, theirs: np.ndarray, change: np.ndarray, near: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """What a team takes from :func:`screen_pairs` of its flat neighbour lists, in one compiled
+    pass: per agent whether some pair holds its distance (change 0) and whether some closes in
+    (-1), and the pairs that came near, in order.
+
+    Args:
+        offsets: (n + 1,) agent i's pairs are ``offsets[i] .. offsets[i+1] - 1``.
+        theirs: (M,) each pair's neighbour.
+        change, near: (M,) :func:`screen_pairs`' results for those pairs.
+
+    Returns:
+        (n,) bool holding, (n,) bool closing, and the near pairs' (K,) agents, (K,) neighbours
+        and (K,) changes.
+    """
+    offsets = np.ascontiguousarray(offsets, dtype=np.int_)
+    theirs = np.ascontiguousarray(theirs, dtype=np.int_)
+    change = np.ascontiguousarray(change, dtype=np.int8)
+    near = np.ascontiguousarray(near, dtype=bool)
+    n, m = len(offsets) - 1, len(theirs)
+    holding, closes = np.empty(n, dtype=bool), np.empty(n, dtype=bool)
+    at, theirs_near = np.empty(m, dtype=np.int_), np.empty(m, dtype=np.int_)
+    change_near = np.empty(m, dtype=np.int8)
+    k = screen_library().mjd_gather_pairs(
+        n,
+        *map(native.address, (offsets, theirs, change, near, holding, closes, at)),
+        native.address(theirs_near),
+        native.address(change_near),
+    )
+    return holding, closes, at[:k], theirs_near[:k], change_near[:k]
 
 
 def pair_rows(

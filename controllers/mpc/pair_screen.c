@@ -34,6 +34,33 @@ void mjd_screen_pairs(long m, int horizon, int n_d, const double *x, const long 
   }
 }
 
+/* What a team takes from the screen, agent by agent (neighbours.gather_pairs): for agent i,
+   its pairs offsets[i] .. offsets[i+1]-1, holding[i] = some pair's change is 0, closes[i] =
+   some pair's change is -1, and the pairs that came near, in order, gathered as (agent,
+   neighbour, change) into at, theirs_near, change_near; returns how many. One pass over the
+   bytes the screen wrote, instead of numpy's weighted counts and index arrays. */
+long mjd_gather_pairs(long n, const long *offsets, const long *theirs, const signed char *change,
+                      const unsigned char *near, unsigned char *holding, unsigned char *closes,
+                      long *at, long *theirs_near, signed char *change_near) {
+  long k = 0;
+  for (long i = 0; i < n; i++) {
+    unsigned char hold = 0, close = 0;
+    for (long p = offsets[i]; p < offsets[i + 1]; p++) {
+      hold |= change[p] == 0;
+      close |= change[p] < 0;
+      if (near[p]) {
+        at[k] = i;
+        theirs_near[k] = theirs[p];
+        change_near[k] = change[p];
+        k++;
+      }
+    }
+    holding[i] = hold;
+    closes[i] = close;
+  }
+  return k;
+}
+
 /* The rows of the m screened pairs (formulation.pair_planes, then the shift, in the same
    operations in the same order as the numpy version, so the same numbers): for pair p of
    agent i = at[p] and neighbour j = theirs[p], at step k,
@@ -61,31 +88,43 @@ long mjd_pair_rows(long m, int horizon, int n_d, const double *x, const long *at
     for (long p = from[t]; p < from[t + 1]; p++) {
       const long i = at[p], j = theirs[p];
       const double *a = x + 3 * (size_t)horizon * i, *b = x + 3 * (size_t)horizon * j;
-      double bias[3] = {0.0, 0.0, 0.0};
       const int tilt = right_hand > 0.0;
-      if (tilt)
-        for (int c = 0; c < 3; c++)
-          bias[c] = half_rh * (left[3 * j + c] - left[3 * i + c]) * (closes[p] < 0 ? 1.0 : 0.0);
+      const double on = closes[p] < 0 ? 1.0 : 0.0;
+      const double bias0 = tilt ? half_rh * (left[3 * j] - left[3 * i]) * on : 0.0;
+      const double bias1 = tilt ? half_rh * (left[3 * j + 1] - left[3 * i + 1]) * on : 0.0;
+      const double bias2 = tilt ? half_rh * (left[3 * j + 2] - left[3 * i + 2]) * on : 0.0;
+      const double s0 = shift[3 * i], s1 = shift[3 * i + 1], s2 = shift[3 * i + 2];
       int matters = 0;
+      /* each number a scalar of its own: written into small arrays, they were stored and
+         loaded back two at a time, which the store forwarding could not serve */
       for (int k = 0; k < n_d; k++) {
         const double *xi = a + 3 * k, *xj = b + 3 * k;
         double *out = rows + stride * kept + 7 * k; /* overwritten unless kept */
-        double rel[3], n[3];
-        for (int c = 0; c < 3; c++) {
-          rel[c] = xi[c] - xj[c];
-          if (tilt) rel[c] = rel[c] + bias[c];
+        double r0 = xi[0] - xj[0], r1 = xi[1] - xj[1], r2 = xi[2] - xj[2];
+        if (tilt) {
+          r0 = r0 + bias0;
+          r1 = r1 + bias1;
+          r2 = r2 + bias2;
         }
-        const double norm = sqrt(rel[0] * rel[0] + rel[1] * rel[1] + rel[2] * rel[2]);
-        for (int c = 0; c < 3; c++)
-          n[c] = norm > 1e-9 ? rel[c] / (norm > 1e-9 ? norm : 1e-9) : (c == 2 ? 1.0 : 0.0);
+        const double norm = sqrt(r0 * r0 + r1 * r1 + r2 * r2);
+        const int apart = norm > 1e-9;
+        const double n0 = apart ? r0 / norm : 0.0, n1 = apart ? r1 / norm : 0.0,
+                     n2 = apart ? r2 / norm : 1.0;
         double plane_b = 0.0;
-        for (int c = 0; c < 3; c++) plane_b += n[c] * (0.5 * (xi[c] + xj[c]));
+        plane_b += n0 * (0.5 * (xi[0] + xj[0]));
+        plane_b += n1 * (0.5 * (xi[1] + xj[1]));
+        plane_b += n2 * (0.5 * (xi[2] + xj[2]));
         plane_b = plane_b + half_d_s;
-        for (int c = 0; c < 3; c++) out[c] = xj[c] + shift[3 * i + c];
-        for (int c = 0; c < 3; c++) out[3 + c] = n[c];
+        const double o0 = xj[0] + s0, o1 = xj[1] + s1, o2 = xj[2] + s2;
+        out[0] = o0;
+        out[1] = o1;
+        out[2] = o2;
+        out[3] = n0;
+        out[4] = n1;
+        out[5] = n2;
         out[6] = plane_b;
-        const double c_plane = n[0] * xi[0] + n[1] * xi[1] + n[2] * xi[2] - plane_b;
-        const double dx = out[0] - xi[0], dy = out[1] - xi[1], dz = out[2] - xi[2];
+        const double c_plane = n0 * xi[0] + n1 * xi[1] + n2 * xi[2] - plane_b;
+        const double dx = o0 - xi[0], dy = o1 - xi[1], dz = o2 - xi[2];
         const double dist = sqrt(dx * dx + dy * dy + dz * dz);
         if (c_plane < reach[i] || dist < d_eff + reach[i]) matters = 1;
       }
