@@ -2,6 +2,7 @@
 
 import argparse
 import math
+import os
 import re
 
 import imageio.v3 as iio
@@ -84,8 +85,12 @@ def mujoco_run():
 
 
 @pytest.fixture
-def fresh_gl():
+def fresh_gl(monkeypatch):
+    """check_gl's cache cleared, and MUJOCO_GL (which it sets) as it was after the test."""
     gl.check_gl.cache_clear()
+    monkeypatch.setenv("MUJOCO_GL", os.environ.get("MUJOCO_GL", ""))  # recorded for the undo
+    if not os.environ["MUJOCO_GL"]:
+        monkeypatch.delenv("MUJOCO_GL")
     yield
     gl.check_gl.cache_clear()
 
@@ -523,10 +528,17 @@ def test_a_user_chosen_backend_is_the_only_one_tried(fresh_gl, monkeypatch):
         gl.check_gl()
     monkeypatch.setenv("MUJOCO_GL", "osmesa")
     tried = []
-    monkeypatch.setattr(gl, "_probe", lambda backend: tried.append(backend) or "missing")
+    monkeypatch.setattr(gl, "_probe", lambda backend: tried.append(("child", backend)))
+    monkeypatch.setattr(gl, "_probe_here", lambda backend: tried.append(backend) or "missing")
     with pytest.raises(gl.RenderSetupError, match="libosmesa6"):
         gl.check_gl()
-    assert tried == ["osmesa"]
+    assert tried == ["osmesa"]  # in this process: no other backend is tried after it
+
+
+def test_the_chosen_backends_probe_here_says_why_it_fails(fresh_gl):
+    assert gl._probe_here(gl.check_gl()) is None
+    why = gl._probe_here("nonexistent")
+    assert why.startswith("ModuleNotFoundError: ") and "mujoco.nonexistent" in why
 
 
 def test_gl_works_here(fresh_gl):

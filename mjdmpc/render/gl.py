@@ -3,9 +3,11 @@
 Where ``MUJOCO_GL`` is set: :func:`check_gl`, which every rendering entry point calls before its
 first GL context (and which the CLI calls before a simulation that is to be filmed). If the user
 has not set ``MUJOCO_GL``, it probes EGL, then OSMesa, and sets ``MUJOCO_GL`` to the first that
-works, for this process and its children; if the user has set it, only that backend is probed.
-Each probe runs in a child process because a failed EGL import cannot be undone inside one
-(PyOpenGL binds its platform once per process).
+works, for this process and its children. Those probes run in a child process because a failed
+EGL import cannot be undone inside one (PyOpenGL binds its platform once per process), and the
+next backend must still be possible. If the user has set ``MUJOCO_GL``, only that backend is
+tried, so nothing needs undoing: it is probed in this process, which saves the child's start
+(about half a second of every video).
 
 ``mujoco.Renderer`` binds its backend when ``mujoco`` is first imported, which in mjdmpc happens
 long before anything is rendered. :class:`OffscreenRenderer` therefore creates its GL context from
@@ -73,6 +75,21 @@ def _probe(backend: str) -> str | None:
     return lines[-1] if lines else f"exit status {done.returncode}"
 
 
+def _probe_here(backend: str) -> str | None:
+    """Makes a tiny context with ``backend`` in this process: None, or why it failed. For the
+    backend the user chose only (``MUJOCO_GL``): a failed import stays failed in a process."""
+    try:
+        context = importlib.import_module(f"mujoco.{backend}").GLContext(16, 16)
+        try:
+            context.make_current()
+            mujoco.MjrContext(mujoco.MjModel.from_xml_string("<mujoco/>"), 100).free()
+        finally:
+            context.free()
+    except Exception as e:  # ImportError, RuntimeError, OpenGL's errors: each a reason
+        return f"{type(e).__name__}: {e}"
+    return None
+
+
 def _setup_message(failures: dict[str, str]) -> str:
     tried = "; ".join(f"MUJOCO_GL={b}: {why}" for b, why in failures.items())
     packages = " ".join(p for b in failures for p in DEBIAN_PACKAGES[b])
@@ -102,7 +119,7 @@ def check_gl() -> str:
         )
     failures = {}
     for backend in (requested,) if requested else DEFAULT_BACKENDS:
-        why = _probe(backend)
+        why = _probe_here(backend) if requested else _probe(backend)
         if why is None:
             os.environ["MUJOCO_GL"] = backend
             log.debug("off-screen rendering with MUJOCO_GL=%s", backend)
