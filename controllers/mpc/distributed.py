@@ -629,23 +629,35 @@ class DistributedMPC:
             solve_times.append(times)
             self._positions = self.native.predict(state, self._iterates.moves[:, 0])
             iteration += 1
-        team = self._iterates
         u = np.empty((len(self.agents), 6))
         for a in self.agents:
             self._share_with(a)
             u[a.index] = a.commit()
+        times = np.concatenate(solve_times) if solve_times else np.zeros(0)
+        return self._outcome(u, self._positions, t0, iteration, times)
+
+    def _outcome(
+        self,
+        u: np.ndarray,
+        predictions: np.ndarray,
+        t0: float,
+        iterations: int,
+        solve_times: np.ndarray | list[float],
+    ) -> ControllerStep:
+        """The step's :class:`ControllerStep` from what every agent holds once it has
+        committed (either path): the inputs, the last predictions, the start of the step
+        (``time.perf_counter``), the iterations and every agent solve's time [s]."""
+        agents = self.agents
         return ControllerStep(
             u=u,
-            predictions=self._positions,
+            predictions=predictions,
             solve_time_s=time.perf_counter() - t0,
-            agent_time_max_s=float(np.max(team.compute_time_s)),
-            iterations=iteration,
-            failures=int(np.sum(team.failures)),
-            fallback=team.fell_back.copy(),
-            relaxed=int(np.any(team.relaxed)),
-            agent_solve_median_s=float(np.median(np.concatenate(solve_times)))
-            if solve_times
-            else None,
+            agent_time_max_s=max(a.compute_time_s for a in agents),
+            iterations=iterations,
+            failures=sum(a.failures for a in agents),
+            fallback=np.array([a.fell_back for a in agents]),
+            relaxed=int(any(a.relaxed for a in agents)),
+            agent_solve_median_s=float(np.median(solve_times)) if len(solve_times) else None,
         )
 
     def prepare(self, realtime: bool = True) -> None:
@@ -683,14 +695,4 @@ class DistributedMPC:
             iteration += 1
         u = np.array([a.commit() for a in self.agents])
         predictions = np.array([m.positions for m in inbox])
-        return ControllerStep(
-            u=u,
-            predictions=predictions,
-            solve_time_s=time.perf_counter() - t0,
-            agent_time_max_s=max(a.compute_time_s for a in self.agents),
-            iterations=iteration,
-            failures=sum(a.failures for a in self.agents),
-            fallback=np.array([a.fell_back for a in self.agents]),
-            relaxed=int(any(a.relaxed for a in self.agents)),
-            agent_solve_median_s=float(np.median(solve_times)) if solve_times else None,
-        )
+        return self._outcome(u, predictions, t0, iteration, solve_times)
