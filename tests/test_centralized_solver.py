@@ -1,5 +1,7 @@
 """The centralized MPC's compiled interior-point solver against IPOPT, its reference."""
 
+import ctypes
+
 import casadi as ca
 import numpy as np
 import pytest
@@ -472,3 +474,71 @@ def test_bad_model_settings_are_named():
         ValueError, match="quasi_newton_first must be True, False or None, got 'yes'"
     ):
         CentralizedMPC(np.zeros((2, 3)), quasi_newton_first="yes")
+
+
+def _team_library():
+    from controllers.solvers import team_problem
+
+    p = CASES["safe"]
+    return team_problem.library(p.T_c, max(p.N_p, p.N_D), p.N_c)
+
+
+def _ptr(a, kind=ctypes.c_double):
+    return a.ctypes.data_as(ctypes.POINTER(kind))
+
+
+@pytest.mark.parametrize("n", [96, 97, 103, 200, 601])
+def test_the_tiled_cholesky_is_the_row_by_row_one_bit_for_bit(n):
+    lib = _team_library()
+    rng = np.random.default_rng(n)
+    a = rng.normal(size=(n, n))
+    k = a @ a.T + n * np.eye(n)
+    tiled, rows = k.copy(), k.copy()
+    assert lib.mjd_ipm_cholesky(n, _ptr(tiled), 1) == 0
+    assert lib.mjd_ipm_cholesky(n, _ptr(rows), 0) == 0
+    np.testing.assert_array_equal(np.tril(tiled), np.tril(rows))
+    np.testing.assert_allclose(np.tril(tiled), np.linalg.cholesky(k), rtol=0, atol=1e-12 * n)
+    k[n // 2, n // 2] = -1.0  # not positive definite: both say so
+    assert lib.mjd_ipm_cholesky(n, _ptr(k.copy()), 1) == 1
+    assert lib.mjd_ipm_cholesky(n, _ptr(k.copy()), 0) == 1
+
+
+def test_the_condensed_terms_are_those_of_the_rows_one_by_one():
+    """Rows in groups on one pattern (a pair's look-ahead steps) and alone (rate rows):
+    K and the right-hand side equal, bit for bit, the terms added row by row in Python."""
+    lib = _team_library()
+    rng = np.random.default_rng(7)
+    n, patterns = 36, []
+    for _ in range(6):  # a pair's rows: two UAVs' 12 columns, 3 to 5 rows
+        i, j = sorted(rng.choice(3, 2, replace=False))
+        cols = list(range(12 * i, 12 * i + 12)) + list(range(12 * j, 12 * j + 12))
+        patterns += [cols] * int(rng.integers(3, 6))
+    patterns += [[c, c + 6] for c in rng.integers(0, n - 6, 8)]  # rate rows
+    start = np.cumsum([0] + [len(c) for c in patterns]).astype(np.intc)
+    col = np.concatenate(patterns).astype(np.intc)
+    m = len(patterns)
+    A, z, s, rp = (
+        rng.normal(size=col.size),
+        rng.uniform(0.1, 2, m),
+        rng.uniform(0.1, 2, m),
+        rng.normal(size=m),
+    )
+    mu = 0.01
+    K0, rhs0 = rng.normal(size=(n, n)), rng.normal(size=n)
+    K, rhs = K0.copy(), rhs0.copy()
+    rows = (_ptr(start, ctypes.c_int), _ptr(col, ctypes.c_int), _ptr(A))
+    assert (
+        lib.mjd_ipm_condense(n, m, *rows, _ptr(z), _ptr(s), _ptr(rp), mu, _ptr(K), _ptr(rhs)) == 0
+    )
+    K_ref, rhs_ref = K0.tolist(), rhs0.tolist()
+    for r in range(m):
+        sig = z[r] / s[r]
+        coef = mu / s[r] - sig * rp[r]
+        for p in range(start[r], start[r + 1]):
+            i = col[p]
+            rhs_ref[i] += A[p] * coef
+            ai = sig * A[p]
+            for q in range(start[r], start[r + 1]):
+                K_ref[i][col[q]] += ai * A[q]
+    np.testing.assert_array_equal(K, np.array(K_ref))
+    np.testing.assert_array_equal(rhs, np.array(rhs_ref))

@@ -70,8 +70,26 @@ static double dot(int len, const double *a, const double *b) {
   return (s0 + s1) + (s2 + s3);
 }
 
-/* In-place lower Cholesky of the (n, n) row-major L; 0 if positive definite. */
-static int cholesky(int n, double *L) {
+/* Four doubles, one vector register with AVX. The factorisation and the condensation below
+   are built twice where the compiler and the C library can choose at load time (GCC or clang
+   on glibc, x86-64): with AVX2 and without (target_clones), one of them chosen for the CPU.
+   The same operations in the same order either way (no contraction to FMA in ISO C): the
+   same bits, about twice as fast with AVX2. */
+typedef double v4d __attribute__((vector_size(32)));
+#define LOAD4(v, p) memcpy(&(v), (p), sizeof(v4d))
+#if defined(__x86_64__) && defined(__GLIBC__) && defined(__has_attribute)
+#if __has_attribute(target_clones)
+#define AVX2_CLONE __attribute__((target_clones("avx2", "default")))
+#endif
+#endif
+#ifndef AVX2_CLONE
+#define AVX2_CLONE
+#endif
+#define INLINE static inline __attribute__((always_inline))
+
+/* In-place lower Cholesky of the (n, n) row-major L, one row at a time; 0 if positive
+   definite. Entry (i, j) is (L_ij - dot(j, L_i, L_j)) / L_jj. */
+INLINE int cholesky_rows(int n, double *L) {
   for (int j = 0; j < n; ++j) {
     const double *Lj = L + (size_t)j * n;
     double d = Lj[j] - dot(j, Lj, Lj);
@@ -81,6 +99,78 @@ static int cholesky(int n, double *L) {
     for (int i = j + 1; i < n; ++i) {
       double *Li = L + (size_t)i * n;
       Li[j] = (Li[j] - dot(j, Li, Lj)) / d;
+    }
+  }
+  return 0;
+}
+
+/* Row i's entries in the columns J .. J + w - 1 (J a multiple of 4), from acc[t]: the four
+   chains of dot's sum for column J + t over k < J. The chains go on over the whole blocks of
+   four below the column, the rest goes to the first chain: dot's order, term for term. */
+INLINE int finish_row(int n, double *L, int J, int w, int i, const v4d *acc) {
+  double *Li = L + (size_t)i * n;
+  for (int t = 0; t < w; ++t) {
+    const int j = J + t, kb = j & ~3;
+    const double *Lj = L + (size_t)j * n;
+    v4d sum = acc[t];
+    for (int k = J; k < kb; k += 4) {
+      v4d a, b;
+      LOAD4(a, Li + k);
+      LOAD4(b, Lj + k);
+      sum += a * b;
+    }
+    double s0 = sum[0];
+    for (int k = kb; k < j; ++k) s0 += Li[k] * Lj[k];
+    const double d = (s0 + sum[1]) + (sum[2] + sum[3]);
+    if (i == j) {
+      const double v = Li[j] - d;
+      if (!(v > 0.0) || !isfinite(v)) return 1;
+      Li[j] = sqrt(v);
+    } else {
+      Li[j] = (Li[j] - d) / Lj[j];
+    }
+  }
+  return 0;
+}
+
+/* The same factor, bit for bit, eight columns at a time: each row's dots with the eight
+   columns' rows are summed together, a vector of dot's four chains per column, so the row is
+   read once for eight entries (1.7x faster at 600 unknowns; at a few dozen the rows one at a
+   time are faster). */
+AVX2_CLONE static int cholesky(int n, double *L) {
+  enum { CB = 8 };
+  if (n < 96) return cholesky_rows(n, L);
+  for (int J = 0; J < n; J += CB) {
+    const int w = n - J < CB ? n - J : CB;
+    const double *LJ = L + (size_t)J * n;
+    for (int i = J; i < n; ++i) {
+      const double *Li = L + (size_t)i * n;
+      const int ww = i - J + 1 < w ? i - J + 1 : w; /* the block's columns up to the diagonal */
+      v4d acc[CB];
+      for (int t = 0; t < CB; ++t) acc[t] = (v4d){0.0, 0.0, 0.0, 0.0};
+      if (ww == CB) {
+        v4d a0 = acc[0], a1 = a0, a2 = a0, a3 = a0, a4 = a0, a5 = a0, a6 = a0, a7 = a0, x, y;
+        for (int k = 0; k < J; k += 4) {
+          LOAD4(x, Li + k);
+#define TAP(a, t)                        \
+  LOAD4(y, LJ + (size_t)(t) * n + k); \
+  a += x * y;
+          TAP(a0, 0) TAP(a1, 1) TAP(a2, 2) TAP(a3, 3) TAP(a4, 4) TAP(a5, 5) TAP(a6, 6) TAP(a7, 7)
+#undef TAP
+        }
+        acc[0] = a0, acc[1] = a1, acc[2] = a2, acc[3] = a3;
+        acc[4] = a4, acc[5] = a5, acc[6] = a6, acc[7] = a7;
+      } else {
+        for (int k = 0; k < J; k += 4) {
+          v4d x, y;
+          LOAD4(x, Li + k);
+          for (int t = 0; t < ww; ++t) {
+            LOAD4(y, LJ + (size_t)t * n + k);
+            acc[t] += x * y;
+          }
+        }
+      }
+      if (finish_row(n, L, J, ww, i, acc)) return 1;
     }
   }
   return 0;
@@ -97,6 +187,60 @@ static void chol_solve(int n, const double *L, double *b) {
     for (int k = i + 1; k < n; ++k) v -= L[k * n + i] * b[k];
     b[i] = v / L[i * n + i];
   }
+}
+
+/* The rows' terms of the condensed system: K += sum_r sig_r a_r a_r^T and rhs += sum_r coef_r
+   a_r, sig_r = z_r / s_r. The rows come in groups of consecutive rows on the same columns
+   (group: their first rows, n_groups + 1 of them; a collision pair's rows are one group): an
+   entry of K is read once for its group, each of the group's terms added to it in row order,
+   as row by row, so K is the same to the bit. sig, coef: m values; row: n values. */
+AVX2_CLONE static void condense(int n, const int *start, const int *col, int n_groups, const int *group,
+                     const double *A, const double *z, const double *s, const double *rp,
+                     double mu, double *sig, double *coef, double *row, double *K, double *tmp) {
+  for (int g = 0; g < n_groups; ++g) {
+    const int r0 = group[g], r1 = group[g + 1], p0 = start[r0], len = start[r0 + 1] - p0;
+    const int *c = col + p0;
+    for (int r = r0; r < r1; ++r) {
+      sig[r] = z[r] / s[r];
+      coef[r] = mu / s[r] - sig[r] * rp[r];
+    }
+    for (int a = 0; a < len; ++a) {
+      const int i = c[a];
+      double t = tmp[i];
+      for (int r = r0; r < r1; ++r) t += A[start[r] + a] * coef[r];
+      tmp[i] = t;
+      double *Ki = K + (size_t)i * n;
+      for (int b = 0; b < len; ++b) row[b] = Ki[c[b]];
+      for (int r = r0; r < r1; ++r) {
+        const double *Ar = A + start[r], ai = sig[r] * Ar[a];
+        const v4d av = {ai, ai, ai, ai};
+        int b = 0;
+        for (; b + 4 <= len; b += 4) {
+          v4d x, y;
+          LOAD4(x, row + b);
+          LOAD4(y, Ar + b);
+          x += av * y;
+          memcpy(row + b, &x, sizeof x);
+        }
+        for (; b < len; ++b) row[b] += ai * Ar[b];
+      }
+      for (int b = 0; b < len; ++b) Ki[c[b]] = row[b];
+    }
+  }
+}
+
+/* The groups of condense: consecutive rows with the same columns. Returns their count. */
+static int row_groups(int m, const int *start, const int *col, int *group) {
+  int count = 0;
+  for (int r = 0; r < m; ++r) {
+    const int len = start[r + 1] - start[r];
+    if (r > 0 && len == start[r] - start[r - 1] &&
+        !memcmp(col + start[r], col + start[r - 1], (size_t)len * sizeof(int)))
+      continue;
+    group[count++] = r;
+  }
+  group[count] = m;
+  return count;
 }
 
 static double merit(int n, int m, double f, const double *x, const double *s, const double *c,
@@ -118,13 +262,20 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
   const double tol = st[S_TOL];
   const int max_iter = (int)st[S_MAX_ITER];
   const size_t nn = (size_t)n * n, mn = (size_t)start[m];
-  double *buf = malloc((4 * nn + mn + 11 * (size_t)n + 9 * (size_t)m + 1) * sizeof(double));
-  if (!buf) return IPM_NO_MEMORY;
+  double *buf = malloc((4 * nn + mn + 12 * (size_t)n + 11 * (size_t)m + 1) * sizeof(double));
+  int *group = malloc(((size_t)m + 1) * sizeof(int));
+  if (!buf || !group) {
+    free(buf);
+    free(group);
+    return IPM_NO_MEMORY;
+  }
+  const int n_groups = row_groups(m, start, col, group);
   double *H = buf, *K = H + nn, *L = K + nn, *G = L + nn, *A = G + nn, *g = A + mn;
   double *xl = g + n, *xu = xl + n, *zl = xu + n, *zu = zl + n, *rd = zu + n, *dx = rd + n;
   double *dzl = dx + n, *dzu = dzl + n, *x_new = dzu + n, *tmp = x_new + n;
   double *c = tmp + n, *s = c + m, *z = s + m, *rp = z + m, *ds = rp + m, *dz = ds + m;
-  double *s_new = dz + m, *c_new = s_new + m, *w = c_new + m;
+  double *s_new = dz + m, *c_new = s_new + m, *w = c_new + m, *sig = w + m, *coef = sig + m;
+  double *row = coef + m; /* n values: a row holds at most n */
   double f, f_new;
   int status = IPM_MAX_ITER, it = 0;
 
@@ -211,17 +362,7 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
       K[(size_t)i * n + i] += zl[i] / xl[i] + zu[i] / xu[i];
       tmp[i] = -g[i] + mu / xl[i] - mu / xu[i];
     }
-    for (int r = 0; r < m; ++r) {
-      const double sig = z[r] / s[r], coef = mu / s[r] - sig * rp[r];
-      const int r0 = start[r], r1 = start[r + 1];
-      for (int p = r0; p < r1; ++p) {
-        const int i = col[p];
-        tmp[i] += A[p] * coef;
-        const double ai = sig * A[p];
-        double *Ki = K + (size_t)i * n;
-        for (int q = r0; q < r1; ++q) Ki[col[q]] += ai * A[q];
-      }
-    }
+    condense(n, start, col, n_groups, group, A, z, s, rp, mu, sig, coef, row, K, tmp);
     memcpy(L, K, nn * sizeof(double));
     if (stationary) {
       status = cholesky(n, L) ? IPM_SADDLE : IPM_CONVERGED;
@@ -345,8 +486,34 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
 done:
   *iterations = it;
   free(buf);
+  free(group);
   return status;
 }
 
 /* How many settings ipm_solve reads (a check on the Python side's field order). */
 int mjd_ipm_settings_count(void) { return S_COUNT; }
+
+/* For the tests: the factorisation, eight columns at a time (tiled != 0, from 96 unknowns) or
+   row by row; 0 if positive definite. */
+int mjd_ipm_cholesky(int n, double *L, int tiled) {
+  return tiled ? cholesky(n, L) : cholesky_rows(n, L);
+}
+
+/* For the tests: condense's terms of the m rows (start, col, A) added to K (n, n) and rhs;
+   1 if out of memory. */
+int mjd_ipm_condense(int n, int m, const int *start, const int *col, const double *A,
+                     const double *z, const double *s, const double *rp, double mu, double *K,
+                     double *rhs) {
+  int *group = malloc(((size_t)m + 1) * sizeof(int));
+  double *buf = malloc((2 * (size_t)m + (size_t)n + 1) * sizeof(double));
+  if (!group || !buf) {
+    free(group);
+    free(buf);
+    return 1;
+  }
+  const int n_groups = row_groups(m, start, col, group);
+  condense(n, start, col, n_groups, group, A, z, s, rp, mu, buf, buf + m, buf + 2 * m, K, rhs);
+  free(group);
+  free(buf);
+  return 0;
+}

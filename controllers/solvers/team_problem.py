@@ -66,6 +66,10 @@ def library(T_c: float, horizon: int, N_c: int) -> ctypes.CDLL:
     lib.mjd_team_solve.argtypes = head + [dp, dp, dp, dp, ip]
     for fn in (lib.mjd_team_values, lib.mjd_team_hessian, lib.mjd_team_solve):
         fn.restype = ctypes.c_int
+    lib.mjd_ipm_cholesky.argtypes = [ctypes.c_int, dp, ctypes.c_int]
+    lib.mjd_ipm_condense.argtypes = (
+        [ctypes.c_int, ctypes.c_int, ip, ip] + [dp] * 4 + [ctypes.c_double, dp, dp]
+    )
     if lib.mjd_ipm_settings_count() != len(interior_point.as_array(InteriorPointSettings())):
         raise native.CompilerError(f"{name}: interior_point.c and its settings disagree")
     return lib
