@@ -30,8 +30,12 @@ enum { S_TOL, S_MAX_ITER, S_TAU_MIN, S_ARMIJO, S_MIN_STEP, S_BOUND_PUSH, S_BOUND
 
 /* With the Gauss-Newton model on, once a step has needed it the next ones take it at once,
    without first factorising with the exact Hessian (a factorisation is most of an iteration's
-   time at 50 UAVs), the exact Hessian tried again every GN_RETRY_EXACT-th of them. Replayed on
-   recorded swap-50 steps: 30 % less time, the same local minima (costs within 3e-9). */
+   time at 50 UAVs), the exact Hessian tried again after GN_RETRY_EXACT of them, then after
+   twice as many each time (4, 8, 16, ...). Replayed on recorded swap-50 steps: 30 % less time
+   for a retry every fourth step than for one at every step, the same local minima (costs
+   within 3e-9); on the 1775 iterations of swap-50's first 15 steps the exact Hessian never
+   factorised, and retrying after 4, 8, 16, ... instead of every fourth takes 10-15 % off an
+   iteration. */
 #define GN_RETRY_EXACT 4
 
 static double dmin(double a, double b) { return a < b ? a : b; }
@@ -187,6 +191,30 @@ static void chol_solve(int n, const double *L, double *b) {
     for (int k = i + 1; k < n; ++k) v -= L[k * n + i] * b[k];
     b[i] = v / L[i * n + i];
   }
+}
+
+/* H *= scale (k values), copied to K unless NULL; 1 if every value is finite. One pass of
+   vectors (a non-finite value makes its lane of the sum of v * 0 NaN), where the Hessians of
+   600 unknowns took two scalar passes, the check one with a branch per value. */
+AVX2_CLONE static int scale_finite(size_t k, double *H, double scale, double *K) {
+  const v4d sv = {scale, scale, scale, scale};
+  v4d nan = {0.0, 0.0, 0.0, 0.0};
+  size_t i = 0;
+  for (; i + 4 <= k; i += 4) {
+    v4d v;
+    LOAD4(v, H + i);
+    v *= sv;
+    memcpy(H + i, &v, sizeof v);
+    if (K) memcpy(K + i, &v, sizeof v);
+    nan += v * 0.0;
+  }
+  double rest = 0.0;
+  for (; i < k; ++i) {
+    H[i] *= scale;
+    if (K) K[i] = H[i];
+    rest += H[i] * 0.0;
+  }
+  return isfinite(nan[0] + nan[1] + nan[2] + nan[3] + rest);
 }
 
 /* The rows' terms of the condensed system: K += sum_r sig_r a_r a_r^T and rhs += sum_r coef_r
@@ -351,13 +379,12 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
 
     /* The condensed Newton system K dx = rhs. */
     for (int r = 0; r < m; ++r) w[r] = z[r] / scale;
-    const int gn_only = !stationary && modelled > 0 && modelled % GN_RETRY_EXACT != 0;
-    if (hess(ctx, x, 1.0, w, gn_only, H) || !finite(0, nn, H)) {
+    const int retry = modelled >= GN_RETRY_EXACT && !(modelled & (modelled - 1));
+    const int gn_only = !stationary && modelled > 0 && !retry;
+    if (hess(ctx, x, 1.0, w, gn_only, H) || !scale_finite(nn, H, scale, K)) {
       status = IPM_EVAL_FAILED;
       break;
     }
-    for (size_t k = 0; k < nn; ++k) H[k] *= scale;
-    memcpy(K, H, nn * sizeof(double));
     for (int i = 0; i < n; ++i) {
       K[(size_t)i * n + i] += zl[i] / xl[i] + zu[i] / xu[i];
       tmp[i] = -g[i] + mu / xl[i] - mu / xu[i];
@@ -375,14 +402,11 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
          H's place (K - H + G is positive definite: G is positive semi-definite, the
          bounds' Sigma_x positive) instead of an inertia correction. */
       ++modelled;
-      if (hess(ctx, x, 1.0, w, 1, G) || !finite(0, nn, G)) {
+      if (hess(ctx, x, 1.0, w, 1, G) || !scale_finite(nn, G, scale, NULL)) {
         status = IPM_EVAL_FAILED;
         break;
       }
-      for (size_t k = 0; k < nn; ++k) {
-        G[k] *= scale;
-        K[k] += G[k] - H[k];
-      }
+      for (size_t k = 0; k < nn; ++k) K[k] += G[k] - H[k];
       memcpy(H, G, nn * sizeof(double));
       memcpy(L, K, nn * sizeof(double));
       factorised = !cholesky(n, L);
