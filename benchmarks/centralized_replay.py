@@ -6,14 +6,19 @@ can meet), then solves every kept step twice with the compiled interior-point me
 --max-iter iterations: the exact Hessian with IPOPT's inertia correction
 (``InteriorPointSettings()``) and the Gauss-Newton model where the exact Hessian is not positive
 definite (``gauss_newton=True``); per step the status, iterations, time and cost of each
-(docs/centralized.md, "Beyond 20 UAVs").
+(docs/centralized.md, "Beyond 20 UAVs"). With --keep FILE the kept steps are written to FILE
+(.npz), or read from it where it exists, so that two versions of the code replay the same
+problems without flying again; --settings chooses the settings replayed; the last column is a
+hash of each solution, equal where two versions compute the same bits.
 
     python benchmarks/centralized_replay.py [CASE] [--t-max 4] [--max-iter 200]
+        [--keep FILE] [--settings exact,model]
 """
 
 from __future__ import annotations
 
 import argparse
+import hashlib
 import sys
 from pathlib import Path
 
@@ -44,11 +49,36 @@ def _record(mpc: CentralizedMPC, scn: scenario.Scenario, t_max: float) -> list[t
     return kept
 
 
+def _save(path: Path, steps: list[tuple]) -> None:
+    """The kept steps as arrays (a step without a warm start has an empty one)."""
+    arrays = {}
+    for k, (state, u_prev, warm) in enumerate(steps):
+        arrays[f"state_{k}"], arrays[f"u_prev_{k}"] = state, u_prev
+        arrays[f"warm_{k}"] = np.empty(0) if warm is None else warm
+    np.savez(path, count=len(steps), **arrays)
+
+
+def _load(path: Path) -> list[tuple]:
+    with np.load(path) as data:
+        return [
+            (
+                data[f"state_{k}"],
+                data[f"u_prev_{k}"],
+                data[f"warm_{k}"] if data[f"warm_{k}"].size else None,
+            )
+            for k in range(int(data["count"]))
+        ]
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("case", nargs="?", default="swap-30")
     ap.add_argument("--t-max", type=float, default=4.0, help="simulated seconds flown")
     ap.add_argument("--max-iter", type=int, default=200, help="iterations of each replay")
+    ap.add_argument(
+        "--keep", type=Path, help="the steps' file (.npz): written, or read if it exists"
+    )
+    ap.add_argument("--settings", default="exact,model", help="which settings to replay")
     args = ap.parse_args()
     pre = presets.get("safe")
     p, limits = pre.params_for("centralized"), pre.limits
@@ -56,13 +86,25 @@ def main() -> None:
     mpc = CentralizedMPC(scn.goals, p, limits)
     if mpc.team is None:
         raise SystemExit(f"{args.case}: the default solver has no compiled problem here")
-    settings = {
+    known = {
         "exact": InteriorPointSettings(max_iter=args.max_iter),
         "model": InteriorPointSettings(max_iter=args.max_iter, gauss_newton=True),
     }
-    print(f"{args.case}, first {args.t_max:g} s, {args.max_iter} iterations allowed")
+    chosen = args.settings.split(",")
+    unknown = sorted(set(chosen) - set(known))
+    if unknown:
+        ap.error(f"--settings: unknown {', '.join(unknown)} (choose from exact, model)")
+    settings = {name: known[name] for name in chosen}
     converged = dict.fromkeys(settings, 0)
-    steps = _record(mpc, scn, args.t_max)
+    if args.keep is not None and args.keep.exists():
+        steps = _load(args.keep)
+        print(f"{args.case}, the {len(steps)} steps kept in {args.keep}", end="")
+    else:
+        steps = _record(mpc, scn, args.t_max)
+        if args.keep is not None:
+            _save(args.keep, steps)
+        print(f"{args.case}, first {args.t_max:g} s", end="")
+    print(f", {args.max_iter} iterations allowed")
     for k, (state, u_prev, warm) in enumerate(steps):  # as CentralizedMPC.step builds them
         bounds = [formulation.move_bounds(u_prev[i], p, limits) for i in range(scn.n)]
         lbx = np.concatenate([b[0] for b in bounds])
@@ -81,9 +123,9 @@ def main() -> None:
             out = problem.solve(guess, lbx, ubx, st)
             converged[name] += out.success
             f, _ = problem.values(out.x)
-            line += (
-                f" | {name}: {out.status:18s} {out.iterations:3d} it {out.time_s:6.3f} s f {f:.6e}"
-            )
+            digest = hashlib.sha1(out.x.tobytes()).hexdigest()[:8]
+            line += f" | {name}: {out.status:18s} {out.iterations:3d} it {out.time_s:6.3f} s"
+            line += f" f {f:.6e} {digest}"
         print(line, flush=True)
     print("  converged: " + ", ".join(f"{k} {v} of {len(steps)}" for k, v in converged.items()))
 

@@ -1,5 +1,6 @@
-"""The compiled solvers' OpenMP threads sleep when idle unless the user says otherwise: the
-policy is set before libgomp is first loaded, which is when libgomp reads it."""
+"""How the compiled solvers are built and loaded: their OpenMP threads sleep when idle unless
+the user says otherwise (the policy is set before libgomp is first loaded, which is when
+libgomp reads it), and a build for AVX2 computes what the plain build computes."""
 
 import os
 import subprocess
@@ -33,3 +34,35 @@ def test_the_wait_policy_is_set_before_libgomp_loads(given, expected):
     if after == "False":
         pytest.skip("the compiled solver was built without OpenMP")
     assert before == "False" and policy == expected
+
+
+FLIGHT = """
+import hashlib
+from controllers.solvers import native
+from mjdmpc import runner, scenario
+from mjdmpc.runner import ControllerKind, RunRequest
+request = RunRequest(scenario.load("paper-2"), ControllerKind.DISTRIBUTED)
+inputs = runner.execute(request, progress=False).recorder.arrays()["inputs"]
+print(" ".join(native.cpu_flags()) or "-", hashlib.sha1(inputs.tobytes()).hexdigest())
+"""
+
+
+def test_a_build_for_avx2_flies_the_plain_builds_flight_bit_for_bit():
+    """The same flight from the agent solver built with and without AVX2 (ISO C does not
+    contract to FMA, so only the vector width differs): the applied inputs hash the same."""
+    env = {k: v for k, v in os.environ.items() if k != "MJDMPC_NO_AVX2"}
+    runs = {}
+    for plain in (False, True):
+        out = subprocess.run(
+            [sys.executable, "-c", FLIGHT],
+            capture_output=True,
+            text=True,
+            timeout=300,
+            env=env | ({"MJDMPC_NO_AVX2": "1"} if plain else {}),
+        )
+        assert out.returncode == 0, out.stderr
+        runs[plain] = out.stdout.split()
+    if runs[False][0] == "-":
+        pytest.skip("this CPU has no AVX2: both builds are the plain one")
+    assert runs[True][0] == "-"
+    assert runs[False][1] == runs[True][1]

@@ -74,21 +74,10 @@ static double dot(int len, const double *a, const double *b) {
   return (s0 + s1) + (s2 + s3);
 }
 
-/* Four doubles, one vector register with AVX. The factorisation and the condensation below
-   are built twice where the compiler and the C library can choose at load time (GCC or clang
-   on glibc, x86-64): with AVX2 and without (target_clones), one of them chosen for the CPU.
-   The same operations in the same order either way (no contraction to FMA in ISO C): the
-   same bits, about twice as fast with AVX2. */
+/* Four doubles: one vector register where the library is built for AVX2
+   (controllers/solvers/native.py adds -mavx2 where the CPU has it), two without. */
 typedef double v4d __attribute__((vector_size(32)));
 #define LOAD4(v, p) memcpy(&(v), (p), sizeof(v4d))
-#if defined(__x86_64__) && defined(__GLIBC__) && defined(__has_attribute)
-#if __has_attribute(target_clones)
-#define AVX2_CLONE __attribute__((target_clones("avx2", "default")))
-#endif
-#endif
-#ifndef AVX2_CLONE
-#define AVX2_CLONE
-#endif
 #define INLINE static inline __attribute__((always_inline))
 
 /* In-place lower Cholesky of the (n, n) row-major L, one row at a time; 0 if positive
@@ -139,9 +128,10 @@ INLINE int finish_row(int n, double *L, int J, int w, int i, const v4d *acc) {
 
 /* The same factor, bit for bit, eight columns at a time: each row's dots with the eight
    columns' rows are summed together, a vector of dot's four chains per column, so the row is
-   read once for eight entries (1.7x faster at 600 unknowns; at a few dozen the rows one at a
-   time are faster). */
-AVX2_CLONE static int cholesky(int n, double *L) {
+   read once for eight entries. At 600 unknowns, built for AVX2: 1.7-2.3x faster than row by
+   row (built without it, no faster: the eight vectors do not fit the registers); at a few
+   dozen the rows one at a time are faster. */
+static int cholesky(int n, double *L) {
   enum { CB = 8 };
   if (n < 96) return cholesky_rows(n, L);
   for (int J = 0; J < n; J += CB) {
@@ -196,7 +186,7 @@ static void chol_solve(int n, const double *L, double *b) {
 /* H *= scale (k values), copied to K unless NULL; 1 if every value is finite. One pass of
    vectors (a non-finite value makes its lane of the sum of v * 0 NaN), where the Hessians of
    600 unknowns took two scalar passes, the check one with a branch per value. */
-AVX2_CLONE static int scale_finite(size_t k, double *H, double scale, double *K) {
+static int scale_finite(size_t k, double *H, double scale, double *K) {
   const v4d sv = {scale, scale, scale, scale};
   v4d nan = {0.0, 0.0, 0.0, 0.0};
   size_t i = 0;
@@ -222,7 +212,7 @@ AVX2_CLONE static int scale_finite(size_t k, double *H, double scale, double *K)
    (group: their first rows, n_groups + 1 of them; a collision pair's rows are one group): an
    entry of K is read once for its group, each of the group's terms added to it in row order,
    as row by row, so K is the same to the bit. sig, coef: m values; row: n values. */
-AVX2_CLONE static void condense(int n, const int *start, const int *col, int n_groups, const int *group,
+static void condense(int n, const int *start, const int *col, int n_groups, const int *group,
                      const double *A, const double *z, const double *s, const double *rp,
                      double mu, double *sig, double *coef, double *row, double *K, double *tmp) {
   for (int g = 0; g < n_groups; ++g) {
