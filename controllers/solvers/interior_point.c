@@ -129,11 +129,15 @@ INLINE int finish_row(int n, double *L, int J, int w, int i, const v4d *acc) {
 /* The same factor, bit for bit, eight columns at a time: each row's dots with the eight
    columns' rows are summed together, a vector of dot's four chains per column, so the row is
    read once for eight entries. At 600 unknowns, built for AVX2: 1.7-2.3x faster than row by
-   row (built without it, no faster: the eight vectors do not fit the registers); at a few
-   dozen the rows one at a time are faster. */
+   row. Without AVX2 (the eight vectors do not fit the registers) and at a few dozen unknowns
+   the rows one at a time are faster, and are taken. */
 static int cholesky(int n, double *L) {
   enum { CB = 8 };
+#ifdef __AVX2__
   if (n < 96) return cholesky_rows(n, L);
+#else
+  return cholesky_rows(n, L);
+#endif
   for (int J = 0; J < n; J += CB) {
     const int w = n - J < CB ? n - J : CB;
     const double *LJ = L + (size_t)J * n;
@@ -507,8 +511,8 @@ done:
 /* How many settings ipm_solve reads (a check on the Python side's field order). */
 int mjd_ipm_settings_count(void) { return S_COUNT; }
 
-/* For the tests: the factorisation, eight columns at a time (tiled != 0, from 96 unknowns) or
-   row by row; 0 if positive definite. */
+/* For the tests: the factorisation, eight columns at a time (tiled != 0, from 96 unknowns,
+   built for AVX2) or row by row; 0 if positive definite. */
 int mjd_ipm_cholesky(int n, double *L, int tiled) {
   return tiled ? cholesky(n, L) : cholesky_rows(n, L);
 }

@@ -35,7 +35,8 @@ AVX2_FLAG = "-mavx2"
 """Added where the CPU has AVX2 (:func:`cpu_flags`): the compiler's vectorised loops then take
 four doubles at a time. ISO C (``-std=c99``) leaves products and sums as written, never
 contracted to FMA, so a library built with it computes what the plain build computes bit for
-bit (tested on a flight); the agent solver's crowded batches take about 10 % less time."""
+bit (tested on a flight). The centralized solver's factorisation and condensation at 50 UAVs
+take about a third less time, the agent solver's crowded batches 2-6 % less."""
 OPENMP_FLAG = "-fopenmp"
 """Tried first; a compiler without OpenMP (Apple's clang) builds without it, serially (the
 pragmas are then ignored)."""
