@@ -211,6 +211,29 @@ static int scale_finite(size_t k, double *H, double scale, double *K) {
   return isfinite(nan[0] + nan[1] + nan[2] + nan[3] + rest);
 }
 
+/* out = H v for the (n, n) row-major H, each row's sum taken term by term in order (the
+   curvature's bits), four rows at a time: four independent sums where one waited on the last
+   addition at each term. */
+static void mat_vec(int n, const double *H, const double *v, double *out) {
+  int i = 0;
+  for (; i + 4 <= n; i += 4) {
+    const double *h0 = H + (size_t)i * n, *h1 = h0 + n, *h2 = h1 + n, *h3 = h2 + n;
+    double s0 = 0.0, s1 = 0.0, s2 = 0.0, s3 = 0.0;
+    for (int j = 0; j < n; ++j) {
+      s0 += h0[j] * v[j];
+      s1 += h1[j] * v[j];
+      s2 += h2[j] * v[j];
+      s3 += h3[j] * v[j];
+    }
+    out[i] = s0, out[i + 1] = s1, out[i + 2] = s2, out[i + 3] = s3;
+  }
+  for (; i < n; ++i) {
+    double s = 0.0;
+    for (int j = 0; j < n; ++j) s += H[(size_t)i * n + j] * v[j];
+    out[i] = s;
+  }
+}
+
 /* The rows' terms of the condensed system: K += sum_r sig_r a_r a_r^T and rhs += sum_r coef_r
    a_r, sig_r = z_r / s_r. The rows come in groups of consecutive rows on the same columns
    (group: their first rows, n_groups + 1 of them; a collision pair's rows are one group): an
@@ -446,11 +469,10 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
       infeasibility += fabs(rp[r]);
       slope -= mu * ds[r] / s[r];
     }
+    mat_vec(n, H, dx, tmp); /* tmp is free once dx is solved for */
     for (int i = 0; i < n; ++i) {
       slope += g[i] * dx[i] - mu * (dx[i] / xl[i] - dx[i] / xu[i]);
-      double hi = 0.0;
-      for (int j = 0; j < n; ++j) hi += H[(size_t)i * n + j] * dx[j];
-      curvature += dx[i] * hi;
+      curvature += dx[i] * tmp[i];
       dxdx += dx[i] * dx[i];
     }
     if (infeasibility > 0.0) {
