@@ -129,15 +129,14 @@ INLINE int finish_row(int n, double *L, int J, int w, int i, const v4d *acc) {
 /* The same factor, bit for bit, eight columns at a time: each row's dots with the eight
    columns' rows are summed together, a vector of dot's four chains per column, so the row is
    read once for eight entries. At 600 unknowns, built for AVX2: 1.7-2.3x faster than row by
-   row. Without AVX2 (the eight vectors do not fit the registers) and at a few dozen unknowns
-   the rows one at a time are faster, and are taken. */
+   row (docs/centralized.md). Without AVX2 (the eight vectors do not fit the registers) and at
+   a few dozen unknowns the rows one at a time are faster, and are taken. */
 static int cholesky(int n, double *L) {
   enum { CB = 8 };
-#ifdef __AVX2__
-  if (n < 96) return cholesky_rows(n, L);
-#else
+#ifndef __AVX2__
   return cholesky_rows(n, L);
 #endif
+  if (n < 96) return cholesky_rows(n, L);
   for (int J = 0; J < n; J += CB) {
     const int w = n - J < CB ? n - J : CB;
     const double *LJ = L + (size_t)J * n;

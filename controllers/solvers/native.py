@@ -35,8 +35,8 @@ AVX2_FLAG = "-mavx2"
 """Added where the CPU has AVX2 (:func:`cpu_flags`): the compiler's vectorised loops then take
 four doubles at a time. ISO C (``-std=c99``) leaves products and sums as written, never
 contracted to FMA, so a library built with it computes what the plain build computes bit for
-bit (tested on a flight). The centralized solver's factorisation and condensation at 50 UAVs
-take about a third less time, the agent solver's crowded batches 2-6 % less."""
+bit (tested on a flight). An iteration of the centralized solver at 50 UAVs takes about a
+third less time, the agent solver's crowded batches 2-6 % less (docs/performance.md)."""
 OPENMP_FLAG = "-fopenmp"
 """Tried first; a compiler without OpenMP (Apple's clang) builds without it, serially (the
 pragmas are then ignored)."""
@@ -161,8 +161,9 @@ def _build(cc: str, name: str, source: str, directory: Path, target: Path) -> No
         src = Path(tmp) / f"{name}.c"
         src.write_text(source)
         out = Path(tmp) / f"{name}.so"
-        for extra in ([*cpu_flags(), OPENMP_FLAG], [OPENMP_FLAG], []):
-            run = _compile(cc, extra, src, out, name)
+        attempts = ([*cpu_flags(), OPENMP_FLAG], [OPENMP_FLAG], [])
+        for extra in dict.fromkeys(map(tuple, attempts)):  # each distinct one, in order
+            run = _compile(cc, list(extra), src, out, name)
             if run.returncode == 0:
                 break
         if run.returncode != 0:
