@@ -126,13 +126,41 @@ INLINE int finish_row(int n, double *L, int J, int w, int i, const v4d *acc) {
   return 0;
 }
 
+/* finish_row for the rows i0 .. i1 - 1 below the block (i0 >= J + w), column by column: the
+   rows' chains of the block's columns (each entry waits on the row's last one) are
+   independent of each other, and taken in turn the CPU overlaps them: the factor 1.4x faster at
+   300 and 600 unknowns than row after row, where each row's entries waited on the last one.
+   Row i's acc is acc + w (i - i0). */
+INLINE void finish_rows(int n, double *L, int J, int w, int i0, int i1, const v4d *acc) {
+  for (int t = 0; t < w; ++t) {
+    const int j = J + t, kb = j & ~3;
+    const double *Lj = L + (size_t)j * n;
+    const double djj = Lj[j];
+    for (int i = i0; i < i1; ++i) {
+      double *Li = L + (size_t)i * n;
+      v4d sum = acc[(size_t)w * (i - i0) + t];
+      for (int k = J; k < kb; k += 4) {
+        v4d a, b;
+        LOAD4(a, Li + k);
+        LOAD4(b, Lj + k);
+        sum += a * b;
+      }
+      double s0 = sum[0];
+      for (int k = kb; k < j; ++k) s0 += Li[k] * Lj[k];
+      const double d = (s0 + sum[1]) + (sum[2] + sum[3]);
+      Li[j] = (Li[j] - d) / djj;
+    }
+  }
+}
+
 /* The same factor, bit for bit, eight columns at a time: each row's dots with the eight
    columns' rows are summed together, a vector of dot's four chains per column, so the row is
-   read once for eight entries. At 600 unknowns, built for AVX2: 1.7-2.3x faster than row by
-   row (docs/centralized.md). Without AVX2 (the eight vectors do not fit the registers) and at
-   a few dozen unknowns the rows one at a time are faster, and are taken. */
+   read once for eight entries, and the rows below the block are finished eight at a time
+   (finish_rows). At 600 unknowns, built for AVX2: about 2x faster than row by row
+   (docs/centralized.md). Without AVX2 (the eight vectors do not fit the registers) and at a
+   few dozen unknowns the rows one at a time are faster, and are taken. */
 static int cholesky(int n, double *L) {
-  enum { CB = 8 };
+  enum { CB = 8, ROWS = 8 };
 #ifndef __AVX2__
   return cholesky_rows(n, L);
 #endif
@@ -140,13 +168,31 @@ static int cholesky(int n, double *L) {
   for (int J = 0; J < n; J += CB) {
     const int w = n - J < CB ? n - J : CB;
     const double *LJ = L + (size_t)J * n;
-    for (int i = J; i < n; ++i) {
+    for (int i = J; i < J + w; ++i) { /* the block's own rows */
       const double *Li = L + (size_t)i * n;
-      const int ww = i - J + 1 < w ? i - J + 1 : w; /* the block's columns up to the diagonal */
+      const int ww = i - J + 1; /* the block's columns up to the diagonal */
       v4d acc[CB];
-      for (int t = 0; t < CB; ++t) acc[t] = (v4d){0.0, 0.0, 0.0, 0.0};
-      if (ww == CB) {
-        v4d a0 = acc[0], a1 = a0, a2 = a0, a3 = a0, a4 = a0, a5 = a0, a6 = a0, a7 = a0, x, y;
+      for (int t = 0; t < ww; ++t) acc[t] = (v4d){0.0, 0.0, 0.0, 0.0};
+      for (int k = 0; k < J; k += 4) {
+        v4d x, y;
+        LOAD4(x, Li + k);
+        for (int t = 0; t < ww; ++t) {
+          LOAD4(y, LJ + (size_t)t * n + k);
+          acc[t] += x * y;
+        }
+      }
+      if (finish_row(n, L, J, ww, i, acc)) return 1;
+    }
+    if (w < CB) break;
+    /* the rows below, ROWS at a time: their sums over k < J, then their entries in the block
+       column by column (finish_rows) */
+    for (int i0 = J + CB; i0 < n; i0 += ROWS) {
+      const int i1 = i0 + ROWS < n ? i0 + ROWS : n;
+      v4d acc[ROWS * CB];
+      for (int i = i0; i < i1; ++i) {
+        const double *Li = L + (size_t)i * n;
+        v4d a0 = {0.0, 0.0, 0.0, 0.0}, a1 = a0, a2 = a0, a3 = a0, a4 = a0, a5 = a0, a6 = a0,
+            a7 = a0, x, y;
         for (int k = 0; k < J; k += 4) {
           LOAD4(x, Li + k);
 #define TAP(a, t)                        \
@@ -155,19 +201,11 @@ static int cholesky(int n, double *L) {
           TAP(a0, 0) TAP(a1, 1) TAP(a2, 2) TAP(a3, 3) TAP(a4, 4) TAP(a5, 5) TAP(a6, 6) TAP(a7, 7)
 #undef TAP
         }
-        acc[0] = a0, acc[1] = a1, acc[2] = a2, acc[3] = a3;
-        acc[4] = a4, acc[5] = a5, acc[6] = a6, acc[7] = a7;
-      } else {
-        for (int k = 0; k < J; k += 4) {
-          v4d x, y;
-          LOAD4(x, Li + k);
-          for (int t = 0; t < ww; ++t) {
-            LOAD4(y, LJ + (size_t)t * n + k);
-            acc[t] += x * y;
-          }
-        }
+        v4d *out = acc + (size_t)CB * (i - i0);
+        out[0] = a0, out[1] = a1, out[2] = a2, out[3] = a3;
+        out[4] = a4, out[5] = a5, out[6] = a6, out[7] = a7;
       }
-      if (finish_row(n, L, J, ww, i, acc)) return 1;
+      finish_rows(n, L, J, CB, i0, i1, acc);
     }
   }
   return 0;
@@ -255,18 +293,47 @@ static void condense(int n, const int *start, const int *col, int n_groups, cons
       tmp[i] = t;
       double *Ki = K + (size_t)i * n;
       for (int b = 0; b < len; ++b) row[b] = Ki[c[b]];
-      for (int r = r0; r < r1; ++r) {
-        const double *Ar = A + start[r], ai = sig[r] * Ar[a];
-        const v4d av = {ai, ai, ai, ai};
-        int b = 0;
-        for (; b + 4 <= len; b += 4) {
-          v4d x, y;
-          LOAD4(x, row + b);
-          LOAD4(y, Ar + b);
-          x += av * y;
-          memcpy(row + b, &x, sizeof x);
+      /* sixteen of the row's entries at a time held in registers through the group's rows
+         (where each row's sum went through memory and waited on the last one's store) */
+      int b = 0;
+      for (; b + 16 <= len; b += 16) {
+        v4d x0, x1, x2, x3, y;
+        LOAD4(x0, row + b);
+        LOAD4(x1, row + b + 4);
+        LOAD4(x2, row + b + 8);
+        LOAD4(x3, row + b + 12);
+        for (int r = r0; r < r1; ++r) {
+          const double *Ar = A + start[r] + b, ai = sig[r] * A[start[r] + a];
+          const v4d av = {ai, ai, ai, ai};
+          LOAD4(y, Ar);
+          x0 += av * y;
+          LOAD4(y, Ar + 4);
+          x1 += av * y;
+          LOAD4(y, Ar + 8);
+          x2 += av * y;
+          LOAD4(y, Ar + 12);
+          x3 += av * y;
         }
-        for (; b < len; ++b) row[b] += ai * Ar[b];
+        memcpy(row + b, &x0, sizeof x0);
+        memcpy(row + b + 4, &x1, sizeof x1);
+        memcpy(row + b + 8, &x2, sizeof x2);
+        memcpy(row + b + 12, &x3, sizeof x3);
+      }
+      for (; b + 4 <= len; b += 4) {
+        v4d x, y;
+        LOAD4(x, row + b);
+        for (int r = r0; r < r1; ++r) {
+          const double ai = sig[r] * A[start[r] + a];
+          const v4d av = {ai, ai, ai, ai};
+          LOAD4(y, A + start[r] + b);
+          x += av * y;
+        }
+        memcpy(row + b, &x, sizeof x);
+      }
+      for (; b < len; ++b) {
+        double x = row[b];
+        for (int r = r0; r < r1; ++r) x += (sig[r] * A[start[r] + a]) * A[start[r] + b];
+        row[b] = x;
       }
       for (int b = 0; b < len; ++b) Ki[c[b]] = row[b];
     }
