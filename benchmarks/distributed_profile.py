@@ -1,8 +1,9 @@
 """Where the distributed step's time goes: wall time of each part over a run's first steps.
 
-    python benchmarks/distributed_profile.py [--steps 60] [SCENARIO]   (default swap-200)
+    python benchmarks/distributed_profile.py [--steps 60] [--plant mujoco] [SCENARIO]
+        (default swap-200, kinematic plant)
 
-Flies the scenario's first ``--steps`` control steps (safe preset, kinematic plant) with a
+Flies the scenario's first ``--steps`` control steps (safe preset) with a
 timer around each part of the compiled path (the agents' batched solves, the team's views of
 its pairs, the IPOPT finishes and the building of their problems, the neighbour search, the
 predictions) and prints each part's total, its share of the steps' time and its calls; then the
@@ -44,7 +45,10 @@ def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("scenario", nargs="?", default="swap-200")
     ap.add_argument("--steps", type=int, default=60)
+    ap.add_argument("--plant", choices=("kinematic", "mujoco"), default="kinematic")
     args = ap.parse_args()
+    if args.steps < 1:
+        ap.error(f"--steps must be at least 1, got {args.steps}")
     total: dict[str, float] = collections.defaultdict(float)
     calls: dict[str, int] = collections.defaultdict(int)
 
@@ -63,12 +67,17 @@ def main() -> None:
         setattr(owner, name, timed(getattr(owner, name), label))
     req = runner.RunRequest(scenario.load(args.scenario), runner.ControllerKind.DISTRIBUTED)
     params, _ = req.parameters()
-    req = runner.RunRequest(req.scenario, req.controller, t_max=args.steps * params.T_c)
+    req = runner.RunRequest(
+        req.scenario, req.controller, plant=args.plant, t_max=args.steps * params.T_c
+    )
     run = runner.execute(req, progress=False)
     summary = run.summary()
     max_pitch = float(np.abs(run.recorder.arrays()["states"][..., 4]).max())
     steps = total["step (all of it)"]
-    print(f"{args.scenario}, first {summary['steps']} steps: {steps:.1f} s in the steps")
+    print(
+        f"{args.scenario} on the {args.plant} plant, first {summary['steps']} steps: "
+        f"{steps:.1f} s in the steps"
+    )
     for _, _, label in PARTS:
         share = total[label] / steps if steps else 0.0
         print(f"  {label:30} {total[label]:8.2f} s  {share:6.1%}  {calls[label]:6d} calls")
