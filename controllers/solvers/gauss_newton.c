@@ -335,11 +335,15 @@ static int line_search(mjd_work *wk, const double *x, double f, const double *g,
   for (double step = 1.0; step >= min_step; step *= 0.5) {
     for (int i = 0; i < NU; i++) trial[i] = x[i] + step * dir[i];
     clip(trial, wk->a->lb, wk->a->ub, xn);
-    const double ft = evaluate(wk, xn, NULL, NULL, NULL);
+    /* the full step with its derivatives, which the next iteration needs where it is
+       accepted (evaluated again otherwise): on the crowd's batches and on uncrowded agents
+       3 % and 10 % less time, the same results (docs/performance.md) */
+    const int full = step == 1.0;
+    const double ft = full ? evaluate(wk, xn, gn, hn, NULL) : evaluate(wk, xn, NULL, NULL, NULL);
     double slope = 0.0;
     for (int i = 0; i < NU; i++) slope += g[i] * (xn[i] - x[i]);
     if (ft < f && ft <= f + 2.0 * s->armijo * slope) {
-      *fn = evaluate(wk, xn, gn, hn, NULL);
+      *fn = full ? ft : evaluate(wk, xn, gn, hn, NULL);
       return 1;
     }
   }
