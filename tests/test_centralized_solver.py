@@ -504,8 +504,9 @@ def test_the_tiled_cholesky_is_the_row_by_row_one_bit_for_bit(n):
 
 
 def test_the_condensed_terms_are_those_of_the_rows_one_by_one():
-    """Rows in groups on one pattern (a pair's look-ahead steps) and alone (rate rows):
-    K and the right-hand side equal, bit for bit, the terms added row by row in Python."""
+    """Rows in groups on one pattern (a pair's look-ahead steps, and lengths of every
+    remainder) and alone (rate rows): K and the right-hand side equal, bit for bit, the terms
+    added row by row in Python."""
     lib = _team_library()
     rng = np.random.default_rng(7)
     n, patterns = 36, []
@@ -514,6 +515,8 @@ def test_the_condensed_terms_are_those_of_the_rows_one_by_one():
         cols = list(range(12 * i, 12 * i + 12)) + list(range(12 * j, 12 * j + 12))
         patterns += [cols] * int(rng.integers(3, 6))
     patterns += [[c, c + 6] for c in rng.integers(0, n - 6, 8)]  # rate rows
+    # groups whose length leaves a scalar tail after sixteen and after four columns
+    patterns += [list(range(0, 19))] * 3 + [list(range(20, 27))] * 2
     start = np.cumsum([0] + [len(c) for c in patterns]).astype(np.intc)
     col = np.concatenate(patterns).astype(np.intc)
     m = len(patterns)
