@@ -77,6 +77,10 @@ typedef struct {
      multiplier updates, see solve_one). */
   double *ref;
   int *cand, *wide, n_cand, n_wide, cand_cap;
+  /* What pos and att (1), and dpos and datt too (2), hold: the prediction at the move
+     predicted_at of the agent being solved (0: nothing yet, for this agent) */
+  int predicted;
+  double predicted_at[NU];
 } mjd_work;
 
 static double now_s(void) {
@@ -294,18 +298,27 @@ static double assemble(mjd_work *wk, const double *u, double *g, double *h, doub
   return f;
 }
 
+/* The cost at u (assemble), from the prediction at u: computed unless pos and att (and, for
+   g, their derivatives) already hold it. The solves come back to the same move (the multiplier
+   updates' check at a solve's end, the next solve's start, the cost without the multipliers'
+   shifts), and both generated functions give the same positions and attitudes to the bit. */
 static double evaluate(mjd_work *wk, const double *u, double *g, double *h, double *hinge) {
-  wk->arg[0] = wk->a->x0;
-  wk->arg[1] = u;
-  wk->res[0] = wk->pos;
-  if (g) {
-    wk->res[1] = wk->dpos;
-    wk->res[2] = wk->att;
-    wk->res[3] = wk->datt;
-    mjd_pred_sens(wk->arg, wk->res, wk->iw, wk->w, 0);
-  } else {
-    wk->res[1] = wk->att;
-    mjd_pred(wk->arg, wk->res, wk->iw, wk->w, 0);
+  const int need = g ? 2 : 1;
+  if (wk->predicted < need || memcmp(wk->predicted_at, u, sizeof wk->predicted_at)) {
+    wk->arg[0] = wk->a->x0;
+    wk->arg[1] = u;
+    wk->res[0] = wk->pos;
+    if (g) {
+      wk->res[1] = wk->dpos;
+      wk->res[2] = wk->att;
+      wk->res[3] = wk->datt;
+      mjd_pred_sens(wk->arg, wk->res, wk->iw, wk->w, 0);
+    } else {
+      wk->res[1] = wk->att;
+      mjd_pred(wk->arg, wk->res, wk->iw, wk->w, 0);
+    }
+    wk->predicted = need;
+    memcpy(wk->predicted_at, u, sizeof wk->predicted_at);
   }
   return assemble(wk, u, g, h, hinge);
 }
@@ -743,7 +756,8 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
   const mjd_settings *s = wk->s;
   const int nt = a->n_others * s->n_d;
   *violation = 0.0;
-  wk->n_cand = -1; /* another agent: no list yet */
+  wk->n_cand = -1; /* another agent: no list yet, and no prediction */
+  wk->predicted = 0;
   if (nt > wk->cand_cap) { /* without the room, no screening: every term is evaluated */
     free(wk->cand);
     wk->cand = malloc((size_t)(2 * nt) * sizeof(int));
