@@ -97,24 +97,30 @@ INLINE int cholesky_rows(int n, double *L) {
   return 0;
 }
 
-/* Row i's entries in the columns J .. J + w - 1 (J a multiple of 4), from acc[t]: the four
-   chains of dot's sum for column J + t over k < J. The chains go on over the whole blocks of
-   four below the column, the rest goes to the first chain: dot's order, term for term. */
+/* dot(j, Li, Lj) from sum, the four chains of its sum over k < J (J a multiple of 4): the
+   chains go on over the whole blocks of four below column j, the rest goes to the first
+   chain: dot's order, term for term. */
+INLINE double dot_from(const double *Li, const double *Lj, int J, int j, v4d sum) {
+  const int kb = j & ~3;
+  for (int k = J; k < kb; k += 4) {
+    v4d a, b;
+    LOAD4(a, Li + k);
+    LOAD4(b, Lj + k);
+    sum += a * b;
+  }
+  double s0 = sum[0];
+  for (int k = kb; k < j; ++k) s0 += Li[k] * Lj[k];
+  return (s0 + sum[1]) + (sum[2] + sum[3]);
+}
+
+/* Row i's entries in the columns J .. J + w - 1, from acc[t]: the four chains of dot's sum
+   for column J + t over k < J. */
 INLINE int finish_row(int n, double *L, int J, int w, int i, const v4d *acc) {
   double *Li = L + (size_t)i * n;
   for (int t = 0; t < w; ++t) {
-    const int j = J + t, kb = j & ~3;
+    const int j = J + t;
     const double *Lj = L + (size_t)j * n;
-    v4d sum = acc[t];
-    for (int k = J; k < kb; k += 4) {
-      v4d a, b;
-      LOAD4(a, Li + k);
-      LOAD4(b, Lj + k);
-      sum += a * b;
-    }
-    double s0 = sum[0];
-    for (int k = kb; k < j; ++k) s0 += Li[k] * Lj[k];
-    const double d = (s0 + sum[1]) + (sum[2] + sum[3]);
+    const double d = dot_from(Li, Lj, J, j, acc[t]);
     if (i == j) {
       const double v = Li[j] - d;
       if (!(v > 0.0) || !isfinite(v)) return 1;
@@ -133,22 +139,12 @@ INLINE int finish_row(int n, double *L, int J, int w, int i, const v4d *acc) {
    Row i's acc is acc + w (i - i0). */
 INLINE void finish_rows(int n, double *L, int J, int w, int i0, int i1, const v4d *acc) {
   for (int t = 0; t < w; ++t) {
-    const int j = J + t, kb = j & ~3;
+    const int j = J + t;
     const double *Lj = L + (size_t)j * n;
     const double djj = Lj[j];
     for (int i = i0; i < i1; ++i) {
       double *Li = L + (size_t)i * n;
-      v4d sum = acc[(size_t)w * (i - i0) + t];
-      for (int k = J; k < kb; k += 4) {
-        v4d a, b;
-        LOAD4(a, Li + k);
-        LOAD4(b, Lj + k);
-        sum += a * b;
-      }
-      double s0 = sum[0];
-      for (int k = kb; k < j; ++k) s0 += Li[k] * Lj[k];
-      const double d = (s0 + sum[1]) + (sum[2] + sum[3]);
-      Li[j] = (Li[j] - d) / djj;
+      Li[j] = (Li[j] - dot_from(Li, Lj, J, j, acc[(size_t)w * (i - i0) + t])) / djj;
     }
   }
 }
