@@ -32,7 +32,7 @@ log = logging.getLogger(__name__)
 CC_FLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
 """Flags for every build; ``$CC`` chooses the compiler (default: cc, then gcc, then clang).
 ``-O3`` vectorises and unrolls more than ``-O2`` but, without ``-ffast-math``, changes no
-result: the agent solver's crowded swap-1000 batches took 6-10 % less time with it, the same bits
+result: the agent solver's crowded swap-1000 batches took 6-14 % less time with it, the same bits
 (docs/performance.md), and a first build about 10 % longer."""
 AVX2_FLAG = "-mavx2"
 """Added where the CPU has AVX2 (:func:`cpu_flags`): the compiler's vectorised loops then take
