@@ -331,3 +331,48 @@ def test_others_running_counts_a_busy_process_beside_this_one():
         busy.wait()
     assert all(s is not None for s in seen)
     assert max(seen) >= 1
+
+
+def _generated(lib, name, n_res):
+    """Calls the CasADi-generated ``name`` of the agent library on (x0, u): its n_res
+    outputs, with the sizes its _work function gives."""
+    import ctypes
+
+    cint = ctypes.c_longlong  # casadi_int
+    sizes = [cint() for _ in range(4)]
+    getattr(lib, f"{name}_work")(*(ctypes.byref(s) for s in sizes))
+    sz_arg, sz_res, sz_iw, sz_w = (s.value for s in sizes)
+
+    def call(x0, u, out_sizes):
+        outs = [np.zeros(k) for k in out_sizes]
+        arg = (ctypes.c_void_p * max(sz_arg, 2))()
+        res = (ctypes.c_void_p * max(sz_res, n_res))()
+        arg[0], arg[1] = x0.ctypes.data, u.ctypes.data
+        for i, o in enumerate(outs):
+            res[i] = o.ctypes.data
+        iw = (cint * max(sz_iw, 1))()
+        w = (ctypes.c_double * max(sz_w, 1))()
+        assert getattr(lib, name)(arg, res, iw, w, 0) == 0
+        return outs
+
+    return call
+
+
+def test_the_prediction_with_derivatives_gives_the_same_positions_and_attitudes_to_the_bit():
+    """The solver keeps a prediction with its move and takes the positions and attitudes of
+    either generated function (mjd_pred, mjd_pred_sens) for the other's: they must agree to the
+    bit on any state and move."""
+    p = box_problem_params("safe")
+    horizon = max(p.N_p, p.N_D)
+    lib = gauss_newton_native._library(p.T_c, horizon)
+    pred = _generated(lib, "mjd_pred", 2)
+    sens = _generated(lib, "mjd_pred_sens", 4)
+    rng = np.random.default_rng(3)
+    for _ in range(200):
+        x0 = np.concatenate([rng.uniform(-30, 30, 3), rng.uniform(-1.2, 1.2, 3)])
+        u = np.concatenate([rng.uniform(-2.5, 2.5, 3), rng.uniform(-0.5, 0.5, 3)])
+        pos, att = pred(x0, u, [3 * horizon, 2 * horizon])
+        pos_s, _, att_s, _ = sens(x0, u, [3 * horizon, 18 * horizon, 2 * horizon, 12 * horizon])
+        assert np.all(np.isfinite(pos)) and np.any(pos != 0.0) and np.any(att != 0.0)
+        np.testing.assert_array_equal(pos, pos_s)
+        np.testing.assert_array_equal(att, att_s)

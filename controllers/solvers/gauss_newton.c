@@ -348,9 +348,9 @@ static int line_search(mjd_work *wk, const double *x, double f, const double *g,
   for (double step = 1.0; step >= min_step; step *= 0.5) {
     for (int i = 0; i < NU; i++) trial[i] = x[i] + step * dir[i];
     clip(trial, wk->a->lb, wk->a->ub, xn);
-    /* the full step with its derivatives, which the next iteration needs where it is
-       accepted (evaluated again otherwise): on the crowd's batches and on uncrowded agents
-       3 % and 10 % less time, the same results (docs/performance.md) */
+    /* the full step is evaluated with its derivatives, which the next iteration needs where
+       it is accepted; a shorter step gets them once accepted (docs/performance.md: the same
+       results, 3 % and 11 % less time on the crowd's batches and on uncrowded agents) */
     const int full = step == 1.0;
     const double ft = full ? evaluate(wk, xn, gn, hn, NULL) : evaluate(wk, xn, NULL, NULL, NULL);
     double slope = 0.0;
@@ -825,6 +825,7 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
 
 static int work_init(mjd_work *wk, const mjd_settings *s) {
   casadi_int sz_arg, sz_res, sz_iw, sz_w, a2, r2, iw2, w2;
+  wk->predicted = 0;
   mjd_pred_sens_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   mjd_pred_work(&a2, &r2, &iw2, &w2);
   if (iw2 > sz_iw) sz_iw = iw2;

@@ -135,8 +135,8 @@ INLINE int finish_row(int n, double *L, int J, int w, int i, const v4d *acc) {
 /* finish_row for the rows i0 .. i1 - 1 below the block (i0 >= J + w), column by column: the
    rows' chains of the block's columns (each entry waits on the row's last one) are
    independent of each other, and taken in turn the CPU overlaps them: the factor 1.4x faster at
-   300 and 600 unknowns than row after row, where each row's entries waited on the last one.
-   Row i's acc is acc + w (i - i0). */
+   300 and 600 unknowns than the same blocks with each row finished before the next one's sums
+   (docs/centralized.md). Row i's acc is acc + w (i - i0). */
 INLINE void finish_rows(int n, double *L, int J, int w, int i0, int i1, const v4d *acc) {
   for (int t = 0; t < w; ++t) {
     const int j = J + t;
@@ -289,8 +289,8 @@ static void condense(int n, const int *start, const int *col, int n_groups, cons
       tmp[i] = t;
       double *Ki = K + (size_t)i * n;
       for (int b = 0; b < len; ++b) row[b] = Ki[c[b]];
-      /* sixteen of the row's entries at a time held in registers through the group's rows
-         (where each row's sum went through memory and waited on the last one's store) */
+      /* sixteen of the row's entries at a time, held in registers through the group's rows:
+         no entry goes through memory between two rows' terms */
       int b = 0;
       for (; b + 16 <= len; b += 16) {
         v4d x0, x1, x2, x3, y;

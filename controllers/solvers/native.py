@@ -29,10 +29,12 @@ import casadi as ca
 
 log = logging.getLogger(__name__)
 
-CC_FLAGS = ("-O3", "-fPIC", "-shared", "-std=c99")
+CC_FLAGS = ("-O3", "-fPIC", "-shared", "-std=c99", "-ffp-contract=off")
 """Flags for every build; ``$CC`` chooses the compiler (default: cc, then gcc, then clang).
-``-O3`` vectorises and unrolls more than ``-O2`` but, without ``-ffast-math``, changes no
-result: the agent solver's crowded swap-1000 batches took 6-14 % less time with it, the same bits
+``-ffp-contract=off`` keeps every product and sum as written (what ISO C mode gives GCC
+already; clang would otherwise fuse them where the CPU has FMA). ``-O3`` vectorises and
+unrolls more than ``-O2`` but, without ``-ffast-math``, changes no result: the agent
+solver's crowded swap-1000 batches took 6-14 % less time with it, the same bits
 (docs/performance.md), and a first build about 10 % longer."""
 AVX2_FLAG = "-mavx2"
 """Added where the CPU has AVX2 (:func:`cpu_flags`): the compiler's vectorised loops then take
