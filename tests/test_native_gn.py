@@ -182,6 +182,37 @@ def test_a_batch_of_mixed_neighbour_counts_equals_each_problem_alone():
         assert s.success[0] == together.success[i]
 
 
+def test_an_agent_does_not_take_the_prediction_the_agent_before_it_ended_on():
+    """The solver keeps a prediction with the move it was made at, for the agent it solves.
+    Each agent of a batch (one thread, one after another, with half-planes) starts from the
+    move the agent before it ended on, in another state: each gets the result of its problem
+    solved alone, bit for bit."""
+    p = presets.get("safe").mpc
+    x0, goal, u_prev, lb, ub, others = batch(p, 4, 6, seed=41)
+    u_prev[:], lb[:], ub[:] = u_prev[0], lb[0], ub[0]  # the same move bounds for all
+    own = formulation.predict_positions(x0, u_prev, p)
+    others = [
+        np.concatenate([o[:, : p.N_D], formulation.separation_planes(a, o, p)], axis=-1)
+        for a, o in zip(own, others, strict=True)
+    ]
+    solver = NativeGaussNewton(p, threads=1)
+
+    def alone(i, guess):
+        one = slice(i, i + 1)
+        return solver.solve(x0[one], goal[one], u_prev[one], lb[one], ub[one], guess[None],
+                            [others[i]])  # fmt: skip
+
+    guess, solos = [u_prev[0]], []
+    for i in range(len(x0)):
+        solos.append(alone(i, guess[-1]))
+        guess.append(solos[-1].x[0])
+    together = solver.solve(x0, goal, u_prev, lb, ub, np.array(guess[:-1]), others)
+    assert len({tuple(x) for x in together.x}) == len(x0)  # other problems, other answers
+    for i, s in enumerate(solos):
+        for name in ("x", "success", "iterations", "cost", "violation"):
+            assert np.array_equal(getattr(s, name)[0], getattr(together, name)[i]), (i, name)
+
+
 @pytest.mark.parametrize("preset", sorted(presets.PRESETS))
 def test_native_prediction_is_the_formulations(preset):
     p = box_problem_params(preset)

@@ -271,10 +271,11 @@ static void mat_vec(int n, const double *H, const double *v, double *out) {
    a_r, sig_r = z_r / s_r. The rows come in groups of consecutive rows on the same columns
    (group: their first rows, n_groups + 1 of them; a collision pair's rows are one group): an
    entry of K is read once for its group, each of the group's terms added to it in row order,
-   as row by row, so K is the same to the bit. sig, coef: m values; row: n values. */
+   as row by row, so K is the same to the bit. sig, coef, ai: m values; row: n values. */
 static void condense(int n, const int *start, const int *col, int n_groups, const int *group,
                      const double *A, const double *z, const double *s, const double *rp,
-                     double mu, double *sig, double *coef, double *row, double *K, double *tmp) {
+                     double mu, double *sig, double *coef, double *ai, double *row, double *K,
+                     double *tmp) {
   for (int g = 0; g < n_groups; ++g) {
     const int r0 = group[g], r1 = group[g + 1], p0 = start[r0], len = start[r0 + 1] - p0;
     const int *c = col + p0;
@@ -285,7 +286,10 @@ static void condense(int n, const int *start, const int *col, int n_groups, cons
     for (int a = 0; a < len; ++a) {
       const int i = c[a];
       double t = tmp[i];
-      for (int r = r0; r < r1; ++r) t += A[start[r] + a] * coef[r];
+      for (int r = r0; r < r1; ++r) {
+        t += A[start[r] + a] * coef[r];
+        ai[r] = sig[r] * A[start[r] + a];
+      }
       tmp[i] = t;
       double *Ki = K + (size_t)i * n;
       for (int b = 0; b < len; ++b) row[b] = Ki[c[b]];
@@ -299,8 +303,8 @@ static void condense(int n, const int *start, const int *col, int n_groups, cons
         LOAD4(x2, row + b + 8);
         LOAD4(x3, row + b + 12);
         for (int r = r0; r < r1; ++r) {
-          const double *Ar = A + start[r] + b, ai = sig[r] * A[start[r] + a];
-          const v4d av = {ai, ai, ai, ai};
+          const double *Ar = A + start[r] + b;
+          const v4d av = {ai[r], ai[r], ai[r], ai[r]};
           LOAD4(y, Ar);
           x0 += av * y;
           LOAD4(y, Ar + 4);
@@ -319,8 +323,7 @@ static void condense(int n, const int *start, const int *col, int n_groups, cons
         v4d x, y;
         LOAD4(x, row + b);
         for (int r = r0; r < r1; ++r) {
-          const double ai = sig[r] * A[start[r] + a];
-          const v4d av = {ai, ai, ai, ai};
+          const v4d av = {ai[r], ai[r], ai[r], ai[r]};
           LOAD4(y, A + start[r] + b);
           x += av * y;
         }
@@ -328,7 +331,7 @@ static void condense(int n, const int *start, const int *col, int n_groups, cons
       }
       for (; b < len; ++b) {
         double x = row[b];
-        for (int r = r0; r < r1; ++r) x += (sig[r] * A[start[r] + a]) * A[start[r] + b];
+        for (int r = r0; r < r1; ++r) x += ai[r] * A[start[r] + b];
         row[b] = x;
       }
       for (int b = 0; b < len; ++b) Ki[c[b]] = row[b];
@@ -369,7 +372,7 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
   const double tol = st[S_TOL];
   const int max_iter = (int)st[S_MAX_ITER];
   const size_t nn = (size_t)n * n, mn = (size_t)start[m];
-  double *buf = malloc((4 * nn + mn + 12 * (size_t)n + 11 * (size_t)m + 1) * sizeof(double));
+  double *buf = malloc((4 * nn + mn + 12 * (size_t)n + 12 * (size_t)m + 1) * sizeof(double));
   int *group = malloc(((size_t)m + 1) * sizeof(int));
   if (!buf || !group) {
     free(buf);
@@ -382,7 +385,7 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
   double *dzl = dx + n, *dzu = dzl + n, *x_new = dzu + n, *tmp = x_new + n;
   double *c = tmp + n, *s = c + m, *z = s + m, *rp = z + m, *ds = rp + m, *dz = ds + m;
   double *s_new = dz + m, *c_new = s_new + m, *w = c_new + m, *sig = w + m, *coef = sig + m;
-  double *row = coef + m; /* n values: a row holds at most n */
+  double *ai = coef + m, *row = ai + m; /* n values: a row holds at most n */
   double f, f_new;
   int status = IPM_MAX_ITER, it = 0;
 
@@ -468,7 +471,7 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
       K[(size_t)i * n + i] += zl[i] / xl[i] + zu[i] / xu[i];
       tmp[i] = -g[i] + mu / xl[i] - mu / xu[i];
     }
-    condense(n, start, col, n_groups, group, A, z, s, rp, mu, sig, coef, row, K, tmp);
+    condense(n, start, col, n_groups, group, A, z, s, rp, mu, sig, coef, ai, row, K, tmp);
     memcpy(L, K, nn * sizeof(double));
     if (stationary) {
       status = cholesky(n, L) ? IPM_SADDLE : IPM_CONVERGED;
@@ -607,14 +610,15 @@ int mjd_ipm_condense(int n, int m, const int *start, const int *col, const doubl
                      const double *z, const double *s, const double *rp, double mu, double *K,
                      double *rhs) {
   int *group = malloc(((size_t)m + 1) * sizeof(int));
-  double *buf = malloc((2 * (size_t)m + (size_t)n + 1) * sizeof(double));
+  double *buf = malloc((3 * (size_t)m + (size_t)n + 1) * sizeof(double));
   if (!group || !buf) {
     free(group);
     free(buf);
     return 1;
   }
   const int n_groups = row_groups(m, start, col, group);
-  condense(n, start, col, n_groups, group, A, z, s, rp, mu, buf, buf + m, buf + 2 * m, K, rhs);
+  condense(n, start, col, n_groups, group, A, z, s, rp, mu, buf, buf + m, buf + 2 * m,
+           buf + 3 * m, K, rhs);
   free(group);
   free(buf);
   return 0;

@@ -38,10 +38,10 @@ solver's crowded swap-1000 batches took 6-14 % less time with it, the same bits
 (docs/performance.md), and a first build about 10 % longer."""
 AVX2_FLAG = "-mavx2"
 """Added where the CPU has AVX2 (:func:`cpu_flags`): the compiler's vectorised loops then take
-four doubles at a time. ISO C (``-std=c99``) leaves products and sums as written, never
-contracted to FMA, so a library built with it computes what the plain build computes bit for
-bit (tested on a flight). An iteration of the centralized solver at 50 UAVs takes about a
-third less time, the agent solver's crowded batches 2-6 % less (docs/performance.md)."""
+four doubles at a time. Products and sums stay as written (``CC_FLAGS``), so a library built
+with it computes what the plain build computes bit for bit (tested on a flight). An
+iteration of the centralized solver at 50 UAVs takes about a third less time, the agent
+solver's crowded batches 2-6 % less (docs/performance.md)."""
 OPENMP_FLAG = "-fopenmp"
 """Tried first; a compiler without OpenMP (Apple's clang) builds without it, serially (the
 pragmas are then ignored)."""
