@@ -1,11 +1,12 @@
 """The compiled agent solver on a crowd's batches: every neighbour term against the screened
 ones, and without its second-order stage (prints figures).
 
-    python benchmarks/crowd_batches.py [SCENARIO] [--steps 90] [--every 25] [--rounds 5]
+    python benchmarks/crowd_batches.py [SCENARIO] [--steps 90] [--every 25] [--skip 150]
+        [--rounds 5] [--plant kinematic|mujoco]
 
-Flies the scenario's first ``--steps`` control steps (safe preset, kinematic plant, default
-solver), keeps every ``--every``-th batch the team hands to the compiled solver after the
-first 150 (the crowd), then solves the kept batches again on one thread with each setting in
+Flies the scenario's first ``--steps`` control steps (safe preset, default solver, on the
+kinematic plant or MuJoCo's), keeps every ``--every``-th batch the team hands to the compiled
+solver after the first ``--skip`` (150: the crowd of swap-1000), then solves the kept batches again on one thread with each setting in
 turn, ``--rounds`` times interleaved, and prints each setting's median time per batch, its
 ratio to the screened default, whether its results are those of the default bit for bit, and
 the solves it leaves unconverged (those IPOPT would finish).
@@ -34,7 +35,9 @@ SETTINGS = (
 )
 
 
-def capture(name: str, steps: int, every: int, skip: int = 150) -> tuple[list, object]:
+def capture(
+    name: str, steps: int, every: int, skip: int = 150, plant: str = "kinematic"
+) -> tuple[list, object]:
     """The kept batches (the solver's arguments) of the flight's first ``steps`` steps."""
     kept, calls = [], [0]
     solve = NativeGaussNewton.solve
@@ -47,7 +50,7 @@ def capture(name: str, steps: int, every: int, skip: int = 150) -> tuple[list, o
 
     req = runner.RunRequest(scenario.load(name), runner.ControllerKind.DISTRIBUTED)
     params, _ = req.parameters()
-    req = runner.RunRequest(req.scenario, req.controller, t_max=steps * params.T_c)
+    req = runner.RunRequest(req.scenario, req.controller, plant=plant, t_max=steps * params.T_c)
     NativeGaussNewton.solve = keeping
     try:
         runner.execute(req, progress=False)
@@ -61,18 +64,23 @@ def main() -> None:
     ap.add_argument("scenario", nargs="?", default="swap-1000")
     ap.add_argument("--steps", type=int, default=90)
     ap.add_argument("--every", type=int, default=25)
+    ap.add_argument("--skip", type=int, default=150)
     ap.add_argument("--rounds", type=int, default=5)
+    ap.add_argument("--plant", choices=("kinematic", "mujoco"), default="kinematic")
     args = ap.parse_args()
     for flag in ("steps", "every", "rounds"):
         if getattr(args, flag) < 1:
             ap.error(f"--{flag} must be at least 1, got {getattr(args, flag)}")
-    batches, params = capture(args.scenario, args.steps, args.every)
+    if args.skip < 0:
+        ap.error(f"--skip must be at least 0, got {args.skip}")
+    batches, params = capture(args.scenario, args.steps, args.every, args.skip, args.plant)
     if not batches:
         raise SystemExit(f"no batch kept: fly more than {args.steps} steps or keep more often")
     agents = sum(len(a[0]) for a, _ in batches)
     rows = sum(int(a[6].counts.sum()) for a, _ in batches)
     print(
-        f"{args.scenario}: {len(batches)} batches of its first {args.steps} steps, "
+        f"{args.scenario} ({args.plant} plant): {len(batches)} batches of its first "
+        f"{args.steps} steps, "
         f"{agents} agent solves, {rows / agents:.0f} neighbours an agent; one thread, "
         f"{args.rounds} rounds interleaved, medians"
     )

@@ -81,6 +81,9 @@ typedef struct {
      predicted_at of the agent being solved (0: nothing yet, for this agent) */
   int predicted;
   double predicted_at[NU];
+  /* Whether the agent's last full line-search step was rejected: the next full step is then
+     evaluated without derivatives (most are rejected too, in a crowd) */
+  int full_rejected;
 } mjd_work;
 
 static double now_s(void) {
@@ -349,13 +352,15 @@ static int line_search(mjd_work *wk, const double *x, double f, const double *g,
     for (int i = 0; i < NU; i++) trial[i] = x[i] + step * dir[i];
     clip(trial, wk->a->lb, wk->a->ub, xn);
     /* the full step is evaluated with its derivatives, which the next iteration needs where
-       it is accepted; a shorter step gets them once accepted (docs/performance.md: the same
-       results, 3 % and 11 % less time on the crowd's batches and on uncrowded agents) */
-    const int full = step == 1.0;
+       it is accepted, unless the agent's last full step was rejected; a shorter step gets
+       them once accepted (docs/performance.md: the same results either way) */
+    const int full = step == 1.0 && !wk->full_rejected;
     const double ft = full ? evaluate(wk, xn, gn, hn, NULL) : evaluate(wk, xn, NULL, NULL, NULL);
     double slope = 0.0;
     for (int i = 0; i < NU; i++) slope += g[i] * (xn[i] - x[i]);
-    if (ft < f && ft <= f + 2.0 * s->armijo * slope) {
+    const int accepted = ft < f && ft <= f + 2.0 * s->armijo * slope;
+    if (step == 1.0) wk->full_rejected = !accepted;
+    if (accepted) {
       *fn = full ? ft : evaluate(wk, xn, gn, hn, NULL);
       return 1;
     }
@@ -758,6 +763,7 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
   *violation = 0.0;
   wk->n_cand = -1; /* another agent: no list yet, and no prediction */
   wk->predicted = 0;
+  wk->full_rejected = 0;
   if (nt > wk->cand_cap) { /* without the room, no screening: every term is evaluated */
     free(wk->cand);
     wk->cand = malloc((size_t)(2 * nt) * sizeof(int));
@@ -826,6 +832,7 @@ static void solve_one(mjd_work *wk, mjd_agent *a, const double *guess, double *x
 static int work_init(mjd_work *wk, const mjd_settings *s) {
   casadi_int sz_arg, sz_res, sz_iw, sz_w, a2, r2, iw2, w2;
   wk->predicted = 0;
+  wk->full_rejected = 0;
   mjd_pred_sens_work(&sz_arg, &sz_res, &sz_iw, &sz_w);
   mjd_pred_work(&a2, &r2, &iw2, &w2);
   if (iw2 > sz_iw) sz_iw = iw2;
