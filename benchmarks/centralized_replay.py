@@ -2,17 +2,19 @@
 
 Flies CASE (safe preset, kinematic plant, the default solver) for --t-max seconds, keeping each
 step's problem as the centralized MPC builds it (state, last input, warm start, the pairs that
-can meet), then solves every kept step twice with the compiled interior-point method and
---max-iter iterations: the exact Hessian with IPOPT's inertia correction
-(``InteriorPointSettings()``) and the Gauss-Newton model where the exact Hessian is not positive
-definite (``gauss_newton=True``); per step the status, iterations, time and cost of each
-(docs/centralized.md, "Beyond 20 UAVs"). With --keep FILE the kept steps are written to FILE
-(.npz), or read from it where it exists, so that two versions of the code replay the same
-problems without flying again; --settings chooses the settings replayed; the last column is a
-hash of each solution, equal where two versions compute the same bits.
+can meet), then solves every kept step twice with the compiled interior-point method and --max-
+iter iterations: the exact Hessian with IPOPT's inertia correction (``InteriorPointSettings()``)
+and the Gauss-Newton model where the exact Hessian is not positive definite
+(``gauss_newton=True``), and with ``elastic`` the latter on the elastic problem (every collision
+row relaxed at ``RELAX_WEIGHT``, as the MPC solves it beyond 20 UAVs where the hard problem does
+not converge; its largest relaxation printed as ``t``); per step the status, iterations, time
+and cost of each (docs/centralized.md, "Beyond 20 UAVs"). With --keep FILE the kept steps are
+written to FILE (.npz), or read from it where it exists, so that two versions of the code replay
+the same problems without flying again; --settings chooses the settings replayed; the last
+column is a hash of each solution, equal where two versions compute the same bits.
 
     python benchmarks/centralized_replay.py [CASE] [--t-max 4] [--max-iter 200]
-        [--keep FILE] [--settings exact,model]
+        [--keep FILE] [--settings exact,model,elastic]
 """
 
 from __future__ import annotations
@@ -86,14 +88,16 @@ def main() -> None:
     mpc = CentralizedMPC(scn.goals, p, limits)
     if mpc.team is None:
         raise SystemExit(f"{args.case}: the default solver has no compiled problem here")
-    known = {
-        "exact": InteriorPointSettings(max_iter=args.max_iter),
-        "model": InteriorPointSettings(max_iter=args.max_iter, gauss_newton=True),
+    model = InteriorPointSettings(max_iter=args.max_iter, gauss_newton=True)
+    known = {  # the settings and the elastic price (0: the hard problem)
+        "exact": (InteriorPointSettings(max_iter=args.max_iter), 0.0),
+        "model": (model, 0.0),
+        "elastic": (model, centralized.RELAX_WEIGHT),
     }
     chosen = args.settings.split(",")
     unknown = sorted(set(chosen) - set(known))
     if unknown:
-        ap.error(f"--settings: unknown {', '.join(unknown)} (choose from exact, model)")
+        ap.error(f"--settings: unknown {', '.join(unknown)} (choose from exact, model, elastic)")
     settings = {name: known[name] for name in chosen}
     converged = dict.fromkeys(settings, 0)
     if args.keep is not None and args.keep.exists():
@@ -119,13 +123,13 @@ def main() -> None:
         )
         problem = mpc.team.at(TeamStep.from_parameters(pv, scn.n), pairs)
         line = f"  step {k:3d}  {len(pairs) * p.N_D:5d} rows"
-        for name, st in settings.items():
-            out = problem.solve(guess, lbx, ubx, st)
+        for name, (st, price) in settings.items():
+            out = problem.solve(guess, lbx, ubx, st, elastic=price)
             converged[name] += out.success
             f, _ = problem.values(out.x)
             digest = hashlib.sha1(out.x.tobytes()).hexdigest()[:8]
             line += f" | {name}: {out.status:18s} {out.iterations:3d} it {out.time_s:6.3f} s"
-            line += f" f {f:.6e} {digest}"
+            line += f" f {f:.6e}" + (f" t {out.violation:.2e}" if price else "") + f" {digest}"
         print(line, flush=True)
     print("  converged: " + ", ".join(f"{k} {v} of {len(steps)}" for k, v in converged.items()))
 

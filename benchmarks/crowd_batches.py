@@ -6,10 +6,11 @@ ones, and without its second-order stage (prints figures).
 
 Flies the scenario's first ``--steps`` control steps (safe preset, default solver, on the
 kinematic plant or MuJoCo's), keeps every ``--every``-th batch the team hands to the compiled
-solver after the first ``--skip`` (150: the crowd of swap-1000), then solves the kept batches again on one thread with each setting in
-turn, ``--rounds`` times interleaved, and prints each setting's median time per batch, its
-ratio to the screened default, whether its results are those of the default bit for bit, and
-the solves it leaves unconverged (those IPOPT would finish).
+solver after the first ``--skip`` (150: the crowd of swap-1000), then solves the kept batches
+again on one thread with each setting in turn, ``--rounds`` times interleaved, and prints each
+setting's median time per batch, its ratio to the screened default, whether its results are
+those of the default bit for bit, and the solves it leaves unconverged (those IPOPT would
+finish).
 """
 
 from __future__ import annotations

@@ -429,21 +429,23 @@ def test_the_gauss_newton_steps_reach_ipopts_solutions_on_random_steps(preset):
 
 def test_beyond_exact_max_uavs_the_steps_take_the_large_team_settings(monkeypatch):
     """Up to EXACT_MAX_UAVS the compiled solver takes INTERIOR_POINT and IPOPT the exact
-    Hessian first; beyond it LARGE_TEAM (the Gauss-Newton model) and the limited-memory
-    Hessian first, each failing solve handing over in that order."""
+    Hessian first; beyond it LARGE_TEAM (the Gauss-Newton model), then the elastic problem
+    with it, and the limited-memory Hessian first, each failing solve handing over in that
+    order."""
     p = presets.get("paper")
     params = p.params_for("centralized")
     scn_small, scn_large = paper_scenario(2), swap(centralized.EXACT_MAX_UAVS + 1)
     tried = []
 
-    def failing(self, guess, lb, ub, settings=None):
-        tried.append(settings)
+    def failing(self, guess, lb, ub, settings=None, elastic=0.0):
+        tried.append((settings, elastic))
         return SolveOutcome(guess, False, "maximum iterations", 0, 0.0)
 
     monkeypatch.setattr(TeamInstance, "solve", failing)
+    large = centralized.LARGE_TEAM
     for scn, settings, order in (
-        (scn_small, centralized.INTERIOR_POINT, ["exact", "bfgs"]),
-        (scn_large, centralized.LARGE_TEAM, ["bfgs", "exact"]),
+        (scn_small, [(centralized.INTERIOR_POINT, 0.0)], ["exact", "bfgs"]),
+        (scn_large, [(large, 0.0), (large, centralized.RELAX_WEIGHT)], ["bfgs", "exact"]),
     ):
         mpc = CentralizedMPC(scn.goals, params, p.limits)
         assert mpc.solver is Solver.NATIVE
@@ -460,7 +462,7 @@ def test_beyond_exact_max_uavs_the_steps_take_the_large_team_settings(monkeypatc
             monkeypatch.setattr(hard, "solve", record)
         tried.clear()
         step = mpc.step(scn.initial_state())
-        assert tried == [settings] and called[:1] == order[:1]
+        assert tried == settings and called[:1] == order[:1]
         assert step.failures == 0 and mpc.reference_solves == 1
     assert centralized.LARGE_TEAM.gauss_newton and not centralized.INTERIOR_POINT.gauss_newton
 
@@ -545,3 +547,101 @@ def test_the_condensed_terms_are_those_of_the_rows_one_by_one():
                 K_ref[i][col[q]] += ai * A[q]
     np.testing.assert_array_equal(K, np.array(K_ref))
     np.testing.assert_array_equal(rhs, np.array(rhs_ref))
+
+
+def _infeasible_steps(params, limits, seeds):
+    """Seeded steps of 2 to 4 UAVs within 2.4 m of each other, flying at up to 0.5 m/s
+    (some can keep D_eff at every look-ahead step, most cannot): (mpc, guess, pv, lbx, ubx,
+    u_prev, state) of each."""
+    for seed in seeds:
+        rng = np.random.default_rng(seed)
+        n = int(rng.integers(2, 5))
+        state = np.zeros((n, 6))
+        state[:, :3] = rng.uniform(-1.2, 1.2, (n, 3)) + [0.0, 0.0, 5.0]
+        goals = rng.uniform(-8.0, 8.0, (n, 3))
+        goals[:, 2] = 5.0
+        mpc = CentralizedMPC(goals, params, limits, solver=Solver.NATIVE)
+        u_prev = np.zeros((n, 6))
+        u_prev[:, :3] = rng.uniform(-0.5, 0.5, (n, 3))
+        lbx, ubx = (b.ravel() for b in formulation.move_bounds(u_prev, params, limits))
+        guess = np.clip(np.tile(u_prev, (1, params.N_c)).ravel(), lbx, ubx)
+        shift = params.right_hand * formulation.left_unit(state[:, :3], goals)
+        pv = np.concatenate([state.ravel(), goals.ravel(), u_prev.ravel(), shift.ravel()])
+        yield mpc, guess, pv, lbx, ubx, u_prev, state
+
+
+def test_the_elastic_problem_reaches_ipopts_elastic_solutions_where_the_hard_one_fails():
+    """On seeded steps whose hard problem the compiled solver does not solve, the compiled
+    elastic problem converges, relaxing the separation, and lands where IPOPT's elastic
+    problem (the reference: slack variables of its own) does on most of them; on the others
+    each finds another local minimum of the same non-convex problem."""
+    p = presets.get("safe")
+    params, limits = p.params_for("centralized"), p.limits
+    failed = converged = same = 0
+    for mpc, guess, pv, lbx, ubx, _, _ in _infeasible_steps(params, limits, range(36, 58)):
+        problem = mpc.team.at(TeamStep.from_parameters(pv, mpc.n))
+        if problem.solve(guess, lbx, ubx, centralized.INTERIOR_POINT).success:
+            continue
+        failed += 1
+        out = problem.solve(guess, lbx, ubx, centralized.LARGE_TEAM, centralized.RELAX_WEIGHT)
+        if not out.success:
+            continue
+        converged += 1
+        _, c = problem.values(out.x)
+        collisions = c[problem.m - problem.n_collisions :]
+        assert out.violation > 0.1  # relaxed: the hard problem has no solution near here
+        assert np.max(-collisions) == pytest.approx(out.violation, rel=1e-6)
+        z = np.zeros(mpc._n_slack)
+        ref = mpc._solvers["exact"][1].solve(
+            np.concatenate([guess, z]), pv, np.concatenate([lbx, z]),
+            np.concatenate([ubx, np.full_like(z, np.inf)]), mpc._lbg, mpc._ubg,
+        )  # fmt: skip
+        same += bool(ref.success and np.max(np.abs(ref.x[: len(guess)] - out.x)) <= 1e-5)
+    assert failed >= 18 and converged == failed and same >= failed // 2, (failed, converged, same)
+
+
+def test_the_elastic_problem_of_a_feasible_step_is_the_hard_problems_solution():
+    p = presets.get("safe")
+    params = p.params_for("centralized")
+    rng = np.random.default_rng(3)
+    goals = rng.uniform(-10.0, 10.0, (3, 3)) + [0.0, 0.0, 15.0]
+    team = TeamProblem(3, params, p.limits)
+    for guess, pv, lbx, ubx in _random_steps(rng, 3, params, goals, 6, spacing=2.6):
+        problem = team.at(TeamStep.from_parameters(pv, 3))
+        hard = problem.solve(guess, lbx, ubx)
+        elastic = problem.solve(guess, lbx, ubx, elastic=centralized.RELAX_WEIGHT)
+        assert hard.success and elastic.success and hard.violation == 0.0
+        assert elastic.violation <= centralized.HELD_M2
+        np.testing.assert_allclose(elastic.x, hard.x, rtol=0, atol=1e-5)
+
+
+def test_beyond_exact_max_uavs_a_step_without_a_hard_solution_goes_to_the_elastic_problem(
+    monkeypatch,
+):
+    """Beyond EXACT_MAX_UAVS (lowered here to fly small teams that way) a step whose hard
+    problem the compiled solver does not solve goes to its elastic problem, and is relaxed;
+    one it solves is not; neither is handed to IPOPT."""
+    p = presets.get("safe")
+    params = p.params_for("centralized")
+    monkeypatch.setattr(centralized, "EXACT_MAX_UAVS", 1)
+    mpc, *_, u_prev, state = next(_infeasible_steps(params, p.limits, [57]))
+    scn = paper_scenario(3)
+    free = CentralizedMPC(scn.goals, params, p.limits, solver=Solver.NATIVE)
+    for m, u, x, relaxed in ((mpc, u_prev, state, 1), (free, None, scn.initial_state(), 0)):
+        if u is not None:
+            m.u_prev = u
+        for hard, _ in m._solvers.values():
+            monkeypatch.setattr(hard, "solve", lambda *a: pytest.fail("IPOPT was asked"))
+        step = m.step(x)
+        assert (step.relaxed, step.failures, m.reference_solves) == (relaxed, 0, 0)
+
+
+def test_a_bad_elastic_price_is_named():
+    team = TeamProblem(2, CASES["paper"], LIMITS)
+    problem = team.at(TeamStep.from_parameters(np.zeros(36), 2))
+    lbx, ubx = (
+        b.ravel() for b in formulation.move_bounds(np.zeros((2, 6)), CASES["paper"], LIMITS)
+    )
+    for bad in (-1.0, float("nan"), "1e5"):
+        with pytest.raises(ValueError, match=f"elastic must be a finite price >= 0, got {bad!r}"):
+            problem.solve(np.zeros(12), lbx, ubx, elastic=bad)

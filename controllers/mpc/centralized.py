@@ -9,15 +9,18 @@ right-hand rule on (``right_hand > 0``), pair (i, j) keeps D_eff around the poin
 right_hand (left_i - left_j) / 2, antisymmetric in i and j, so the pair passes right side to
 right side (the same rule the distributed agents apply one-sidedly).
 
-Hard constraints can be infeasible: the rate bound may leave no input that restores D within
-N_D steps once two UAVs are close. The step then solves the elastic version of the same
-problem -- each collision constraint gets a slack s >= 0, ||.||^2 >= D_eff^2 - s, paid for with
+Hard constraints can be infeasible: the rate bound may leave no input that restores D within N_D
+steps once two UAVs are close. The step then solves the elastic version of the same problem --
+each collision constraint gets a slack s >= 0, ||.||^2 >= D_eff^2 - s, paid for with
 RELAX_WEIGHT * s -- which applies the input that violates D least, and counts it as relaxed.
-When that also fails, both are tried once more with a quasi-Newton (L-BFGS, positive definite)
-Hessian from a guess that turns every UAV toward its goal -- with the exact Hessian IPOPT can
-creep for its 200 iterations along the negative curvature that the body-velocity box puts in
-the body rates, e.g. two UAVs swapping places along one axis -- and only then is the safe
-fallback applied.
+Beyond EXACT_MAX_UAVS, where the compiled solver does not converge on the hard problem, it
+solves the elastic one itself, on which it converges where on the hard problem it ran out of
+iterations; a solution that needs no relaxation keeps the hard constraints and is not counted as
+relaxed (docs/centralized.md, "The elastic problem, compiled"). When that also fails, both are
+tried once more with a quasi-Newton (L-BFGS, positive definite) Hessian from a guess that turns
+every UAV toward its goal -- with the exact Hessian IPOPT can creep for its 200 iterations along
+the negative curvature that the body-velocity box puts in the body rates, e.g. two UAVs swapping
+places along one axis -- and only then is the safe fallback applied.
 """
 
 from __future__ import annotations
@@ -41,6 +44,10 @@ from controllers.step import ControllerStep
 
 RELAX_WEIGHT = 1e5
 """Price of one m^2 of collision-constraint violation in the elastic problem."""
+HELD_M2 = 1e-8
+"""[m^2] An elastic solution whose relaxations are all within this (the hard problem's own
+tolerance, ``InteriorPointSettings.tol``) holds the hard constraints: the step is not counted
+as relaxed."""
 STRUCTURED_MIN_SIZE = 1000
 """With two UAVs or more, the structured Hessian replaces CasADi's automatic one from this
 size on, in units of n (6 N_c)^2 H, the per-UAV second-order work (n UAVs, N_c moves, H
@@ -301,19 +308,24 @@ class CentralizedMPC:
         self.u_prev = np.zeros((n, 6))
         self._warm: np.ndarray | None = None
 
-    def _solve_hard(self, guess, pv, lbx, ubx, hessian, pairs=None) -> SolveOutcome:
-        """The hard problem: the compiled solver first (exact Hessian only; with the collision
-        rows of ``pairs`` only, those that can be active), then IPOPT with each Hessian of
-        :meth:`_ipopt_order` until one converges."""
-        spent = 0.0
-        if self.team is not None and hessian == "exact":
-            problem = self.team.at(TeamStep.from_parameters(pv, self.n), pairs)
-            settings = INTERIOR_POINT if self.n <= EXACT_MAX_UAVS else LARGE_TEAM
-            fast = problem.solve(guess, lbx, ubx, settings)
-            if fast.success:
-                return fast
-            self.reference_solves += 1
-            spent = fast.time_s
+    def _solve_compiled(self, guess, pv, lbx, ubx, pairs=None) -> tuple[SolveOutcome, int]:
+        """The compiled solver on the hard problem (with the collision rows of ``pairs`` only,
+        those that can be active) and, beyond EXACT_MAX_UAVS where that does not converge, on
+        its elastic version (docs/centralized.md, "The elastic problem, compiled"). Returns
+        (outcome, relaxed 0/1): relaxed where the elastic solution needs a relaxation beyond
+        HELD_M2; the outcome unconverged where neither converged (its time both solves')."""
+        problem = self.team.at(TeamStep.from_parameters(pv, self.n), pairs)
+        large = self.n > EXACT_MAX_UAVS
+        hard = problem.solve(guess, lbx, ubx, LARGE_TEAM if large else INTERIOR_POINT)
+        if hard.success or not large:
+            return hard, 0
+        out = problem.solve(guess, lbx, ubx, LARGE_TEAM, elastic=RELAX_WEIGHT)
+        out = dataclasses.replace(out, time_s=hard.time_s + out.time_s)
+        return out, int(out.success and out.violation > HELD_M2)
+
+    def _solve_hard(self, guess, pv, lbx, ubx, hessian, spent=0.0) -> SolveOutcome:
+        """The hard problem with IPOPT, each Hessian of :meth:`_ipopt_order` in turn until one
+        converges (``spent``: the time already spent on the step's problem [s])."""
         for name in self._ipopt_order(hessian):
             out = self._solvers[name][0].solve(guess, pv, lbx, ubx, self._lbg, self._ubg)
             spent += out.time_s
@@ -332,13 +344,22 @@ class CentralizedMPC:
     def _solve(self, guess, pv, lbx, ubx, hessian="exact", pairs=None):
         """The hard problem, then its elastic version if that fails: (outcome, relaxed 0/1).
 
-        Where the exact Hessian's solves run out of iterations, the hard problem is solved
-        once more with IPOPT's limited-memory Hessian (positive definite) before any
-        constraint is relaxed: an exact-Hessian interior point can creep for hundreds of
-        iterations along negative curvature (a wall flying abreast, no constraint near active)
-        where the quasi-Newton one converges in ~20."""
+        With the exact Hessian the compiled solver comes first (:meth:`_solve_compiled`,
+        beyond EXACT_MAX_UAVS with the elastic problem after the hard one); what it does not
+        converge on is handed to IPOPT. Where the exact Hessian's solves run out of
+        iterations, the hard problem is solved once more with IPOPT's limited-memory Hessian
+        (positive definite) before any constraint is relaxed: an exact-Hessian interior point
+        can creep for hundreds of iterations along negative curvature (a wall flying abreast,
+        no constraint near active) where the quasi-Newton one converges in ~20."""
         soft = self._solvers[hessian][1]
-        out = self._solve_hard(guess, pv, lbx, ubx, hessian, pairs)
+        spent = 0.0
+        if self.team is not None and hessian == "exact":
+            fast, relaxed = self._solve_compiled(guess, pv, lbx, ubx, pairs)
+            if fast.success:
+                return fast, relaxed
+            self.reference_solves += 1
+            spent = fast.time_s
+        out = self._solve_hard(guess, pv, lbx, ubx, hessian, spent)
         if out.success or not self._n_slack:
             return out, 0
         z = np.zeros(self._n_slack)

@@ -3,6 +3,14 @@
 
      minimise f(x)  subject to  lb <= x <= ub,  c(x) >= 0     (x: n values, c: m rows)
 
+   or, in its elastic mode, with the rows from e0 on relaxed at the price W each:
+
+     minimise f(x) + W sum_r t_r  subject to  lb <= x <= ub,  c_r(x) >= 0 (r < e0),
+                                            c_r(x) + t_r >= 0, t_r >= 0 (r >= e0)
+
+   (the l1 elastic problem; its slacks t are eliminated row by row, so the condensed system
+   keeps its n unknowns).
+
    The problem comes as two callbacks: ipm_eval (f, c and, when asked, the gradient and the
    Jacobian A's nonzeros) and ipm_hess (the Hessian of lam_f f - z^T c at the x of the last
    ipm_eval with derivatives, dense; with model != 0 a positive semi-definite model of it). A
@@ -22,6 +30,15 @@ typedef int (*ipm_hess_fn)(void *ctx, const double *x, double lam_f, const doubl
 
 enum { IPM_CONVERGED = 0, IPM_MAX_ITER = 1, IPM_LINE_SEARCH = 2, IPM_SINGULAR = 3,
        IPM_EVAL_FAILED = 4, IPM_NO_MEMORY = 5, IPM_SADDLE = 6 };
+
+/* The elastic rows r >= from (from = m: none) at the price w (the objective's scale
+   included), their relaxations t and the multipliers y of t >= 0, and c (every row). */
+typedef struct {
+  int from;
+  double w;
+  const double *t, *y, *c;
+  double *q; /* condense's coef_r - z_r of each elastic row, kept for the step's recovery */
+} elastic_rows;
 
 /* The order of interior_point.InteriorPointSettings's fields. */
 enum { S_TOL, S_MAX_ITER, S_TAU_MIN, S_ARMIJO, S_MIN_STEP, S_BOUND_PUSH, S_BOUND_FRAC,
@@ -271,17 +288,27 @@ static void mat_vec(int n, const double *H, const double *v, double *out) {
    a_r, sig_r = z_r / s_r. The rows come in groups of consecutive rows on the same columns
    (group: their first rows, n_groups + 1 of them; a collision pair's rows are one group): an
    entry of K is read once for its group, each of the group's terms added to it in row order,
-   as row by row, so K is the same to the bit. sig, coef, ai: m values; row: n values. */
+   as row by row, so K is the same to the bit. sig, coef, ai: m values; row: n values.
+   An elastic row's slack t and its multiplier y eliminated: sig_r = 1 / (t_r / y_r + s_r /
+   z_r), coef_r = z_r + sig_r (mu / z_r - mu / y_r + t_r r_w / y_r - c_r), with r_w = w - z_r
+   - y_r its t-stationarity residual. */
 static void condense(int n, const int *start, const int *col, int n_groups, const int *group,
                      const double *A, const double *z, const double *s, const double *rp,
-                     double mu, double *sig, double *coef, double *ai, double *row, double *K,
-                     double *tmp) {
+                     double mu, const elastic_rows *el, double *sig, double *coef, double *ai,
+                     double *row, double *K, double *tmp) {
   for (int g = 0; g < n_groups; ++g) {
     const int r0 = group[g], r1 = group[g + 1], p0 = start[r0], len = start[r0 + 1] - p0;
     const int *c = col + p0;
     for (int r = r0; r < r1; ++r) {
-      sig[r] = z[r] / s[r];
-      coef[r] = mu / s[r] - sig[r] * rp[r];
+      if (r < el->from) {
+        sig[r] = z[r] / s[r];
+        coef[r] = mu / s[r] - sig[r] * rp[r];
+      } else {
+        const double ty = el->t[r] / el->y[r], rw = el->w - z[r] - el->y[r];
+        sig[r] = 1.0 / (ty + s[r] / z[r]);
+        el->q[r] = sig[r] * (mu / z[r] - mu / el->y[r] + ty * rw - el->c[r]);
+        coef[r] = z[r] + el->q[r];
+      }
     }
     for (int a = 0; a < len; ++a) {
       const int i = c[a];
@@ -354,25 +381,34 @@ static int row_groups(int m, const int *start, const int *col, int *group) {
 }
 
 static double merit(int n, int m, double f, const double *x, const double *s, const double *c,
-                    const double *lb, const double *ub, double mu, double nu) {
-  double barrier = 0.0, infeasibility = 0.0;
-  for (int r = 0; r < m; ++r) {
+                    const double *lb, const double *ub, double mu, double nu, int e0, double w,
+                    const double *t) {
+  double barrier = 0.0, infeasibility = 0.0, price = 0.0;
+  for (int r = 0; r < e0; ++r) {
     barrier += log(s[r]);
     infeasibility += fabs(c[r] - s[r]);
   }
+  for (int r = e0; r < m; ++r) { /* elastic rows: c + t = s, t >= 0 at the price w */
+    barrier += log(s[r]) + log(t[r]);
+    infeasibility += fabs(c[r] - s[r] + t[r]);
+    price += w * t[r];
+  }
   for (int i = 0; i < n; ++i) barrier += log(x[i] - lb[i]) + log(ub[i] - x[i]);
-  return f - mu * barrier + nu * infeasibility;  /* NaN outside the bounds: rejected */
+  return f + price - mu * barrier + nu * infeasibility;  /* NaN outside the bounds: rejected */
 }
 
 /* Solves from x (the guess on entry, the last iterate on return), A's pattern in start
-   (m + 1,) and col (start[m],). Returns an IPM_ status; *iterations gets the count. */
+   (m + 1,) and col (start[m],). Rows from e0 on are elastic at the price per unit of
+   relaxation (e0 = m: none); t (m,) gets their relaxations (t_r >= 0 for r >= e0). Returns
+   an IPM_ status; *iterations gets the count. */
 static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn eval,
                      ipm_hess_fn hess, void *ctx, const double *st, const double *lb,
-                     const double *ub, double *x, int *iterations) {
+                     const double *ub, int e0, double price, double *x, double *t,
+                     int *iterations) {
   const double tol = st[S_TOL];
   const int max_iter = (int)st[S_MAX_ITER];
   const size_t nn = (size_t)n * n, mn = (size_t)start[m];
-  double *buf = malloc((4 * nn + mn + 12 * (size_t)n + 12 * (size_t)m + 1) * sizeof(double));
+  double *buf = malloc((4 * nn + mn + 12 * (size_t)n + 17 * (size_t)m + 1) * sizeof(double));
   int *group = malloc(((size_t)m + 1) * sizeof(int));
   if (!buf || !group) {
     free(buf);
@@ -385,7 +421,8 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
   double *dzl = dx + n, *dzu = dzl + n, *x_new = dzu + n, *tmp = x_new + n;
   double *c = tmp + n, *s = c + m, *z = s + m, *rp = z + m, *ds = rp + m, *dz = ds + m;
   double *s_new = dz + m, *c_new = s_new + m, *w = c_new + m, *sig = w + m, *coef = sig + m;
-  double *ai = coef + m, *row = ai + m; /* n values: a row holds at most n */
+  double *ai = coef + m, *y = ai + m, *dt = y + m, *dy = dt + m, *t_new = dy + m;
+  double *q = t_new + m, *row = q + m; /* row: n values, a row holds at most n */
   double f, f_new;
   int status = IPM_MAX_ITER, it = 0;
 
@@ -406,12 +443,28 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
   for (int i = 0; i < n; ++i) g[i] *= scale;
   double mu = st[S_MU_INIT], nu = 1.0, last_delta = 0.0;
   int modelled = 0; /* iterations in a row that took the Gauss-Newton model */
-  for (int r = 0; r < m; ++r) {
+  if (e0 > m || e0 < 0) e0 = m;
+  const double ws = scale * price; /* the price in the scaled objective */
+  const elastic_rows el = {e0, ws, t, y, c, q};
+  for (int r = 0; r < e0; ++r) {
     s[r] = dmax(c[r], st[S_SLACK_PUSH] * dmax(1.0, fabs(c[r])));
     z[r] = mu / s[r];
   }
+  for (int r = e0; r < m; ++r) {
+    /* an elastic row: s - t = c, both pushed off zero as the hard rows' slacks; a row
+       violated at the start takes z = y = ws / 2, the middle of the interval that z + y = ws
+       leaves them (from z = mu / s the multiplier of a violated row has to grow to about ws
+       in steps that the fraction to the boundary keeps short: on recorded swap-50 steps the
+       method then crawled for hundreds of iterations, and converged in 80 to 134 from the
+       middle) */
+    const double push = st[S_SLACK_PUSH] * dmax(1.0, fabs(c[r]));
+    s[r] = dmax(c[r], 0.0) + push;
+    t[r] = s[r] - c[r];
+    z[r] = c[r] < 0.0 ? 0.5 * ws : mu / s[r];
+    y[r] = c[r] < 0.0 ? ws - z[r] : mu / t[r];
+  }
   for (int i = 0; i < n; ++i) zl[i] = zu[i] = 1.0;
-  const int n_products = m + 2 * n;
+  const int n_products = m + 2 * n + (m - e0);
 
   for (;;) {
     /* Convergence: IPOPT's scaled KKT error. */
@@ -426,9 +479,15 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
     for (int r = 0; r < m; ++r) {
       for (int p = start[r]; p < start[r + 1]; ++p) rd[col[p]] -= A[p] * z[r];
       rp[r] = c[r] - s[r];
+      if (r >= e0) rp[r] += t[r]; /* an elastic row: c + t = s */
       zsum += z[r];
       err_p = dmax(err_p, fabs(rp[r]));
       compl = dmax(compl, s[r] * z[r]);
+    }
+    for (int r = e0; r < m; ++r) { /* elastic rows: w - z - y and t y */
+      zsum += y[r];
+      err_d = dmax(err_d, fabs(ws - z[r] - y[r]));
+      compl = dmax(compl, t[r] * y[r]);
     }
     for (int i = 0; i < n; ++i) err_d = dmax(err_d, fabs(rd[i]));
     const double s_d = dmax(st[S_S_MAX], zsum / n_products) / st[S_S_MAX];
@@ -451,6 +510,10 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
       sum += s[r] * z[r];
       smallest = dmin(smallest, s[r] * z[r]);
     }
+    for (int r = e0; r < m; ++r) {
+      sum += t[r] * y[r];
+      smallest = dmin(smallest, t[r] * y[r]);
+    }
     for (int i = 0; i < n; ++i) {
       sum += xl[i] * zl[i] + xu[i] * zu[i];
       smallest = dmin(smallest, dmin(xl[i] * zl[i], xu[i] * zu[i]));
@@ -471,7 +534,7 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
       K[(size_t)i * n + i] += zl[i] / xl[i] + zu[i] / xu[i];
       tmp[i] = -g[i] + mu / xl[i] - mu / xu[i];
     }
-    condense(n, start, col, n_groups, group, A, z, s, rp, mu, sig, coef, ai, row, K, tmp);
+    condense(n, start, col, n_groups, group, A, z, s, rp, mu, &el, sig, coef, ai, row, K, tmp);
     memcpy(L, K, nn * sizeof(double));
     if (stationary) {
       status = cholesky(n, L) ? IPM_SADDLE : IPM_CONVERGED;
@@ -512,11 +575,27 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
     }
     memcpy(dx, tmp, (size_t)n * sizeof(double));
     chol_solve(n, L, dx);
-    for (int r = 0; r < m; ++r) {
+    for (int r = 0; r < e0; ++r) {
       double v = rp[r];
       for (int p = start[r]; p < start[r + 1]; ++p) v += A[p] * dx[col[p]];
       ds[r] = v;
       dz[r] = mu / s[r] - z[r] - z[r] / s[r] * v;
+    }
+    for (int r = e0; r < m; ++r) { /* condense's elimination, undone */
+      double v = 0.0;
+      for (int p = start[r]; p < start[r + 1]; ++p) v += A[p] * dx[col[p]];
+      dz[r] = q[r] - sig[r] * v;
+      /* s and t from the primal row and the complementarity whose ratio is the smaller (the
+         other would multiply dz's rounding by s / z or t / y, which grow without bound) */
+      if (s[r] / z[r] <= t[r] / y[r]) { /* relaxed: t > 0, y -> 0 */
+        ds[r] = mu / z[r] - s[r] - s[r] / z[r] * dz[r];
+        dt[r] = ds[r] - v - rp[r];
+        dy[r] = mu / t[r] - y[r] - y[r] / t[r] * dt[r];
+      } else { /* held: s > 0 or both near 0 */
+        dy[r] = ws - z[r] - y[r] - dz[r];
+        dt[r] = mu / y[r] - t[r] - t[r] / y[r] * dy[r];
+        ds[r] = v + rp[r] + dt[r];
+      }
     }
     for (int i = 0; i < n; ++i) {
       dzl[i] = mu / xl[i] - zl[i] - zl[i] / xl[i] * dx[i];
@@ -525,8 +604,12 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
     const double tau = dmax(st[S_TAU_MIN], 1.0 - mu);
     double alpha = dmin(max_step(m, s, ds, 1.0, tau),
                         dmin(max_step(n, xl, dx, 1.0, tau), max_step(n, xu, dx, -1.0, tau)));
-    const double alpha_d = dmin(max_step(m, z, dz, 1.0, tau),
-                                dmin(max_step(n, zl, dzl, 1.0, tau), max_step(n, zu, dzu, 1.0, tau)));
+    double alpha_d = dmin(max_step(m, z, dz, 1.0, tau),
+                          dmin(max_step(n, zl, dzl, 1.0, tau), max_step(n, zu, dzu, 1.0, tau)));
+    if (e0 < m) {
+      alpha = dmin(alpha, max_step(m - e0, t + e0, dt + e0, 1.0, tau));
+      alpha_d = dmin(alpha_d, max_step(m - e0, y + e0, dy + e0, 1.0, tau));
+    }
 
     /* Merit penalty large enough for a descent direction (Nocedal & Wright, 18.36). */
     double infeasibility = 0.0, slope = 0.0, curvature = 0.0, dxdx = 0.0;
@@ -534,6 +617,7 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
       infeasibility += fabs(rp[r]);
       slope -= mu * ds[r] / s[r];
     }
+    for (int r = e0; r < m; ++r) slope += ws * dt[r] - mu * dt[r] / t[r];
     mat_vec(n, H, dx, tmp); /* tmp is free once dx is solved for */
     for (int i = 0; i < n; ++i) {
       slope += g[i] * dx[i] - mu * (dx[i] / xl[i] - dx[i] / xu[i]);
@@ -548,16 +632,18 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
     slope -= nu * infeasibility;
 
     /* Backtracking on the merit function. */
-    const double current = merit(n, m, f, x, s, c, lb, ub, mu, nu);
+    const double current = merit(n, m, f, x, s, c, lb, ub, mu, nu, e0, ws, t);
     int accepted = 0;
     while (alpha >= st[S_MIN_STEP]) {
       for (int i = 0; i < n; ++i) x_new[i] = x[i] + alpha * dx[i];
       for (int r = 0; r < m; ++r) s_new[r] = s[r] + alpha * ds[r];
+      for (int r = e0; r < m; ++r) t_new[r] = t[r] + alpha * dt[r];
       if (eval(ctx, x_new, 0, &f_new, NULL, c_new, NULL)) {
         status = IPM_EVAL_FAILED;
         goto done;
       }
-      const double trial = merit(n, m, scale * f_new, x_new, s_new, c_new, lb, ub, mu, nu);
+      const double trial =
+          merit(n, m, scale * f_new, x_new, s_new, c_new, lb, ub, mu, nu, e0, ws, t_new);
       if (trial <= current + st[S_ARMIJO] * alpha * dmin(slope, 0.0) ||
           fabs(trial - current) <= 1e-14 * dmax(1.0, fabs(current))) {
         accepted = 1;
@@ -571,9 +657,15 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
     }
     const double kappa = st[S_KAPPA_SIGMA];
     memcpy(x, x_new, (size_t)n * sizeof(double));
-    for (int r = 0; r < m; ++r) {
+    for (int r = 0; r < e0; ++r) {
       s[r] = dmax(s_new[r], c_new[r]); /* a slack below its constraint only adds infeasibility */
       z[r] = dmin(dmax(z[r] + alpha_d * dz[r], mu / (kappa * s[r])), kappa * mu / s[r]);
+    }
+    for (int r = e0; r < m; ++r) {
+      s[r] = dmax(s_new[r], c_new[r] + t_new[r]); /* as above, with the relaxation */
+      t[r] = t_new[r];
+      z[r] = dmin(dmax(z[r] + alpha_d * dz[r], mu / (kappa * s[r])), kappa * mu / s[r]);
+      y[r] = dmin(dmax(y[r] + alpha_d * dy[r], mu / (kappa * t[r])), kappa * mu / t[r]);
     }
     for (int i = 0; i < n; ++i) {
       const double l = x[i] - lb[i], u = ub[i] - x[i];
@@ -617,7 +709,8 @@ int mjd_ipm_condense(int n, int m, const int *start, const int *col, const doubl
     return 1;
   }
   const int n_groups = row_groups(m, start, col, group);
-  condense(n, start, col, n_groups, group, A, z, s, rp, mu, buf, buf + m, buf + 2 * m,
+  const elastic_rows hard = {m, 0.0, NULL, NULL, NULL, NULL};
+  condense(n, start, col, n_groups, group, A, z, s, rp, mu, &hard, buf, buf + m, buf + 2 * m,
            buf + 3 * m, K, rhs);
   free(group);
   free(buf);

@@ -39,6 +39,13 @@ pattern. It is written in C (``interior_point.c``, compiled with the problem tha
 It has no feasibility restoration and no second-order correction. Where the line search
 fails or the iterations run out it returns unconverged, and the caller's reference (IPOPT)
 takes over.
+
+Its elastic mode relaxes a set of rows (the collision rows) to c_r + t_r >= 0, t_r >= 0, at a
+price W per unit of t_r in the objective (the l1 exact penalty): each row's relaxation t_r and
+its multiplier y_r (with z_r + y_r = W at a solution) are eliminated from the Newton system
+row by row, so the condensed matrix keeps its n unknowns and only the rows' weights and
+right-hand sides change; the step's pieces are recovered from the better-conditioned of the
+row's two complementarity conditions. A row violated at the start takes z_r = y_r = W / 2.
 """
 
 from __future__ import annotations

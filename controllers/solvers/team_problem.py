@@ -63,7 +63,7 @@ def library(T_c: float, horizon: int, N_c: int) -> ctypes.CDLL:
     head = [ip, dp, ip, ip] + [dp] * 5  # dims, consts, pairs, x0, goal, s, u_prev, du
     lib.mjd_team_values.argtypes = head + [dp, ctypes.c_int, dp, dp, dp, dp]
     lib.mjd_team_hessian.argtypes = head + [dp, ctypes.c_double, dp, ctypes.c_int, dp]
-    lib.mjd_team_solve.argtypes = head + [dp, dp, dp, dp, ip]
+    lib.mjd_team_solve.argtypes = head + [dp, dp, dp, ctypes.c_double, dp, dp, ip]
     for fn in (lib.mjd_team_values, lib.mjd_team_hessian, lib.mjd_team_solve):
         fn.restype = ctypes.c_int
     lib.mjd_ipm_cholesky.argtypes = [ctypes.c_int, dp, ctypes.c_int]
@@ -247,13 +247,20 @@ class TeamInstance:
         lb: np.ndarray,
         ub: np.ndarray,
         settings: InteriorPointSettings | None = None,
+        elastic: float = 0.0,
     ) -> SolveOutcome:
         """The compiled interior-point method (``controllers.solvers.interior_point``) from guess
         (moved inside [lb, ub]; the bounds finite, lb < ub).
 
+        Args:
+            elastic: 0: the hard problem. > 0: its elastic version, every collision row
+                c_r >= 0 relaxed to c_r + t_r >= 0, t_r >= 0, at the price ``elastic`` per
+                unit of t_r [1/m^2] added to the cost (``CentralizedMPC``'s elastic problem);
+                the outcome's ``violation`` is then the largest t_r [m^2].
+
         Raises:
-            ValueError: an array of the wrong shape, or bounds that are not finite with
-                lb < ub (the index and values named).
+            ValueError: an array of the wrong shape, bounds that are not finite with lb < ub
+                (the index and values named), or a price that is not finite and >= 0.
         """
         t0 = time.perf_counter()
         x = self._x(guess).copy()
@@ -265,15 +272,27 @@ class TeamInstance:
                 f"bounds must be finite with lb < ub: lb[{i}] = {float(lb[i])!r}, "
                 f"ub[{i}] = {float(ub[i])!r}"
             )
+        if not (isinstance(elastic, (int, float)) and np.isfinite(elastic) and elastic >= 0):
+            raise ValueError(f"elastic must be a finite price >= 0, got {elastic!r}")
         iterations = np.zeros(1, dtype=np.intc)
+        relaxation = np.zeros(max(1, self.n_collisions))
         st = interior_point.as_array(settings or InteriorPointSettings())
         rc = self.pr.lib.mjd_team_solve(
-            *self._head, _c(st), _c(lb), _c(ub), _c(x), _c(iterations, ctypes.c_int)
+            *self._head,
+            _c(st),
+            _c(lb),
+            _c(ub),
+            float(elastic),
+            _c(x),
+            _c(relaxation),
+            _c(iterations, ctypes.c_int),
         )
+        relaxed = relaxation[: self.n_collisions]
         return SolveOutcome(
             x=x,
             success=rc == 0,
             status=interior_point.STATUS.get(rc, f"status {rc}"),
             iterations=int(iterations[0]),
             time_s=time.perf_counter() - t0,
+            violation=float(relaxed.max()) if elastic > 0 and len(relaxed) else 0.0,
         )
