@@ -2,6 +2,7 @@
 
 import itertools
 
+import casadi as ca
 import numpy as np
 import pytest
 
@@ -257,6 +258,37 @@ def test_the_cache_builds_once(tmp_path, monkeypatch):
     mtime = built[0].stat().st_mtime_ns
     assert native.load("answer", src).mjd_answer() == 42
     assert sorted(tmp_path.glob("*.so")) == built and built[0].stat().st_mtime_ns == mtime
+
+
+def test_a_generated_library_is_found_without_generating_its_c_again(tmp_path, monkeypatch):
+    """The index names the library from what its generation depends on: the same inputs load
+    it without calling the functions' builder; other arguments, or other Python sources,
+    generate again (and find the same library where the C is the same); an index whose
+    library is gone builds it again."""
+    monkeypatch.setenv("MJDMPC_CACHE", str(tmp_path))
+    made = []
+
+    def functions():
+        made.append(1)
+        x = ca.SX.sym("x")
+        return [ca.Function("t_square", [x], [x * x])]
+
+    src = "int t_answer(void) { return 42; }\n"
+
+    def load(built_from=(1,)):
+        lib = native.load_generated("gen", functions, src, "t_gen", built_from=built_from)
+        return lib.t_answer()
+
+    assert load() == 42 and len(made) == 1
+    assert load() == 42 and len(made) == 1  # the index: nothing generated
+    assert load((2,)) == 42 and len(made) == 2  # other arguments: generated, the same C
+    assert len(list(tmp_path.glob("*.so"))) == 1 and len(list(tmp_path.glob("*.key"))) == 2
+    inputs = native._generation_inputs()
+    monkeypatch.setattr(native, "_generation_inputs", lambda: ("other sources", *inputs[1:]))
+    assert load() == 42 and len(made) == 3
+    for built in tmp_path.glob("*.so"):
+        built.unlink()
+    assert load() == 42 and len(made) == 4 and len(list(tmp_path.glob("*.so"))) == 1
 
 
 @pytest.mark.parametrize("cls", ["distributed", "decentralized"])

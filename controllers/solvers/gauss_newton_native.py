@@ -154,9 +154,8 @@ class BatchSolution:
         )
 
 
-@functools.lru_cache(maxsize=8)
-def _library(T_c: float, horizon: int) -> ctypes.CDLL:
-    """The compiled solver for a prediction of ``horizon`` RK4 steps of T_c."""
+def _functions(T_c: float, horizon: int) -> list:
+    """The prediction functions the solver's C calls, for ``horizon`` RK4 steps of T_c."""
     x0 = ca.SX.sym("x0", kinematics.NX)
     u = ca.SX.sym("u", kinematics.NU)
     params = MPCParameters(T_c=T_c, N_p=horizon, N_D=horizon)
@@ -166,17 +165,23 @@ def _library(T_c: float, horizon: int) -> ctypes.CDLL:
     sens = [ca.densify(ca.jacobian(pos, u)), att, ca.densify(ca.jacobian(att, u))]
     weights = ca.SX.sym("weights", pos.numel() + att.numel())
     hess, _ = ca.hessian(ca.dot(weights, ca.vertcat(pos, att)), u)
-    functions = [
+    return [
         ca.Function("mjd_pred", [x0, u], [pos, att]),
         ca.Function("mjd_pred_sens", [x0, u], [pos, *sens]),
         ca.Function("mjd_pred_hess", [x0, u, weights], [ca.densify(hess)]),
     ]
+
+
+@functools.lru_cache(maxsize=8)
+def _library(T_c: float, horizon: int) -> ctypes.CDLL:
+    """The compiled solver for a prediction of ``horizon`` RK4 steps of T_c."""
     lib = native.load_generated(
         f"mjdmpc_gn_h{horizon}",
-        functions,
+        functools.partial(_functions, T_c, horizon),
         _SOURCE.read_text(),
         generator="mjd_pred",
         preamble="#define _POSIX_C_SOURCE 199309L /* clock_gettime */\n",
+        built_from=(T_c, horizon),
     )
     vp = ctypes.c_void_p  # arrays, passed as native.address: doubles, but int for 3 of them
     lib.mjd_solve.argtypes = [ctypes.c_int, ctypes.POINTER(_Settings)] + [vp] * 9

@@ -36,6 +36,21 @@ from controllers.solvers.nlp import SolveOutcome
 _SOURCES = ("interior_point.c", "team_derivatives.c")
 
 
+def _functions(T_c: float, horizon: int, N_c: int) -> list:
+    """The per-UAV prediction functions the team problem's C calls."""
+    params = MPCParameters(T_c=T_c, N_p=horizon, N_c=N_c, N_D=horizon)
+    x0 = ca.SX.sym("x0", kinematics.NX)
+    u = ca.SX.sym("u", kinematics.NU * N_c)
+    mu = ca.SX.sym("mu", 3 * horizon)
+    moves = [u[6 * j : 6 * j + 6] for j in range(N_c)]
+    pos = ca.vertcat(*[s[0:3] for s in formulation.predict(x0, moves, params)])
+    return [
+        ca.Function("tp_pos", [x0, u], [pos]),
+        ca.Function("tp_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]),
+        ca.Function("tp_hmu", [x0, u, mu], [ca.densify(ca.hessian(ca.dot(mu, pos), u)[0])]),
+    ]
+
+
 @functools.lru_cache(maxsize=8)
 def library(T_c: float, horizon: int, N_c: int) -> ctypes.CDLL:
     """The compiled team problem and its interior-point solver for a prediction of
@@ -44,21 +59,12 @@ def library(T_c: float, horizon: int, N_c: int) -> ctypes.CDLL:
     Raises:
         controllers.solvers.native.CompilerError: no C compiler, or the build failed.
     """
-    nm = kinematics.NU * N_c
-    params = MPCParameters(T_c=T_c, N_p=horizon, N_c=N_c, N_D=horizon)
-    x0 = ca.SX.sym("x0", kinematics.NX)
-    u = ca.SX.sym("u", nm)
-    mu = ca.SX.sym("mu", 3 * horizon)
-    moves = [u[6 * j : 6 * j + 6] for j in range(N_c)]
-    pos = ca.vertcat(*[s[0:3] for s in formulation.predict(x0, moves, params)])
-    functions = [
-        ca.Function("tp_pos", [x0, u], [pos]),
-        ca.Function("tp_sens", [x0, u], [pos, ca.densify(ca.jacobian(pos, u))]),
-        ca.Function("tp_hmu", [x0, u, mu], [ca.densify(ca.hessian(ca.dot(mu, pos), u)[0])]),
-    ]
     source = "\n".join(Path(__file__).with_name(f).read_text() for f in _SOURCES)
     name = f"mjdmpc_team_h{horizon}_c{N_c}"
-    lib = native.load_generated(name, functions, source, generator="mjd_team")
+    factory = functools.partial(_functions, T_c, horizon, N_c)
+    lib = native.load_generated(
+        name, factory, source, generator="mjd_team", built_from=(T_c, horizon, N_c)
+    )
     dp, ip = ctypes.POINTER(ctypes.c_double), ctypes.POINTER(ctypes.c_int)
     head = [ip, dp, ip, ip] + [dp] * 5  # dims, consts, pairs, x0, goal, s, u_prev, du
     lib.mjd_team_values.argtypes = head + [dp, ctypes.c_int, dp, dp, dp, dp]
