@@ -1,17 +1,18 @@
-"""The compiled solver's two Hessian settings on the recorded steps of one flight (prints figures).
+"""The compiled solver's settings on the recorded steps of one flight (prints figures).
 
 Flies CASE (safe preset, kinematic plant, the default solver) for --t-max seconds, keeping each
 step's problem as the centralized MPC builds it (state, last input, warm start, the pairs that
-can meet), then solves every kept step twice with the compiled interior-point method and --max-
-iter iterations: the exact Hessian with IPOPT's inertia correction (``InteriorPointSettings()``)
-and the Gauss-Newton model where the exact Hessian is not positive definite
-(``gauss_newton=True``), and with ``elastic`` the latter on the elastic problem (every collision
-row relaxed at ``RELAX_WEIGHT``, as the MPC solves it beyond 20 UAVs where the hard problem does
-not converge; its largest relaxation printed as ``t``); per step the status, iterations, time
-and cost of each (docs/centralized.md, "Beyond 20 UAVs"). With --keep FILE the kept steps are
-written to FILE (.npz), or read from it where it exists, so that two versions of the code replay
-the same problems without flying again; --settings chooses the settings replayed; the last
-column is a hash of each solution, equal where two versions compute the same bits.
+can meet), then solves every kept step with the compiled interior-point method and --max-iter
+iterations in each setting of --settings: ``exact``, the exact Hessian with IPOPT's inertia
+correction (``InteriorPointSettings()``); ``model``, the Gauss-Newton model where the exact
+Hessian is not positive definite (``gauss_newton=True``); ``elastic``, the latter on the
+elastic problem (every collision row relaxed at ``RELAX_WEIGHT``, as the MPC solves it beyond
+20 UAVs where the hard problem does not converge; the worst row's violation printed as
+``viol``). Per step: the status, iterations, time and cost of each (docs/centralized.md,
+"Beyond 20 UAVs"). With --keep FILE the kept steps are written to FILE (.npz), or read from it
+where it exists, so that two versions of the code replay the same problems without flying
+again; the last column is a hash of each solution, equal where two versions compute the same
+bits.
 
     python benchmarks/centralized_replay.py [CASE] [--t-max 4] [--max-iter 200]
         [--keep FILE] [--settings exact,model,elastic]
@@ -129,7 +130,8 @@ def main() -> None:
             f, _ = problem.values(out.x)
             digest = hashlib.sha1(out.x.tobytes()).hexdigest()[:8]
             line += f" | {name}: {out.status:18s} {out.iterations:3d} it {out.time_s:6.3f} s"
-            line += f" f {f:.6e}" + (f" t {out.violation:.2e}" if price else "") + f" {digest}"
+            violated = f" viol {out.violation:.2e}" if price else ""
+            line += f" f {f:.6e}{violated} {digest}"
         print(line, flush=True)
     print("  converged: " + ", ".join(f"{k} {v} of {len(steps)}" for k, v in converged.items()))
 

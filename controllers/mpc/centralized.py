@@ -45,9 +45,9 @@ from controllers.step import ControllerStep
 RELAX_WEIGHT = 1e5
 """Price of one m^2 of collision-constraint violation in the elastic problem."""
 HELD_M2 = 1e-8
-"""[m^2] An elastic solution whose relaxations are all within this (the hard problem's own
-tolerance, ``InteriorPointSettings.tol``) holds the hard constraints: the step is not counted
-as relaxed."""
+"""[m^2] An elastic solution that violates no collision row by more than this holds the hard
+constraints, and the step is not counted as relaxed. It is the bound that the hard problem's
+convergence test puts on a row's c - s (``InteriorPointSettings.tol``, with s > 0)."""
 STRUCTURED_MIN_SIZE = 1000
 """With two UAVs or more, the structured Hessian replaces CasADi's automatic one from this
 size on, in units of n (6 N_c)^2 H, the per-UAV second-order work (n UAVs, N_c moves, H

@@ -399,16 +399,14 @@ static double merit(int n, int m, double f, const double *x, const double *s, co
 
 /* Solves from x (the guess on entry, the last iterate on return), A's pattern in start
    (m + 1,) and col (start[m],). Rows from e0 on are elastic at the price per unit of
-   relaxation (e0 = m: none); t (m,) gets their relaxations (t_r >= 0 for r >= e0). Returns
-   an IPM_ status; *iterations gets the count. */
+   relaxation (e0 = m: none). Returns an IPM_ status; *iterations gets the count. */
 static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn eval,
                      ipm_hess_fn hess, void *ctx, const double *st, const double *lb,
-                     const double *ub, int e0, double price, double *x, double *t,
-                     int *iterations) {
+                     const double *ub, int e0, double price, double *x, int *iterations) {
   const double tol = st[S_TOL];
   const int max_iter = (int)st[S_MAX_ITER];
   const size_t nn = (size_t)n * n, mn = (size_t)start[m];
-  double *buf = malloc((4 * nn + mn + 12 * (size_t)n + 17 * (size_t)m + 1) * sizeof(double));
+  double *buf = malloc((4 * nn + mn + 12 * (size_t)n + 18 * (size_t)m + 1) * sizeof(double));
   int *group = malloc(((size_t)m + 1) * sizeof(int));
   if (!buf || !group) {
     free(buf);
@@ -422,7 +420,7 @@ static int ipm_solve(int n, int m, const int *start, const int *col, ipm_eval_fn
   double *c = tmp + n, *s = c + m, *z = s + m, *rp = z + m, *ds = rp + m, *dz = ds + m;
   double *s_new = dz + m, *c_new = s_new + m, *w = c_new + m, *sig = w + m, *coef = sig + m;
   double *ai = coef + m, *y = ai + m, *dt = y + m, *dy = dt + m, *t_new = dy + m;
-  double *q = t_new + m, *row = q + m; /* row: n values, a row holds at most n */
+  double *q = t_new + m, *t = q + m, *row = t + m; /* row: n values, a row holds at most n */
   double f, f_new;
   int status = IPM_MAX_ITER, it = 0;
 

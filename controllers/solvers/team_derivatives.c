@@ -413,24 +413,17 @@ int mjd_team_hessian(TEAM_ARGS, const double *x, double lam_f, const double *lam
 /* The interior-point solve from x (guess in, solution or last iterate out) within [lb, ub];
    settings: interior_point.InteriorPointSettings's fields in order. Returns an IPM_ status. */
 int mjd_team_solve(TEAM_ARGS, const double *settings, const double *lb, const double *ub,
-                   double elastic, double *x, double *relaxation, int *iterations) {
+                   double elastic, double *x, int *iterations) {
   team t;
   *iterations = 0;
   if (TEAM_OPEN(t)) {
     team_close(&t);
     return IPM_NO_MEMORY;
   }
-  /* elastic > 0: the collision rows relaxed at that price (relaxation gets theirs) */
-  double *relax = malloc(((size_t)t.m + 1) * sizeof(double));
-  if (!relax) {
-    team_close(&t);
-    return IPM_NO_MEMORY;
-  }
+  /* elastic > 0: the collision rows relaxed at that price */
   const int e0 = elastic > 0.0 ? t.n_rate : t.m;
   const int rc = ipm_solve(t.nx, t.m, t.start, t.col, team_eval, team_hess, &t, settings, lb, ub,
-                           e0, elastic, x, relax, iterations);
-  for (int r = 0; r < t.m - t.n_rate; ++r) relaxation[r] = e0 < t.m ? relax[t.n_rate + r] : 0.0;
-  free(relax);
+                           e0, elastic, x, iterations);
   team_close(&t);
   return rc;
 }

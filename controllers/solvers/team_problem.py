@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import ctypes
 import functools
+import numbers
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -69,7 +70,7 @@ def library(T_c: float, horizon: int, N_c: int) -> ctypes.CDLL:
     head = [ip, dp, ip, ip] + [dp] * 5  # dims, consts, pairs, x0, goal, s, u_prev, du
     lib.mjd_team_values.argtypes = head + [dp, ctypes.c_int, dp, dp, dp, dp]
     lib.mjd_team_hessian.argtypes = head + [dp, ctypes.c_double, dp, ctypes.c_int, dp]
-    lib.mjd_team_solve.argtypes = head + [dp, dp, dp, ctypes.c_double, dp, dp, ip]
+    lib.mjd_team_solve.argtypes = head + [dp, dp, dp, ctypes.c_double, dp, ip]
     for fn in (lib.mjd_team_values, lib.mjd_team_hessian, lib.mjd_team_solve):
         fn.restype = ctypes.c_int
     lib.mjd_ipm_cholesky.argtypes = [ctypes.c_int, dp, ctypes.c_int]
@@ -262,7 +263,8 @@ class TeamInstance:
             elastic: 0: the hard problem. > 0: its elastic version, every collision row
                 c_r >= 0 relaxed to c_r + t_r >= 0, t_r >= 0, at the price ``elastic`` per
                 unit of t_r [1/m^2] added to the cost (``CentralizedMPC``'s elastic problem);
-                the outcome's ``violation`` is then the largest t_r [m^2].
+                the outcome's ``violation`` is then the largest violation of a collision row
+                at the solution, max(0, -c_r) [m^2].
 
         Raises:
             ValueError: an array of the wrong shape, bounds that are not finite with lb < ub
@@ -278,10 +280,10 @@ class TeamInstance:
                 f"bounds must be finite with lb < ub: lb[{i}] = {float(lb[i])!r}, "
                 f"ub[{i}] = {float(ub[i])!r}"
             )
-        if not (isinstance(elastic, (int, float)) and np.isfinite(elastic) and elastic >= 0):
+        real = isinstance(elastic, numbers.Real) and not isinstance(elastic, bool)
+        if not (real and np.isfinite(elastic) and elastic >= 0):
             raise ValueError(f"elastic must be a finite price >= 0, got {elastic!r}")
         iterations = np.zeros(1, dtype=np.intc)
-        relaxation = np.zeros(max(1, self.n_collisions))
         st = interior_point.as_array(settings or InteriorPointSettings())
         rc = self.pr.lib.mjd_team_solve(
             *self._head,
@@ -290,15 +292,17 @@ class TeamInstance:
             _c(ub),
             float(elastic),
             _c(x),
-            _c(relaxation),
             _c(iterations, ctypes.c_int),
         )
-        relaxed = relaxation[: self.n_collisions]
+        violation = 0.0
+        if elastic > 0 and self.n_collisions:
+            _, c = self.values(x)
+            violation = max(0.0, -float(c[self.pr.n_rate :].min()))
         return SolveOutcome(
             x=x,
             success=rc == 0,
             status=interior_point.STATUS.get(rc, f"status {rc}"),
             iterations=int(iterations[0]),
             time_s=time.perf_counter() - t0,
-            violation=float(relaxed.max()) if elastic > 0 and len(relaxed) else 0.0,
+            violation=violation,
         )
