@@ -671,3 +671,35 @@ def test_an_elastic_solution_that_keeps_the_hard_constraints_is_not_counted_as_r
     step = mpc.step(scn.initial_state())
     assert len(seen) == 1 and seen[0].success and seen[0].violation <= centralized.HELD_M2
     assert (step.relaxed, step.failures, mpc.reference_solves) == (0, 0, 0)
+
+
+def test_after_a_relaxed_step_the_next_one_tries_the_elastic_problem_first(monkeypatch):
+    """Beyond EXACT_MAX_UAVS a relaxed step is followed by one that solves the elastic
+    problem before the hard one (crossings stay infeasible for several steps); a step that is
+    not relaxed is followed by the hard problem first again."""
+    p = presets.get("safe")
+    params = p.params_for("centralized")
+    monkeypatch.setattr(centralized, "EXACT_MAX_UAVS", 1)
+    mpc, *_, u_prev, state = next(_infeasible_steps(params, p.limits, [57]))
+    solve, prices = TeamInstance.solve, []
+
+    def record(self, guess, lb, ub, settings=None, elastic=0.0):
+        prices.append(elastic)
+        return solve(self, guess, lb, ub, settings, elastic)
+
+    monkeypatch.setattr(TeamInstance, "solve", record)
+    for u, expected in (
+        (u_prev, [0.0, centralized.RELAX_WEIGHT]),
+        (u_prev, [centralized.RELAX_WEIGHT]),
+    ):
+        mpc.u_prev, mpc._warm = u.copy(), None
+        prices.clear()
+        assert mpc.step(state).relaxed == 1 and prices == expected
+    scn = paper_scenario(3)
+    free = CentralizedMPC(scn.goals, params, p.limits, solver=Solver.NATIVE)
+    free._relaxed_last = True  # as if the step before had been relaxed
+    prices.clear()
+    assert free.step(scn.initial_state()).relaxed == 0 and prices == [centralized.RELAX_WEIGHT]
+    prices.clear()
+    free.step(scn.initial_state())
+    assert prices == [0.0]

@@ -16,11 +16,12 @@ RELAX_WEIGHT * s -- which applies the input that violates D least, and counts it
 Beyond EXACT_MAX_UAVS, where the compiled solver does not converge on the hard problem, it
 solves the elastic one itself, on which it converges where on the hard problem it ran out of
 iterations; a solution that needs no relaxation keeps the hard constraints and is not counted as
-relaxed (docs/centralized.md, "The elastic problem, compiled"). When that also fails, both are
-tried once more with a quasi-Newton (L-BFGS, positive definite) Hessian from a guess that turns
-every UAV toward its goal -- with the exact Hessian IPOPT can creep for its 200 iterations along
-the negative curvature that the body-velocity box puts in the body rates, e.g. two UAVs swapping
-places along one axis -- and only then is the safe fallback applied.
+relaxed; after a relaxed step it tries the elastic problem first (docs/centralized.md, "The
+elastic problem, compiled"). When that also fails, both are tried once more with a quasi-Newton
+(L-BFGS, positive definite) Hessian from a guess that turns every UAV toward its goal -- with
+the exact Hessian IPOPT can creep for its 200 iterations along the negative curvature that the
+body-velocity box puts in the body rates, e.g. two UAVs swapping places along one axis -- and
+only then is the safe fallback applied.
 """
 
 from __future__ import annotations
@@ -307,17 +308,29 @@ class CentralizedMPC:
         """Hard problems the compiled solver did not converge on, handed to IPOPT."""
         self.u_prev = np.zeros((n, 6))
         self._warm: np.ndarray | None = None
+        self._relaxed_last = False
+        """Whether the last step was relaxed (beyond EXACT_MAX_UAVS the next one then tries
+        the elastic problem first)."""
 
     def _solve_compiled(self, guess, pv, lbx, ubx, pairs=None) -> tuple[SolveOutcome, int]:
         """The compiled solver on the hard problem (with the collision rows of ``pairs`` only,
         those that can be active) and, beyond EXACT_MAX_UAVS where that does not converge, on
-        its elastic version (docs/centralized.md, "The elastic problem, compiled"). Returns
-        (outcome, relaxed 0/1): relaxed where the elastic solution needs a relaxation beyond
-        HELD_M2; the outcome unconverged where neither converged (its time both solves')."""
+        its elastic version; beyond EXACT_MAX_UAVS after a relaxed step, the elastic version
+        first and the hard problem only where it does not converge (docs/centralized.md, "The
+        elastic problem, compiled"). Returns (outcome, relaxed 0/1): relaxed where the elastic
+        solution violates a row by more than HELD_M2; the outcome unconverged where none
+        converged (its time all the solves')."""
         problem = self.team.at(TeamStep.from_parameters(pv, self.n), pairs)
         large = self.n > EXACT_MAX_UAVS
+        spent = 0.0
+        if large and self._relaxed_last:
+            out = problem.solve(guess, lbx, ubx, LARGE_TEAM, elastic=RELAX_WEIGHT)
+            if out.success:
+                return out, int(out.violation > HELD_M2)
+            spent = out.time_s
         hard = problem.solve(guess, lbx, ubx, LARGE_TEAM if large else INTERIOR_POINT)
-        if hard.success or not large:
+        hard = dataclasses.replace(hard, time_s=spent + hard.time_s)
+        if hard.success or not large or spent:
             return hard, 0
         out = problem.solve(guess, lbx, ubx, LARGE_TEAM, elastic=RELAX_WEIGHT)
         out = dataclasses.replace(out, time_s=hard.time_s + out.time_s)
@@ -415,6 +428,7 @@ class CentralizedMPC:
             guess = self._toward_goals(state, lbx, ubx)
             retry, relaxed = self._solve(guess, pv, lbx, ubx, hessian="bfgs")
             out = dataclasses.replace(retry, time_s=out.time_s + retry.time_s)
+        self._relaxed_last = bool(relaxed)
         if out.success:
             moves = out.x.reshape(n, p.N_c, 6)
             self._warm = out.x
