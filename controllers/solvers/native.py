@@ -120,16 +120,15 @@ def load_generated(
         built_from: the arguments ``functions`` builds them from (their reprs go into the
             index's name).
     """
-    flags = (*compiler(), *CC_FLAGS, *cpu_flags(), OPENMP_FLAG)
-    parts = (name, generator, preamble, source, repr(built_from), *flags, *_generation_inputs())
+    parts = (name, generator, preamble, source, repr(built_from), *_toolchain())
+    parts += _generation_inputs()
     index_key = hashlib.sha256("\0".join(parts).encode()).hexdigest()[:20]
     directory = cache_dir()
     index = directory / f"{name}-{index_key}.key"
     with contextlib.suppress(OSError):
         target = directory / f"{name}-{index.read_text().strip()}.so"
         if target.exists():
-            os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
-            return ctypes.CDLL(str(target))
+            return _open(target)
     gen = ca.CodeGenerator(generator, {"with_header": False})
     for f in functions():
         gen.add(f)
@@ -184,11 +183,20 @@ def load(name: str, source: str) -> ctypes.CDLL:
         raise CompilerError(f"{name}: {e} (cache: {cache_dir()}, set $MJDMPC_CACHE)") from e
 
 
+def _toolchain() -> tuple[str, ...]:
+    """The compiler, its version and the flags a build tries first: part of every key."""
+    return (*compiler(), *CC_FLAGS, *cpu_flags(), OPENMP_FLAG)
+
+
 def _key(source: str) -> str:
     """The key a library of ``source`` is cached under (with the compiler and its flags)."""
-    cc, version = compiler()
-    flags = (*CC_FLAGS, *cpu_flags(), OPENMP_FLAG)
-    return hashlib.sha256("\0".join((source, cc, version, *flags)).encode()).hexdigest()[:20]
+    return hashlib.sha256("\0".join((source, *_toolchain())).encode()).hexdigest()[:20]
+
+
+def _open(target: Path) -> ctypes.CDLL:
+    """The built library at ``target``, loaded (the OpenMP wait policy set first)."""
+    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
+    return ctypes.CDLL(str(target))
 
 
 def _load(name: str, source: str) -> ctypes.CDLL:
@@ -201,8 +209,7 @@ def _load(name: str, source: str) -> ctypes.CDLL:
         with _locked(target.with_suffix(".lock")):
             if not target.exists():  # another process may have built it while this one waited
                 _build(cc, name, source, directory, target)
-    os.environ.setdefault("OMP_WAIT_POLICY", OMP_WAIT_POLICY)
-    return ctypes.CDLL(str(target))
+    return _open(target)
 
 
 @contextlib.contextmanager
